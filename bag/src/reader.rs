@@ -1,0 +1,555 @@
+//! `BagReader`: opens a rosbag2 directory or a bare `.mcap`, memory-maps it, lists its topics
+//! and yields its messages in log-time order.
+
+use std::collections::BTreeMap;
+use std::fs::{self, File};
+use std::marker::PhantomData;
+use std::path::{Path, PathBuf};
+
+use mcap::sans_io::indexed_reader::{IndexedReadEvent, IndexedReader, IndexedReaderOptions};
+use memmap2::Mmap;
+
+use crate::cdr::{RosMessage, decode};
+use crate::error::BagError;
+
+/// One chunk may decompress to at most this; real chunks are about 1 MiB.
+const MAX_CHUNK_BYTES: u64 = 1 << 30;
+/// zstd's densest blocks (runs of one byte) reach about 32768:1; more means a corrupt index.
+const MAX_COMPRESSION_RATIO: u64 = 40_000;
+/// Start magic, footer record and end magic: anything shorter cannot be an MCAP file.
+const MIN_MCAP_BYTES: u64 = 8 + 29 + 8;
+
+/// One topic of a bag.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+pub struct TopicInfo {
+    pub name: String,
+    /// e.g. `sensor_msgs/msg/PointCloud2`; empty for a channel without a schema.
+    pub message_type: String,
+    pub message_count: u64,
+}
+
+/// A message as stored: its topic, type, times and CDR bytes.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RawMessage<'a> {
+    pub topic: &'a str,
+    pub message_type: &'a str,
+    pub log_time_ns: u64,
+    pub publish_time_ns: u64,
+    pub data: Vec<u8>,
+}
+
+/// A decoded message and the time it was logged.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Stamped<M> {
+    pub log_time_ns: u64,
+    pub message: M,
+}
+
+#[derive(Debug, Clone)]
+struct ChannelInfo {
+    topic: String,
+    message_type: String,
+    message_encoding: String,
+}
+
+/// An open, memory-mapped bag.
+pub struct BagReader {
+    mcap_path: PathBuf,
+    mmap: Mmap,
+    channels: BTreeMap<u16, ChannelInfo>,
+    topics: Vec<TopicInfo>,
+    /// `None` when the file has no usable summary and messages come from a linear scan.
+    summary: Option<mcap::Summary>,
+}
+
+impl BagReader {
+    /// Opens a rosbag2 bag directory (through its `metadata.yaml`, or the one `.mcap` in it)
+    /// or a `.mcap` file.
+    pub fn open(path: &Path) -> Result<BagReader, BagError> {
+        let mcap_path = if path.is_dir() {
+            mcap_in_bag_dir(path)?
+        } else {
+            path.to_path_buf()
+        };
+        let io = |action, source| BagError::Io {
+            action,
+            path: mcap_path.clone(),
+            source,
+        };
+        let bag_error = |problem: String| BagError::Bag {
+            path: mcap_path.clone(),
+            problem,
+        };
+        let file = File::open(&mcap_path).map_err(|e| io("open", e))?;
+        let file_len = file.metadata().map_err(|e| io("stat", e))?.len();
+        if file_len < MIN_MCAP_BYTES {
+            return Err(bag_error(format!(
+                "{file_len} bytes is too short for an MCAP file (truncated or empty?)"
+            )));
+        }
+        // SAFETY: the map is read-only. Another process truncating the file while it is mapped
+        // would fault, as with any mmap reader; bags are not rewritten in place.
+        #[allow(unsafe_code)]
+        let mmap = unsafe { Mmap::map(&file) }.map_err(|e| io("memory-map", e))?;
+        if !mmap.starts_with(mcap::MAGIC) {
+            return Err(bag_error(
+                "does not start with the MCAP magic bytes; not an MCAP file".into(),
+            ));
+        }
+        let mcap_error = |doing, source| BagError::Mcap {
+            path: mcap_path.clone(),
+            doing,
+            source,
+        };
+        let summary = mcap::Summary::read(&mmap).map_err(|e| {
+            mcap_error(
+                "reading the summary (a recording cut off before its end has none; \
+                 `mcap recover` can rebuild it)",
+                e,
+            )
+        })?;
+        let summary = summary.filter(|s| {
+            // Without statistics or chunk indexes the summary cannot list or find messages.
+            s.stats
+                .as_ref()
+                .is_some_and(|st| st.message_count == 0 || !s.chunk_indexes.is_empty())
+        });
+        let mut channels = BTreeMap::new();
+        let mut counts: BTreeMap<u16, u64> = BTreeMap::new();
+        match &summary {
+            Some(s) => {
+                check_chunk_indexes(s, file_len).map_err(bag_error)?;
+                for (id, ch) in &s.channels {
+                    channels.insert(*id, channel_info(ch));
+                }
+                if let Some(stats) = &s.stats {
+                    counts.clone_from(&stats.channel_message_counts);
+                }
+            }
+            None => {
+                for message in mcap::MessageStream::new(&mmap).map_err(|e| mcap_error("scanning", e))? {
+                    let message = message.map_err(|e| mcap_error("scanning messages", e))?;
+                    channels
+                        .entry(message.channel.id)
+                        .or_insert_with(|| channel_info(&message.channel));
+                    *counts.entry(message.channel.id).or_default() += 1;
+                }
+            }
+        }
+        let topics = topic_list(&channels, &counts);
+        Ok(BagReader {
+            mcap_path,
+            mmap,
+            channels,
+            topics,
+            summary,
+        })
+    }
+
+    /// The `.mcap` file being read.
+    pub fn mcap_path(&self) -> &Path {
+        &self.mcap_path
+    }
+
+    /// Every topic with its type and message count, sorted by name.
+    pub fn topics(&self) -> Vec<TopicInfo> {
+        self.topics.clone()
+    }
+
+    /// All messages, in log-time order across topics (file order among equal times).
+    pub fn messages(&self) -> Messages<'_> {
+        Messages::new(self, None)
+    }
+
+    /// The messages of `topic` decoded as `M`, in log-time order. Fails at once if the topic
+    /// is missing, holds another type or is not CDR.
+    pub fn read_topic<M: RosMessage>(
+        &self,
+        topic: &str,
+    ) -> Result<TopicMessages<'_, M>, BagError> {
+        let on_topic: Vec<&ChannelInfo> =
+            self.channels.values().filter(|c| c.topic == topic).collect();
+        if on_topic.is_empty() {
+            let names: Vec<&str> = self.topics.iter().map(|t| t.name.as_str()).collect();
+            return Err(BagError::UnknownTopic {
+                path: self.mcap_path.clone(),
+                topic: topic.to_string(),
+                available: names.join(", "),
+            });
+        }
+        for c in on_topic {
+            if !same_type(&c.message_type, M::TYPE) {
+                return Err(BagError::WrongType {
+                    path: self.mcap_path.clone(),
+                    topic: topic.to_string(),
+                    bag_type: c.message_type.clone(),
+                    requested: M::TYPE,
+                });
+            }
+            if c.message_encoding != "cdr" {
+                return Err(BagError::NotCdr {
+                    path: self.mcap_path.clone(),
+                    topic: topic.to_string(),
+                    encoding: c.message_encoding.clone(),
+                });
+            }
+        }
+        Ok(TopicMessages {
+            messages: Messages::new(self, Some(topic)),
+            message_type: PhantomData,
+        })
+    }
+}
+
+/// `pkg/msg/Type` and the older `pkg/Type` name the same type.
+fn same_type(a: &str, b: &str) -> bool {
+    a.replacen("/msg/", "/", 1) == b.replacen("/msg/", "/", 1)
+}
+
+fn channel_info(ch: &mcap::Channel<'_>) -> ChannelInfo {
+    ChannelInfo {
+        topic: ch.topic.clone(),
+        message_type: ch.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default(),
+        message_encoding: ch.message_encoding.clone(),
+    }
+}
+
+/// One entry per topic and type: a bag may hold a topic on several channels (e.g. QoS).
+fn topic_list(channels: &BTreeMap<u16, ChannelInfo>, counts: &BTreeMap<u16, u64>) -> Vec<TopicInfo> {
+    let mut by_topic: BTreeMap<(&str, &str), u64> = BTreeMap::new();
+    for (id, c) in channels {
+        *by_topic.entry((&c.topic, &c.message_type)).or_default() +=
+            counts.get(id).copied().unwrap_or(0);
+    }
+    by_topic
+        .into_iter()
+        .map(|((name, message_type), message_count)| TopicInfo {
+            name: name.to_string(),
+            message_type: message_type.to_string(),
+            message_count,
+        })
+        .collect()
+}
+
+/// Rejects chunk indexes that point outside the file or would make the MCAP library allocate
+/// an absurd buffer, so a corrupt summary becomes an error rather than an abort.
+fn check_chunk_indexes(summary: &mcap::Summary, file_len: u64) -> Result<(), String> {
+    for (i, ci) in summary.chunk_indexes.iter().enumerate() {
+        let end = ci.chunk_start_offset.checked_add(ci.chunk_length);
+        if end.is_none_or(|end| end > file_len) {
+            return Err(format!(
+                "chunk {i} at byte {} with length {} runs past the end of the {file_len}-byte \
+                 file (truncated or corrupt index)",
+                ci.chunk_start_offset, ci.chunk_length
+            ));
+        }
+        if ci.compressed_size > ci.chunk_length {
+            return Err(format!(
+                "chunk {i} claims {} compressed bytes in a {}-byte record (corrupt index)",
+                ci.compressed_size, ci.chunk_length
+            ));
+        }
+        let plausible = ci.compressed_size.saturating_mul(MAX_COMPRESSION_RATIO).max(4096);
+        if ci.uncompressed_size > plausible.min(MAX_CHUNK_BYTES) {
+            return Err(format!(
+                "chunk {i} claims to decompress {} bytes into {}; corrupt index, or a chunk \
+                 over the {MAX_CHUNK_BYTES} bytes this reader accepts",
+                ci.compressed_size, ci.uncompressed_size
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The `.mcap` a bag directory stores its messages in.
+fn mcap_in_bag_dir(dir: &Path) -> Result<PathBuf, BagError> {
+    let bag_error = |problem: String| BagError::Bag {
+        path: dir.to_path_buf(),
+        problem,
+    };
+    let yaml_path = dir.join("metadata.yaml");
+    match fs::read_to_string(&yaml_path) {
+        Ok(text) => {
+            let meta = parse_metadata(&text);
+            if let Some(storage) = meta.storage_identifier.filter(|s| s != "mcap") {
+                return Err(bag_error(format!(
+                    "metadata.yaml says storage {storage:?}; planloc-bag reads mcap bags \
+                     (convert with `ros2 bag convert`)"
+                )));
+            }
+            let [file] = meta.relative_file_paths.as_slice() else {
+                return Err(bag_error(format!(
+                    "metadata.yaml lists {} files in relative_file_paths; planloc-bag reads \
+                     single-file bags (merge split bags with `ros2 bag convert`)",
+                    meta.relative_file_paths.len()
+                )));
+            };
+            // Old bags list "bagname/file"; the file always sits in the bag directory.
+            let name = Path::new(file).file_name().unwrap_or_default();
+            let path = dir.join(name);
+            if !path.is_file() {
+                return Err(bag_error(format!(
+                    "metadata.yaml lists {file:?}, which is not a file in the bag directory"
+                )));
+            }
+            Ok(path)
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            let entries = fs::read_dir(dir).map_err(|source| BagError::Io {
+                action: "list",
+                path: dir.to_path_buf(),
+                source,
+            })?;
+            let mut mcaps: Vec<PathBuf> = entries
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|x| x == "mcap") && p.is_file())
+                .collect();
+            mcaps.sort();
+            match mcaps.len() {
+                1 => Ok(mcaps.remove(0)),
+                n => Err(bag_error(format!(
+                    "has no metadata.yaml and {n} .mcap files; pass the .mcap file itself"
+                ))),
+            }
+        }
+        Err(source) => Err(BagError::Io {
+            action: "read",
+            path: yaml_path,
+            source,
+        }),
+    }
+}
+
+#[derive(Debug, Default, PartialEq)]
+struct BagMetadata {
+    storage_identifier: Option<String>,
+    relative_file_paths: Vec<String>,
+}
+
+/// Reads the two keys the reader needs from rosbag2's `metadata.yaml`, written by rosbag2
+/// (yaml-cpp), `rosbags` (ruamel) or this crate: block lists, flow lists, quoted or plain.
+fn parse_metadata(text: &str) -> BagMetadata {
+    let mut meta = BagMetadata::default();
+    let mut lines = text.lines().peekable();
+    while let Some(line) = lines.next() {
+        let line = line.trim();
+        if let Some(value) = line.strip_prefix("storage_identifier:") {
+            meta.storage_identifier = Some(yaml_scalar(value));
+        } else if let Some(value) = line.strip_prefix("relative_file_paths:") {
+            let value = value.trim();
+            if let Some(inner) = value.strip_prefix('[').and_then(|v| v.strip_suffix(']')) {
+                meta.relative_file_paths = inner
+                    .split(',')
+                    .map(yaml_scalar)
+                    .filter(|s| !s.is_empty())
+                    .collect();
+                continue;
+            }
+            while let Some(next) = lines.peek().map(|l| l.trim()) {
+                if let Some(item) = next.strip_prefix('-') {
+                    meta.relative_file_paths.push(yaml_scalar(item));
+                } else if !next.is_empty() {
+                    break;
+                }
+                lines.next();
+            }
+        }
+    }
+    meta
+}
+
+/// A plain, 'single' or "double" quoted YAML scalar.
+fn yaml_scalar(raw: &str) -> String {
+    let raw = raw.trim();
+    if let Some(inner) = raw.strip_prefix('"').and_then(|r| r.strip_suffix('"')) {
+        let mut out = String::new();
+        let mut chars = inner.chars();
+        while let Some(c) = chars.next() {
+            match (c, c == '\\') {
+                (_, true) => match chars.next() {
+                    Some('n') => out.push('\n'),
+                    Some('t') => out.push('\t'),
+                    Some(other) => out.push(other),
+                    None => {}
+                },
+                (c, false) => out.push(c),
+            }
+        }
+        out
+    } else if let Some(inner) = raw.strip_prefix('\'').and_then(|r| r.strip_suffix('\'')) {
+        inner.replace("''", "'")
+    } else {
+        raw.to_string()
+    }
+}
+
+enum Source {
+    Indexed(Box<IndexedReader>),
+    /// Messages of a file without a usable summary, read in one pass and sorted.
+    Sorted(std::vec::IntoIter<(u64, u64, u16, Vec<u8>)>),
+    /// An error to report once, then end.
+    Failed(Option<BagError>),
+}
+
+/// Iterator over a bag's messages in log-time order; ends after the first error.
+pub struct Messages<'a> {
+    bag: &'a BagReader,
+    source: Source,
+}
+
+impl<'a> Messages<'a> {
+    fn new(bag: &'a BagReader, topic: Option<&str>) -> Messages<'a> {
+        let mcap_error = |doing, source| BagError::Mcap {
+            path: bag.mcap_path.clone(),
+            doing,
+            source,
+        };
+        let source = match &bag.summary {
+            Some(summary) => {
+                let mut options = IndexedReaderOptions::new()
+                    .with_record_length_limit(MAX_CHUNK_BYTES as usize);
+                if let Some(topic) = topic {
+                    options = options.include_topics([topic]);
+                }
+                match IndexedReader::new_with_options(summary, options) {
+                    Ok(reader) => Source::Indexed(Box::new(reader)),
+                    Err(e) => Source::Failed(Some(mcap_error("indexing chunks", e))),
+                }
+            }
+            None => {
+                let scan = || -> Result<Vec<_>, BagError> {
+                    let mut all = Vec::new();
+                    let stream =
+                        mcap::MessageStream::new(&bag.mmap).map_err(|e| mcap_error("scanning", e))?;
+                    for m in stream {
+                        let m = m.map_err(|e| mcap_error("scanning messages", e))?;
+                        if topic.is_none_or(|t| t == m.channel.topic) {
+                            all.push((m.log_time, m.publish_time, m.channel.id, m.data.into_owned()));
+                        }
+                    }
+                    // Stable, so equal log times keep their file order.
+                    all.sort_by_key(|m| m.0);
+                    Ok(all)
+                };
+                match scan() {
+                    Ok(all) => Source::Sorted(all.into_iter()),
+                    Err(e) => Source::Failed(Some(e)),
+                }
+            }
+        };
+        Messages { bag, source }
+    }
+
+    fn raw(
+        bag: &'a BagReader,
+        channel_id: u16,
+        log_time_ns: u64,
+        publish_time_ns: u64,
+        data: Vec<u8>,
+    ) -> Result<RawMessage<'a>, BagError> {
+        let Some(channel) = bag.channels.get(&channel_id) else {
+            return Err(BagError::Bag {
+                path: bag.mcap_path.clone(),
+                problem: format!(
+                    "message at {log_time_ns} ns is on channel {channel_id}, which the file \
+                     does not describe (corrupt file)"
+                ),
+            });
+        };
+        Ok(RawMessage {
+            topic: &channel.topic,
+            message_type: &channel.message_type,
+            log_time_ns,
+            publish_time_ns,
+            data,
+        })
+    }
+
+    fn next_indexed(&mut self) -> Option<Result<RawMessage<'a>, BagError>> {
+        let bag = self.bag;
+        let mcap_error = |e| BagError::Mcap {
+            path: bag.mcap_path.clone(),
+            doing: "reading messages",
+            source: e,
+        };
+        loop {
+            let Source::Indexed(reader) = &mut self.source else {
+                return None;
+            };
+            let (offset, length) = match reader.next_event()? {
+                Err(e) => return Some(Err(mcap_error(e))),
+                Ok(IndexedReadEvent::Message { header, data }) => {
+                    let data = data.to_vec();
+                    return Some(Self::raw(
+                        bag,
+                        header.channel_id,
+                        header.log_time,
+                        header.publish_time,
+                        data,
+                    ));
+                }
+                Ok(IndexedReadEvent::ReadChunkRequest { offset, length }) => (offset, length),
+            };
+            let chunk = usize::try_from(offset)
+                .ok()
+                .and_then(|start| bag.mmap.get(start..start.checked_add(length)?));
+            let Some(chunk) = chunk else {
+                return Some(Err(BagError::Bag {
+                    path: bag.mcap_path.clone(),
+                    problem: format!(
+                        "chunk data at byte {offset} with length {length} runs past the end \
+                         of the file (truncated or corrupt index)"
+                    ),
+                }));
+            };
+            if let Err(e) = reader.insert_chunk_record_data(offset, chunk) {
+                return Some(Err(mcap_error(e)));
+            }
+        }
+    }
+}
+
+impl<'a> Iterator for Messages<'a> {
+    type Item = Result<RawMessage<'a>, BagError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        let item = match &mut self.source {
+            Source::Indexed(_) => self.next_indexed(),
+            Source::Sorted(all) => {
+                let (log_time_ns, publish_time_ns, channel_id, data) = all.next()?;
+                Some(Self::raw(self.bag, channel_id, log_time_ns, publish_time_ns, data))
+            }
+            Source::Failed(error) => error.take().map(Err),
+        };
+        if matches!(item, Some(Err(_))) {
+            // One error ends the iteration: a reader past a corrupt chunk cannot resync.
+            self.source = Source::Failed(None);
+        }
+        item
+    }
+}
+
+/// Iterator over one topic's messages decoded as `M`; see [`BagReader::read_topic`].
+pub struct TopicMessages<'a, M> {
+    messages: Messages<'a>,
+    message_type: PhantomData<fn() -> M>,
+}
+
+impl<M: RosMessage> Iterator for TopicMessages<'_, M> {
+    type Item = Result<Stamped<M>, BagError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        let raw = match self.messages.next()? {
+            Ok(raw) => raw,
+            Err(e) => return Some(Err(e)),
+        };
+        Some(
+            decode::<M>(&raw.data)
+                .map(|message| Stamped {
+                    log_time_ns: raw.log_time_ns,
+                    message,
+                })
+                .map_err(|e| e.at(raw.topic, raw.log_time_ns)),
+        )
+    }
+}

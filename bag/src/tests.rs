@@ -1,0 +1,903 @@
+//! Unit tests: CDR round trips and known answers, definitions, point cloud and image helpers,
+//! writer -> reader round trips and corrupt input.
+
+use std::fmt::Debug;
+use std::path::Path;
+
+use proptest::prelude::*;
+
+use crate::*;
+
+fn header(sec: i32, frame: &str) -> Header {
+    Header {
+        stamp: Time {
+            sec,
+            nanosec: 500_000_000,
+        },
+        frame_id: frame.to_string(),
+    }
+}
+
+fn transform_stamped() -> TransformStamped {
+    TransformStamped {
+        header: header(7, "map"),
+        child_frame_id: "base_link".into(),
+        transform: Transform {
+            translation: Vector3 {
+                x: 1.5,
+                y: -2.0,
+                z: 0.25,
+            },
+            rotation: Quaternion {
+                x: 0.0,
+                y: 0.0,
+                z: 0.7071,
+                w: 0.7071,
+            },
+        },
+    }
+}
+
+fn camera_info() -> CameraInfo {
+    CameraInfo {
+        header: header(3, "camera"),
+        height: 480,
+        width: 640,
+        distortion_model: "plumb_bob".into(),
+        d: vec![0.1, -0.2, 0.001, 0.002, 0.0],
+        k: [500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0],
+        r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: [
+            500.0, 0.0, 320.0, 0.0, 0.0, 500.0, 240.0, 0.0, 0.0, 0.0, 1.0, 0.0,
+        ],
+        binning_x: 1,
+        binning_y: 2,
+        roi: RegionOfInterest {
+            x_offset: 10,
+            y_offset: 20,
+            height: 100,
+            width: 200,
+            do_rectify: true,
+        },
+    }
+}
+
+fn cloud() -> PointCloud2 {
+    PointCloud2::from_xyz(header(5, "lidar"), &[[1.0, 2.0, 3.0], [-4.0, 5.5, 6.25]])
+}
+
+fn image() -> Image {
+    Image::rgb8(header(4, "camera"), 2, 1, vec![1, 2, 3, 4, 5, 6]).unwrap()
+}
+
+fn round_trip<M: RosMessage + PartialEq + Debug>(message: &M) {
+    let bytes = encode(message);
+    assert_eq!(&bytes[..4], &[0, 1, 0, 0], "{} header", M::TYPE);
+    let back: M = decode(&bytes).unwrap();
+    assert_eq!(&back, message, "{} round trip", M::TYPE);
+    // Every strict prefix is missing a field, so it must fail (and not panic).
+    for len in 0..bytes.len() {
+        assert!(
+            decode::<M>(&bytes[..len]).is_err(),
+            "{} truncated to {len} of {} bytes decoded",
+            M::TYPE,
+            bytes.len()
+        );
+    }
+}
+
+#[test]
+fn every_message_type_round_trips_and_truncations_fail() {
+    round_trip(&Time {
+        sec: -3,
+        nanosec: 999_999_999,
+    });
+    round_trip(&header(1, "base_link"));
+    round_trip(&header(0, ""));
+    round_trip(&PointField {
+        name: "intensity".into(),
+        offset: 16,
+        datatype: PointField::FLOAT32,
+        count: 1,
+    });
+    round_trip(&cloud());
+    round_trip(&image());
+    round_trip(&CompressedImage {
+        header: header(2, "camera"),
+        format: "jpeg".into(),
+        data: vec![0xff, 0xd8, 0xff, 0xe0, 0, 1, 2],
+    });
+    round_trip(&RegionOfInterest {
+        x_offset: 1,
+        y_offset: 2,
+        height: 3,
+        width: 4,
+        do_rectify: false,
+    });
+    round_trip(&camera_info());
+    round_trip(&Vector3 {
+        x: 1.0,
+        y: 2.0,
+        z: 3.0,
+    });
+    round_trip(&Quaternion::default());
+    round_trip(&Point {
+        x: -1.0,
+        y: 0.5,
+        z: 1e9,
+    });
+    round_trip(&Pose {
+        position: Point {
+            x: 1.0,
+            y: 2.0,
+            z: 3.0,
+        },
+        orientation: Quaternion {
+            x: 0.5,
+            y: 0.5,
+            z: 0.5,
+            w: 0.5,
+        },
+    });
+    round_trip(&transform_stamped().transform);
+    round_trip(&transform_stamped());
+    round_trip(&PoseStamped {
+        header: header(9, "map"),
+        pose: Pose::default(),
+    });
+    round_trip(&TFMessage {
+        transforms: vec![transform_stamped(), TransformStamped::default()],
+    });
+    round_trip(&TFMessage::default());
+}
+
+#[test]
+fn header_encodes_to_hand_computed_bytes() {
+    let h = Header {
+        stamp: Time { sec: 1, nanosec: 2 },
+        frame_id: "ab".into(),
+    };
+    let expected = [
+        0x00, 0x01, 0x00, 0x00, // CDR_LE, options
+        0x01, 0x00, 0x00, 0x00, // sec
+        0x02, 0x00, 0x00, 0x00, // nanosec
+        0x03, 0x00, 0x00, 0x00, // frame_id length, NUL included
+        b'a', b'b', 0x00,
+    ];
+    assert_eq!(encode(&h), expected);
+}
+
+#[test]
+fn alignment_counts_from_the_end_of_the_header() {
+    // Header with a 1-char frame: 4 + 4 + 4 + 2 = 14 payload bytes, so the first float64
+    // of the pose pads to 16.
+    let p = PoseStamped {
+        header: Header {
+            stamp: Time { sec: 0, nanosec: 0 },
+            frame_id: "m".into(),
+        },
+        pose: Pose::default(),
+    };
+    let bytes = encode(&p);
+    assert_eq!(bytes.len(), 4 + 16 + 7 * 8);
+    assert_eq!(&bytes[4 + 14..4 + 16], &[0, 0]);
+    assert_eq!(&bytes[bytes.len() - 8..], &1.0f64.to_le_bytes());
+}
+
+#[test]
+fn big_endian_cdr_decodes() {
+    let mut be = vec![0x00, 0x00, 0x00, 0x00];
+    be.extend_from_slice(&1i32.to_be_bytes());
+    be.extend_from_slice(&2u32.to_be_bytes());
+    be.extend_from_slice(&3u32.to_be_bytes());
+    be.extend_from_slice(b"ab\0");
+    let h: Header = decode(&be).unwrap();
+    assert_eq!(h.stamp, Time { sec: 1, nanosec: 2 });
+    assert_eq!(h.frame_id, "ab");
+}
+
+#[test]
+fn garbage_cdr_gives_typed_errors() {
+    let err = decode::<Header>(&[0x07, 0x07, 0, 0, 1, 2, 3, 4]).unwrap_err();
+    assert!(matches!(err, BagError::Cdr { field: "encapsulation header", .. }), "{err}");
+    // A sequence count far beyond the bytes present must fail before allocating.
+    let mut bytes = encode(&image());
+    let len_at = bytes.len() - 6 - 4;
+    bytes[len_at..len_at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+    let err = decode::<Image>(&bytes).unwrap_err();
+    assert!(matches!(err, BagError::Cdr { field: "data", .. }), "{err}");
+    let text = err.at("/camera/image", 42).to_string();
+    assert!(
+        text.starts_with("sensor_msgs/msg/Image CDR on /camera/image at 42 ns: field data"),
+        "{text}"
+    );
+    // A string without its NUL.
+    let mut bytes = encode(&header(1, "ab"));
+    let last = bytes.len() - 1;
+    bytes[last] = b'c';
+    assert!(matches!(
+        decode::<Header>(&bytes),
+        Err(BagError::Cdr { field: "frame_id", .. })
+    ));
+}
+
+#[test]
+fn time_converts_to_and_from_ns() {
+    let t = Time::from_ns(1_700_000_000_123_456_789);
+    assert_eq!(
+        t,
+        Time {
+            sec: 1_700_000_000,
+            nanosec: 123_456_789
+        }
+    );
+    assert_eq!(t.to_ns(), 1_700_000_000_123_456_789);
+    assert_eq!(Time::from_ns(u64::MAX).sec, i32::MAX);
+    assert_eq!(Time { sec: -1, nanosec: 0 }.to_ns(), 0);
+}
+
+/// Every field type named in every section of a definition is a primitive or has a section.
+#[test]
+fn definitions_are_self_contained_ros2msg_texts() {
+    const PRIMITIVES: &[&str] = &[
+        "bool", "byte", "char", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64",
+        "uint64", "float32", "float64", "string",
+    ];
+    let separator = format!("\n{}\nMSG: ", "=".repeat(80));
+    let definitions = [
+        (Time::TYPE, Time::DEFINITION),
+        (Header::TYPE, Header::DEFINITION),
+        (PointField::TYPE, PointField::DEFINITION),
+        (PointCloud2::TYPE, PointCloud2::DEFINITION),
+        (Image::TYPE, Image::DEFINITION),
+        (CompressedImage::TYPE, CompressedImage::DEFINITION),
+        (RegionOfInterest::TYPE, RegionOfInterest::DEFINITION),
+        (CameraInfo::TYPE, CameraInfo::DEFINITION),
+        (Vector3::TYPE, Vector3::DEFINITION),
+        (Quaternion::TYPE, Quaternion::DEFINITION),
+        (Point::TYPE, Point::DEFINITION),
+        (Pose::TYPE, Pose::DEFINITION),
+        (Transform::TYPE, Transform::DEFINITION),
+        (TransformStamped::TYPE, TransformStamped::DEFINITION),
+        (PoseStamped::TYPE, PoseStamped::DEFINITION),
+        (TFMessage::TYPE, TFMessage::DEFINITION),
+    ];
+    for (type_name, text) in definitions {
+        let mut sections = text.split(separator.as_str());
+        let root = sections.next().unwrap();
+        let root_pkg = type_name.split('/').next().unwrap().to_string();
+        let mut parts = vec![(root_pkg, type_name.replace("/msg/", "/"), root.to_string())];
+        for s in sections {
+            let (name, body) = s.split_once('\n').unwrap();
+            assert!(!name.contains("/msg/"), "{type_name}: MSG: {name}");
+            let pkg = name.split('/').next().unwrap().to_string();
+            parts.push((pkg, name.to_string(), body.to_string()));
+        }
+        let defined: Vec<&str> = parts.iter().map(|p| p.1.as_str()).collect();
+        let mut unique = defined.clone();
+        unique.sort();
+        unique.dedup();
+        assert_eq!(unique.len(), defined.len(), "{type_name}: a section repeats");
+        for (pkg, name, body) in &parts {
+            assert!(body.ends_with('\n'), "{type_name}: {name} lacks final newline");
+            for line in body.lines() {
+                let field_type = line.split_whitespace().next().unwrap();
+                let base = field_type.split('[').next().unwrap();
+                if PRIMITIVES.contains(&base) {
+                    continue;
+                }
+                let full = if base.contains('/') {
+                    base.to_string()
+                } else {
+                    format!("{pkg}/{base}")
+                };
+                assert!(
+                    defined.contains(&full.as_str()),
+                    "{type_name}: {name} uses {full}, which has no MSG: section"
+                );
+            }
+        }
+    }
+    let expected_cloud = format!(
+        "std_msgs/Header header\nuint32 height\nuint32 width\nPointField[] fields\n\
+         bool is_bigendian\nuint32 point_step\nuint32 row_step\nuint8[] data\nbool is_dense\n\
+         \n{eq}\nMSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n\
+         \n{eq}\nMSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n\
+         \n{eq}\nMSG: sensor_msgs/PointField\nuint8 INT8 = 1\nuint8 UINT8 = 2\n\
+         uint8 INT16 = 3\nuint8 UINT16 = 4\nuint8 INT32 = 5\nuint8 UINT32 = 6\n\
+         uint8 FLOAT32 = 7\nuint8 FLOAT64 = 8\nstring name\nuint32 offset\nuint8 datatype\n\
+         uint32 count\n",
+        eq = "=".repeat(80)
+    );
+    assert_eq!(PointCloud2::DEFINITION, expected_cloud);
+}
+
+/// A cloud laid out as intensity, z, x, y with 4 bytes of padding per point and per row.
+fn odd_cloud(points: &[[f32; 3]], width: u32, big_endian: bool) -> PointCloud2 {
+    let field = |name: &str, offset| PointField {
+        name: name.into(),
+        offset,
+        datatype: PointField::FLOAT32,
+        count: 1,
+    };
+    let point_step = 24;
+    let row_step = width * point_step + 4;
+    let height = points.len() as u32 / width;
+    let mut data = vec![0xAA; (row_step * height) as usize];
+    for (i, p) in points.iter().enumerate() {
+        let (row, col) = (i as u32 / width, i as u32 % width);
+        let base = (row * row_step + col * point_step) as usize;
+        for (value, offset) in [(99.0, 0), (p[2], 4), (p[0], 12), (p[1], 16)] {
+            let bytes: [u8; 4] = if big_endian {
+                f32::to_be_bytes(value)
+            } else {
+                f32::to_le_bytes(value)
+            };
+            data[base + offset..base + offset + 4].copy_from_slice(&bytes);
+        }
+    }
+    PointCloud2 {
+        header: header(1, "lidar"),
+        height,
+        width,
+        fields: vec![
+            field("intensity", 0),
+            field("z", 4),
+            field("x", 12),
+            field("y", 16),
+        ],
+        is_bigendian: big_endian,
+        point_step,
+        row_step,
+        data,
+        is_dense: false,
+    }
+}
+
+#[test]
+fn read_xyz_handles_any_layout_and_skips_non_finite_points() {
+    let points = [
+        [1.0, 2.0, 3.0],
+        [f32::NAN, 0.0, 0.0],
+        [4.0, 5.0, 6.0],
+        [7.0, f32::INFINITY, 9.0],
+        [-1.0, -2.0, -3.0],
+        [0.5, 0.25, 0.125],
+    ];
+    let finite = vec![
+        [1.0, 2.0, 3.0],
+        [4.0, 5.0, 6.0],
+        [-1.0, -2.0, -3.0],
+        [0.5, 0.25, 0.125],
+    ];
+    for big_endian in [false, true] {
+        let c = odd_cloud(&points, 3, big_endian);
+        assert_eq!(c.height, 2);
+        assert_eq!(c.read_xyz().unwrap(), finite, "big_endian {big_endian}");
+        // And the same after a CDR round trip.
+        let back: PointCloud2 = decode(&encode(&c)).unwrap();
+        assert_eq!(back.read_xyz().unwrap(), finite);
+    }
+    let c = cloud();
+    assert_eq!(c.read_xyz().unwrap(), vec![[1.0, 2.0, 3.0], [-4.0, 5.5, 6.25]]);
+    assert!(c.is_dense);
+    assert!(!PointCloud2::from_xyz(Header::default(), &[[f32::NAN, 0.0, 0.0]]).is_dense);
+}
+
+#[test]
+fn read_xyz_rejects_broken_clouds_with_typed_errors() {
+    let mut c = cloud();
+    c.point_step = 8;
+    let err = c.read_xyz().unwrap_err();
+    assert!(
+        matches!(
+            &err,
+            BagError::PointCloud {
+                problem: PointCloudProblem::PointStepTooSmall {
+                    point_step: 8,
+                    needed: 12,
+                    field
+                },
+                ..
+            } if field == "z"
+        ),
+        "{err}"
+    );
+    let text = err.at("/lidar/points", 123).to_string();
+    assert!(
+        text.starts_with("PointCloud2 on /lidar/points at 123 ns: point_step 8 but fields need 12"),
+        "{text}"
+    );
+
+    let mut c = cloud();
+    c.data.truncate(20);
+    let err = c.read_xyz().unwrap_err();
+    assert!(
+        matches!(
+            err,
+            BagError::PointCloud {
+                problem: PointCloudProblem::DataTruncated {
+                    data_len: 20,
+                    needed: 24,
+                    ..
+                },
+                ..
+            }
+        ),
+        "{err}"
+    );
+
+    let mut c = cloud();
+    c.row_step = 12;
+    let err = c.read_xyz().unwrap_err();
+    assert!(
+        matches!(
+            err,
+            BagError::PointCloud {
+                problem: PointCloudProblem::RowStepTooSmall { row_bytes: 24, .. },
+                ..
+            }
+        ),
+        "{err}"
+    );
+
+    let mut c = cloud();
+    c.fields.retain(|f| f.name != "y");
+    let err = c.read_xyz().unwrap_err();
+    assert!(
+        matches!(
+            &err,
+            BagError::PointCloud {
+                problem: PointCloudProblem::MissingField { field: "y", available },
+                ..
+            } if available == "x, z"
+        ),
+        "{err}"
+    );
+
+    let mut c = cloud();
+    c.fields[0].datatype = PointField::FLOAT64;
+    let err = c.read_xyz().unwrap_err();
+    assert!(
+        matches!(
+            err,
+            BagError::PointCloud {
+                problem: PointCloudProblem::FieldNotFloat32 {
+                    field: "x",
+                    datatype: 8,
+                    datatype_name: "FLOAT64"
+                },
+                ..
+            }
+        ),
+        "{err}"
+    );
+}
+
+#[test]
+fn images_convert_to_rgb8() {
+    let h = Header::default();
+    let rgb = Image::rgb8(h.clone(), 2, 1, vec![1, 2, 3, 4, 5, 6]).unwrap();
+    assert_eq!(rgb.step, 6);
+    assert_eq!(rgb.to_rgb8().unwrap(), (2, 1, vec![1, 2, 3, 4, 5, 6]));
+
+    // bgr8 with 2 bytes of padding per row.
+    let bgr = Image {
+        header: h.clone(),
+        height: 2,
+        width: 1,
+        encoding: "bgr8".into(),
+        is_bigendian: 0,
+        step: 5,
+        data: vec![3, 2, 1, 0xEE, 0xEE, 6, 5, 4, 0xEE, 0xEE],
+    };
+    assert_eq!(bgr.to_rgb8().unwrap(), (1, 2, vec![1, 2, 3, 4, 5, 6]));
+
+    let mono = Image::mono8(h.clone(), 3, 1, vec![0, 128, 255]).unwrap();
+    assert_eq!(mono.step, 3);
+    assert_eq!(
+        mono.to_rgb8().unwrap(),
+        (3, 1, vec![0, 0, 0, 128, 128, 128, 255, 255, 255])
+    );
+
+    let mut short = bgr.clone();
+    short.data.pop();
+    assert!(matches!(
+        short.to_rgb8(),
+        Err(BagError::Image {
+            problem: ImageProblem::DataTooShort {
+                needed: 10,
+                data_len: 9,
+                ..
+            },
+            ..
+        })
+    ));
+    let mut narrow = bgr.clone();
+    narrow.step = 2;
+    assert!(matches!(
+        narrow.to_rgb8(),
+        Err(BagError::Image {
+            problem: ImageProblem::StepTooSmall { min_step: 3, .. },
+            ..
+        })
+    ));
+    let mut bayer = bgr;
+    bayer.encoding = "bayer_rggb8".into();
+    let err = bayer.to_rgb8().unwrap_err();
+    assert!(err.to_string().contains("bayer_rggb8"), "{err}");
+    assert!(matches!(
+        Image::rgb8(h, 2, 2, vec![0; 11]),
+        Err(BagError::Image {
+            problem: ImageProblem::WrongPixelCount { expected: 12, .. },
+            ..
+        })
+    ));
+}
+
+fn check_never_panics<M: RosMessage>(bytes: &[u8]) {
+    let _ = decode::<M>(bytes);
+    let mut with_header = vec![0, 1, 0, 0];
+    with_header.extend_from_slice(bytes);
+    let _ = decode::<M>(&with_header);
+}
+
+fn all_types_never_panic(bytes: &[u8]) {
+    check_never_panics::<Time>(bytes);
+    check_never_panics::<Header>(bytes);
+    check_never_panics::<PointField>(bytes);
+    check_never_panics::<PointCloud2>(bytes);
+    check_never_panics::<Image>(bytes);
+    check_never_panics::<CompressedImage>(bytes);
+    check_never_panics::<RegionOfInterest>(bytes);
+    check_never_panics::<CameraInfo>(bytes);
+    check_never_panics::<Vector3>(bytes);
+    check_never_panics::<Quaternion>(bytes);
+    check_never_panics::<Point>(bytes);
+    check_never_panics::<Pose>(bytes);
+    check_never_panics::<Transform>(bytes);
+    check_never_panics::<TransformStamped>(bytes);
+    check_never_panics::<PoseStamped>(bytes);
+    check_never_panics::<TFMessage>(bytes);
+}
+
+proptest! {
+    #[test]
+    fn decode_never_panics_on_random_bytes(bytes in proptest::collection::vec(any::<u8>(), 0..256)) {
+        all_types_never_panic(&bytes);
+    }
+
+    #[test]
+    fn decode_never_panics_on_mutated_encodings(
+        flips in proptest::collection::vec((any::<usize>(), any::<u8>()), 1..8),
+        cut in any::<usize>(),
+    ) {
+        let encodings = [
+            encode(&cloud()),
+            encode(&camera_info()),
+            encode(&TFMessage { transforms: vec![transform_stamped()] }),
+            encode(&image()),
+        ];
+        for mut bytes in encodings {
+            for &(at, value) in &flips {
+                let i = at % bytes.len();
+                bytes[i] = value;
+            }
+            bytes.truncate(cut % (bytes.len() + 1));
+            all_types_never_panic(&bytes);
+        }
+    }
+
+    #[test]
+    fn random_clouds_and_camera_infos_round_trip(
+        frame in "[a-z_/]{0,12}",
+        points in proptest::collection::vec(proptest::array::uniform3(-1e6f32..1e6), 0..40),
+        d in proptest::collection::vec(-10.0f64..10.0, 0..9),
+        k in proptest::array::uniform9(-1e3f64..1e3),
+    ) {
+        let c = PointCloud2::from_xyz(header(1, &frame), &points);
+        let back: PointCloud2 = decode(&encode(&c)).unwrap();
+        prop_assert_eq!(&back, &c);
+        prop_assert_eq!(back.read_xyz().unwrap(), points);
+        let mut info = camera_info();
+        info.header.frame_id = frame;
+        info.d = d;
+        info.k = k;
+        let back: CameraInfo = decode(&encode(&info)).unwrap();
+        prop_assert_eq!(back, info);
+    }
+}
+
+/// A bag with three topics written out of log-time order.
+fn write_sample_bag(dir: &Path) -> BagSummary {
+    let mut w = BagWriter::create(dir).unwrap();
+    w.write("/lidar/points", 300, &cloud()).unwrap();
+    w.write("/camera/image", 100, &image()).unwrap();
+    w.write("/tf", 200, &TFMessage {
+        transforms: vec![transform_stamped()],
+    })
+    .unwrap();
+    let mut second = cloud();
+    second.header.stamp.sec = 6;
+    w.write("/lidar/points", 150, &second).unwrap();
+    w.write("/camera/info", 100, &camera_info()).unwrap();
+    w.finish().unwrap()
+}
+
+#[test]
+fn writer_then_reader_round_trips() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run1");
+    let summary = write_sample_bag(&dir);
+    assert_eq!(summary.message_count, 5);
+    assert_eq!(summary.log_time_range_ns, Some((100, 300)));
+    assert_eq!(summary.mcap_path, dir.join("run1.mcap"));
+    let expected_topics = vec![
+        TopicInfo {
+            name: "/camera/image".into(),
+            message_type: "sensor_msgs/msg/Image".into(),
+            message_count: 1,
+        },
+        TopicInfo {
+            name: "/camera/info".into(),
+            message_type: "sensor_msgs/msg/CameraInfo".into(),
+            message_count: 1,
+        },
+        TopicInfo {
+            name: "/lidar/points".into(),
+            message_type: "sensor_msgs/msg/PointCloud2".into(),
+            message_count: 2,
+        },
+        TopicInfo {
+            name: "/tf".into(),
+            message_type: "tf2_msgs/msg/TFMessage".into(),
+            message_count: 1,
+        },
+    ];
+    assert_eq!(summary.topics, expected_topics);
+
+    for path in [dir.clone(), dir.join("run1.mcap")] {
+        let bag = BagReader::open(&path).unwrap();
+        assert_eq!(bag.topics(), expected_topics);
+        let order: Vec<(String, u64)> = bag
+            .messages()
+            .map(|m| m.map(|m| (m.topic.to_string(), m.log_time_ns)))
+            .collect::<Result<_, _>>()
+            .unwrap();
+        assert_eq!(
+            order,
+            [
+                ("/camera/image".to_string(), 100),
+                ("/camera/info".to_string(), 100),
+                ("/lidar/points".to_string(), 150),
+                ("/tf".to_string(), 200),
+                ("/lidar/points".to_string(), 300),
+            ]
+        );
+        let first = bag.messages().next().unwrap().unwrap();
+        assert_eq!(first.message_type, "sensor_msgs/msg/Image");
+        assert_eq!(first.data, encode(&image()));
+
+        let clouds: Vec<Stamped<PointCloud2>> = bag
+            .read_topic("/lidar/points")
+            .unwrap()
+            .collect::<Result<_, _>>()
+            .unwrap();
+        assert_eq!(clouds.len(), 2);
+        assert_eq!(clouds[0].log_time_ns, 150);
+        assert_eq!(clouds[0].message.header.stamp.sec, 6);
+        assert_eq!(clouds[1].message, cloud());
+        let infos: Vec<Stamped<CameraInfo>> = bag
+            .read_topic("/camera/info")
+            .unwrap()
+            .collect::<Result<_, _>>()
+            .unwrap();
+        assert_eq!(infos[0].message, camera_info());
+
+        let err = bag.read_topic::<Image>("/lidar/points").err().unwrap();
+        let text = err.to_string();
+        assert!(matches!(err, BagError::WrongType { .. }), "{text}");
+        assert!(
+            text.contains("/lidar/points")
+                && text.contains("sensor_msgs/msg/PointCloud2")
+                && text.contains("sensor_msgs/msg/Image"),
+            "{text}"
+        );
+        let err = bag.read_topic::<Image>("/nope").err().unwrap();
+        assert!(matches!(err, BagError::UnknownTopic { .. }), "{err}");
+    }
+
+    // rosbag2 metadata the way ROS 2 tools and rosbags look for it.
+    let yaml = std::fs::read_to_string(dir.join("metadata.yaml")).unwrap();
+    for needle in [
+        "rosbag2_bagfile_information:\n  version: 5\n  storage_identifier: mcap\n",
+        "  duration:\n    nanoseconds: 200\n",
+        "  starting_time:\n    nanoseconds_since_epoch: 100\n",
+        "  message_count: 5\n",
+        "        name: \"/lidar/points\"\n        type: \"sensor_msgs/msg/PointCloud2\"\n        \
+         serialization_format: cdr\n        offered_qos_profiles: \"\"\n      message_count: 2\n",
+        "  relative_file_paths:\n    - \"run1.mcap\"\n",
+    ] {
+        assert!(yaml.contains(needle), "metadata.yaml lacks {needle:?}:\n{yaml}");
+    }
+}
+
+#[test]
+fn same_input_gives_identical_files() {
+    let a = tempfile::tempdir().unwrap();
+    let b = tempfile::tempdir().unwrap();
+    write_sample_bag(&a.path().join("bag"));
+    write_sample_bag(&b.path().join("bag"));
+    for name in ["bag/bag.mcap", "bag/metadata.yaml"] {
+        let x = std::fs::read(a.path().join(name)).unwrap();
+        let y = std::fs::read(b.path().join(name)).unwrap();
+        assert!(x == y, "{name} differs between identical runs");
+    }
+}
+
+#[test]
+fn writer_rejects_type_change_and_non_empty_directory() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("bag");
+    let mut w = BagWriter::create(&dir).unwrap();
+    w.write("/a", 1, &header(1, "x")).unwrap();
+    let err = w.write("/a", 2, &image()).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            BagError::TopicTypeConflict {
+                existing: "std_msgs/msg/Header",
+                requested: "sensor_msgs/msg/Image",
+                ..
+            }
+        ),
+        "{err}"
+    );
+    let summary = w.finish().unwrap();
+    assert_eq!(summary.message_count, 1);
+    assert!(matches!(
+        BagWriter::create(&dir),
+        Err(BagError::Bag { .. })
+    ));
+    // An existing empty directory is fine (e.g. one made by the caller).
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let summary = BagWriter::create(&empty).unwrap().finish().unwrap();
+    assert_eq!(summary.log_time_range_ns, None);
+    let bag = BagReader::open(&empty).unwrap();
+    assert!(bag.topics().is_empty());
+    assert_eq!(bag.messages().count(), 0);
+}
+
+#[test]
+fn reader_finds_the_mcap_without_metadata_and_reads_other_yaml_styles() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("bag");
+    write_sample_bag(&dir);
+    // rosbags (ruamel) style: sequences not indented, plain scalars.
+    let yaml = "rosbag2_bagfile_information:\n  compression_format: ''\n  relative_file_paths:\n  \
+                - bag.mcap\n  storage_identifier: mcap\n  version: 9\n";
+    std::fs::write(dir.join("metadata.yaml"), yaml).unwrap();
+    assert_eq!(BagReader::open(&dir).unwrap().topics().len(), 4);
+    let yaml = "rosbag2_bagfile_information:\n  storage_identifier: sqlite3\n  \
+                relative_file_paths: [bag_0.db3]\n";
+    std::fs::write(dir.join("metadata.yaml"), yaml).unwrap();
+    let err = BagReader::open(&dir).err().unwrap();
+    assert!(err.to_string().contains("sqlite3"), "{err}");
+    let yaml = "rosbag2_bagfile_information:\n  relative_file_paths:\n    - a.mcap\n    - b.mcap\n";
+    std::fs::write(dir.join("metadata.yaml"), yaml).unwrap();
+    let err = BagReader::open(&dir).err().unwrap();
+    assert!(err.to_string().contains("lists 2 files"), "{err}");
+    std::fs::remove_file(dir.join("metadata.yaml")).unwrap();
+    assert_eq!(BagReader::open(&dir).unwrap().topics().len(), 4);
+    let err = BagReader::open(tmp.path()).err().unwrap();
+    assert!(err.to_string().contains("0 .mcap files"), "{err}");
+}
+
+#[test]
+fn reader_scans_a_file_without_summary() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("raw.mcap");
+    let file = std::io::BufWriter::new(std::fs::File::create(&path).unwrap());
+    let mut w = mcap::WriteOptions::new()
+        .profile("ros2")
+        .emit_summary_records(false)
+        .emit_summary_offsets(false)
+        .create(file)
+        .unwrap();
+    let schema = w
+        .add_schema(Header::TYPE, "ros2msg", Header::DEFINITION.as_bytes())
+        .unwrap();
+    let channel = w
+        .add_channel(schema, "/h", "cdr", &Default::default())
+        .unwrap();
+    for (sec, log_time) in [(1, 30u64), (2, 10), (3, 20)] {
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence: 0,
+            log_time,
+            publish_time: log_time,
+        };
+        w.write_to_known_channel(&header, &encode(&self::header(sec, "f")))
+            .unwrap();
+    }
+    w.finish().unwrap();
+    drop(w);
+    let bag = BagReader::open(&path).unwrap();
+    assert_eq!(
+        bag.topics(),
+        [TopicInfo {
+            name: "/h".into(),
+            message_type: Header::TYPE.into(),
+            message_count: 3,
+        }]
+    );
+    let secs: Vec<i32> = bag
+        .read_topic::<Header>("/h")
+        .unwrap()
+        .map(|m| m.unwrap().message.stamp.sec)
+        .collect();
+    assert_eq!(secs, [2, 3, 1]);
+}
+
+/// Opens and reads everything, returning whether it all succeeded.
+fn read_everything(path: &Path) -> bool {
+    let Ok(bag) = BagReader::open(path) else {
+        return false;
+    };
+    let mut ok = true;
+    for m in bag.messages() {
+        ok &= m.is_ok();
+    }
+    for t in bag.topics() {
+        if t.message_type == PointCloud2::TYPE {
+            match bag.read_topic::<PointCloud2>(&t.name) {
+                Ok(messages) => messages.for_each(|m| ok &= m.is_ok()),
+                Err(_) => ok = false,
+            }
+        }
+    }
+    ok
+}
+
+#[test]
+fn truncated_and_garbage_files_give_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    let summary = write_sample_bag(&tmp.path().join("bag"));
+    let bytes = std::fs::read(&summary.mcap_path).unwrap();
+    let cut = tmp.path().join("cut.mcap");
+    // Every cut-off length: the end magic is gone, so opening must fail.
+    for len in (0..bytes.len()).step_by(7).chain([bytes.len() - 1]) {
+        std::fs::write(&cut, &bytes[..len]).unwrap();
+        let result = BagReader::open(&cut);
+        assert!(result.is_err(), "file cut to {len} of {} bytes opened", bytes.len());
+    }
+    std::fs::write(&cut, b"not an mcap file at all, just some text that is long enough").unwrap();
+    let err = BagReader::open(&cut).err().unwrap();
+    assert!(err.to_string().contains("MCAP magic"), "{err}");
+    let err = BagReader::open(&tmp.path().join("missing.mcap")).err().unwrap();
+    assert!(matches!(err, BagError::Io { action: "open", .. }), "{err}");
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+    #[test]
+    fn corrupted_files_never_panic(flips in proptest::collection::vec((any::<usize>(), any::<u8>()), 1..6)) {
+        // One bag per process, reused: the bytes are deterministic.
+        static BYTES: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+        let bytes = BYTES.get_or_init(|| {
+            let tmp = tempfile::tempdir().unwrap();
+            let summary = write_sample_bag(&tmp.path().join("bag"));
+            std::fs::read(summary.mcap_path).unwrap()
+        });
+        let mut bytes = bytes.clone();
+        for (at, value) in flips {
+            let i = at % bytes.len();
+            bytes[i] = value;
+        }
+        let tmp = tempfile::tempdir().unwrap();
+        let path = tmp.path().join("flipped.mcap");
+        std::fs::write(&path, &bytes).unwrap();
+        read_everything(&path);
+    }
+}

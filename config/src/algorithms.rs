@@ -1,0 +1,317 @@
+//! Parameters of the algorithms, with the paper's values (its appendix) as defaults.
+
+use crate::{Problem, require_positive, require_range};
+use serde::{Deserialize, Serialize};
+
+/// Degrees of freedom ICP solves for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Dof {
+    /// x, y, z, roll, pitch, yaw.
+    #[serde(rename = "6")]
+    Six,
+    /// x, y, z, yaw (roll and pitch kept): the paper's option for very cluttered sites.
+    #[serde(rename = "4")]
+    Four,
+}
+
+/// Point-to-plane ICP against the floorplan (paper appendix, "Localisation Parameters").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IcpConfig {
+    /// Scans with fewer points than this (after semantic filtering) are rejected.
+    pub min_points: usize,
+    /// Subsampling: at most this many scan points per cubic metre.
+    pub max_density_points_per_m3: f64,
+    /// Associations farther than this from the plan are dropped, metres.
+    pub max_association_distance_m: f64,
+    /// Share of associations kept, closest first (the farthest 20 % are outliers).
+    pub trimmed_ratio: f64,
+    /// Neighbours used to estimate each scan point's normal.
+    pub normal_neighbours: usize,
+    /// Largest angle between scan normal and plan normal for an association, radians.
+    pub max_normal_angle_rad: f64,
+    /// `"6"` or `"4"` (x, y, z, yaw).
+    pub dof: Dof,
+    /// Iteration limit per scan.
+    pub max_iterations: usize,
+    /// Converged when one update rotates less than this, radians ...
+    pub min_rotation_step_rad: f64,
+    /// ... and translates less than this, metres.
+    pub min_translation_step_m: f64,
+    /// A pose that moves farther than this from the previous scan's is a failure, metres.
+    pub max_pose_jump_m: f64,
+    /// A pose that turns more than this from the previous scan's is a failure, radians.
+    pub max_pose_jump_rad: f64,
+}
+
+impl Default for IcpConfig {
+    fn default() -> Self {
+        IcpConfig {
+            min_points: 500,
+            max_density_points_per_m3: 10_000.0,
+            max_association_distance_m: 2.0,
+            trimmed_ratio: 0.8,
+            normal_neighbours: 10,
+            max_normal_angle_rad: 1.5,
+            dof: Dof::Six,
+            max_iterations: 40,
+            min_rotation_step_rad: 0.001,
+            min_translation_step_m: 0.01,
+            // Walking speed is ~1.5 m/s, so at 5 Hz a real step is ~0.3 m and a few degrees.
+            max_pose_jump_m: 1.0,
+            max_pose_jump_rad: 0.5,
+        }
+    }
+}
+
+impl IcpConfig {
+    pub fn validate(&self) -> Result<(), Problem> {
+        if self.min_points < 6 {
+            return Err(Problem::new("icp.min_points", "must be at least 6 (a pose has 6 unknowns)"));
+        }
+        require_positive("icp.max_density_points_per_m3", self.max_density_points_per_m3)?;
+        require_positive("icp.max_association_distance_m", self.max_association_distance_m)?;
+        require_range("icp.trimmed_ratio", self.trimmed_ratio, 0.01..=1.0)?;
+        if self.normal_neighbours < 3 {
+            return Err(Problem::new("icp.normal_neighbours", "must be at least 3 to fit a plane"));
+        }
+        require_range("icp.max_normal_angle_rad", self.max_normal_angle_rad, 0.0..=std::f64::consts::PI)?;
+        if self.max_iterations == 0 {
+            return Err(Problem::new("icp.max_iterations", "must be at least 1"));
+        }
+        require_positive("icp.min_rotation_step_rad", self.min_rotation_step_rad)?;
+        require_positive("icp.min_translation_step_m", self.min_translation_step_m)?;
+        require_positive("icp.max_pose_jump_m", self.max_pose_jump_m)?;
+        require_positive("icp.max_pose_jump_rad", self.max_pose_jump_rad)?;
+        Ok(())
+    }
+}
+
+/// Self-supervised labels from the localised scan (paper section 3.2, appendix "Pseudolabel
+/// Parameters").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PseudolabelConfig {
+    /// A scan point farther than this from the plan is foreground, metres (delta).
+    pub distance_threshold_m: f64,
+    /// SLIC: roughly this many superpixels per image.
+    pub superpixels: usize,
+    /// SLIC compactness (scikit-image's meaning).
+    pub compactness: f64,
+    /// SLIC: Gaussian smoothing before segmentation, pixels.
+    pub smoothing_sigma_px: f64,
+    /// Superpixels whose projected depths spread more than this are ignored, metres
+    /// (the paper used 1.0 in its cluttered office).
+    pub max_depth_spread_m: f64,
+    /// Label every n-th frame (the paper labels every 3rd).
+    pub every_nth_frame: usize,
+}
+
+impl Default for PseudolabelConfig {
+    fn default() -> Self {
+        PseudolabelConfig {
+            distance_threshold_m: 0.1,
+            superpixels: 400,
+            compactness: 10.0,
+            smoothing_sigma_px: 0.2,
+            max_depth_spread_m: 0.5,
+            every_nth_frame: 3,
+        }
+    }
+}
+
+impl PseudolabelConfig {
+    pub fn validate(&self) -> Result<(), Problem> {
+        require_positive("pseudolabel.distance_threshold_m", self.distance_threshold_m)?;
+        if self.superpixels < 2 {
+            return Err(Problem::new("pseudolabel.superpixels", "must be at least 2"));
+        }
+        require_positive("pseudolabel.compactness", self.compactness)?;
+        require_range("pseudolabel.smoothing_sigma_px", self.smoothing_sigma_px, 0.0..=100.0)?;
+        require_positive("pseudolabel.max_depth_spread_m", self.max_depth_spread_m)?;
+        if self.every_nth_frame == 0 {
+            return Err(Problem::new("pseudolabel.every_nth_frame", "must be at least 1"));
+        }
+        Ok(())
+    }
+}
+
+/// Supervised training of the segmentation network (paper appendix, "Segmentation Training").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainingConfig {
+    pub batch_size: usize,
+    /// Adam learning rate when pretraining on the source set.
+    pub pretrain_learning_rate: f64,
+    /// Adam learning rate when adapting to a building.
+    pub adapt_learning_rate: f64,
+    pub max_epochs: usize,
+    /// Stop after this many epochs without a better validation loss.
+    pub early_stopping_patience: usize,
+    /// Share of frames held out for validation.
+    pub validation_fraction: f64,
+    /// Multiply the learning rate by this when the validation loss plateaus ...
+    pub plateau_factor: f64,
+    /// ... for this many epochs.
+    pub plateau_patience: usize,
+    /// Network input, pixels (multiples of 32). The paper used 480x640.
+    pub input_height: u32,
+    pub input_width: u32,
+    /// Augmentation: random left-right flips.
+    pub flip: bool,
+    /// Augmentation: brightness jitter, up to this share of full scale.
+    pub brightness_jitter: f64,
+    /// Augmentation: hue jitter, up to this share of the hue circle.
+    pub hue_jitter: f64,
+    /// Seed for shuffling, hold-out split and augmentation: same seed, same run.
+    pub seed: u64,
+}
+
+impl Default for TrainingConfig {
+    fn default() -> Self {
+        TrainingConfig {
+            batch_size: 10,
+            pretrain_learning_rate: 1e-4,
+            adapt_learning_rate: 1e-5,
+            max_epochs: 100,
+            early_stopping_patience: 20,
+            validation_fraction: 0.1,
+            plateau_factor: 0.5,
+            plateau_patience: 5,
+            input_height: 480,
+            input_width: 640,
+            flip: true,
+            brightness_jitter: 0.2,
+            hue_jitter: 0.05,
+            seed: 0,
+        }
+    }
+}
+
+impl TrainingConfig {
+    pub fn validate(&self) -> Result<(), Problem> {
+        if self.batch_size == 0 {
+            return Err(Problem::new("training.batch_size", "must be at least 1"));
+        }
+        require_range("training.pretrain_learning_rate", self.pretrain_learning_rate, 1e-12..=1.0)?;
+        require_range("training.adapt_learning_rate", self.adapt_learning_rate, 1e-12..=1.0)?;
+        if self.max_epochs == 0 {
+            return Err(Problem::new("training.max_epochs", "must be at least 1"));
+        }
+        require_range("training.validation_fraction", self.validation_fraction, 0.0..=0.5)?;
+        require_range("training.plateau_factor", self.plateau_factor, 1e-6..=1.0)?;
+        for (key, size) in [("training.input_height", self.input_height), ("training.input_width", self.input_width)] {
+            if size == 0 || size % 32 != 0 {
+                return Err(Problem::new(key, format!("is {size}, must be a positive multiple of 32")));
+            }
+        }
+        require_range("training.brightness_jitter", self.brightness_jitter, 0.0..=1.0)?;
+        require_range("training.hue_jitter", self.hue_jitter, 0.0..=0.5)?;
+        Ok(())
+    }
+}
+
+/// How the cloud learns a new building without forgetting the earlier ones (paper section 4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Strategy {
+    /// Train on the new building only.
+    Finetune,
+    /// Mix in a random share of each past building's frames (and the source set).
+    Replay,
+    /// Fill batches at a fixed new:past ratio from the full past sets.
+    ReplayRatio,
+    /// Keep the previous model's outputs (cross-entropy to them).
+    OutputDistillation,
+    /// Keep the previous model's features before the classifier (L2).
+    FeatureDistillation,
+    /// Elastic weight consolidation with a diagonal Fisher.
+    Ewc,
+}
+
+/// Continual learning across buildings (paper section 4 and its ablation).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ContinualConfig {
+    /// One of finetune, replay, replay-ratio, output-distillation, feature-distillation, ewc.
+    pub strategy: Strategy,
+    /// Replay: share of each past task's frames kept in its memory buffer.
+    pub replay_fraction: f64,
+    /// Replay-ratio: new-building frames per past frame in a batch (4 means 4:1).
+    pub replay_ratio: f64,
+    /// Weight of the distillation term.
+    pub distillation_lambda: f64,
+    /// Weight of the EWC term.
+    pub ewc_lambda: f64,
+    /// Frames used to estimate the diagonal Fisher information.
+    pub ewc_fisher_frames: usize,
+}
+
+impl Default for ContinualConfig {
+    fn default() -> Self {
+        ContinualConfig {
+            strategy: Strategy::Replay,
+            replay_fraction: 0.1,
+            replay_ratio: 4.0,
+            distillation_lambda: 1.0,
+            ewc_lambda: 100.0,
+            ewc_fisher_frames: 50,
+        }
+    }
+}
+
+impl ContinualConfig {
+    pub fn validate(&self) -> Result<(), Problem> {
+        require_range("continual.replay_fraction", self.replay_fraction, 0.0..=1.0)?;
+        require_positive("continual.replay_ratio", self.replay_ratio)?;
+        require_range("continual.distillation_lambda", self.distillation_lambda, 0.0..=1e6)?;
+        require_range("continual.ewc_lambda", self.ewc_lambda, 0.0..=1e12)?;
+        if self.ewc_fisher_frames == 0 {
+            return Err(Problem::new("continual.ewc_fisher_frames", "must be at least 1"));
+        }
+        Ok(())
+    }
+}
+
+/// The paper's online mode: learn while driving, one small step per incoming frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OnlineLearningConfig {
+    /// Buffered pseudolabelled frames added to each step.
+    pub buffered_frames_per_step: usize,
+    /// Source frames added to each step.
+    pub source_frames_per_step: usize,
+    pub learning_rate: f64,
+    /// When the buffer holds more than this many frames ...
+    pub buffer_max_frames: usize,
+    /// ... it is cut at random to this many.
+    pub buffer_cut_to_frames: usize,
+}
+
+impl Default for OnlineLearningConfig {
+    fn default() -> Self {
+        OnlineLearningConfig {
+            buffered_frames_per_step: 9,
+            source_frames_per_step: 1,
+            learning_rate: 1e-5,
+            buffer_max_frames: 500,
+            buffer_cut_to_frames: 250,
+        }
+    }
+}
+
+impl OnlineLearningConfig {
+    pub fn validate(&self) -> Result<(), Problem> {
+        require_range("online.learning_rate", self.learning_rate, 1e-12..=1.0)?;
+        if self.buffer_cut_to_frames == 0 || self.buffer_cut_to_frames >= self.buffer_max_frames {
+            return Err(Problem::new(
+                "online.buffer_cut_to_frames",
+                format!(
+                    "is {}, must be at least 1 and below buffer_max_frames ({})",
+                    self.buffer_cut_to_frames, self.buffer_max_frames
+                ),
+            ));
+        }
+        Ok(())
+    }
+}

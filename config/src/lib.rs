@@ -1,0 +1,135 @@
+//! Typed configuration of a planloc robot ([`EdgeConfig`]), the cloud ([`CloudConfig`]) and the
+//! fleet they share ([`FleetConfig`]), read from TOML.
+//!
+//! Every option has a default in code (the paper's values, see its appendix) and a doc comment;
+//! the files under `ops/config/` are those defaults written out. Unknown keys are errors, and so
+//! are invalid values and missing files: [`load_edge`] and [`load_cloud`] either return a config
+//! that passed [`Validate`] or an error that names the file, the key and what is wrong.
+//! [`session::open_session`] opens the Zenoh session a fleet config describes.
+
+pub mod algorithms;
+pub mod fleet;
+pub mod nodes;
+pub mod session;
+
+pub use algorithms::{
+    ContinualConfig, Dof, IcpConfig, OnlineLearningConfig, PseudolabelConfig, Strategy, TrainingConfig,
+};
+pub use fleet::{FleetConfig, TlsConfig, ZenohConfig, ZenohMode};
+pub use nodes::{
+    CloudConfig, CloudNodeConfig, EdgeConfig, ModelGateConfig, OutboxConfig, RobotConfig, RoundConfig,
+    SegmentationConfig, SensorTopics, StoreConfig,
+};
+
+use serde::de::DeserializeOwned;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config {path}: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error("config {path}: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("config {path}: `{key}` {reason}")]
+    Invalid { path: PathBuf, key: String, reason: String },
+    #[error("config {path}: `{key}` names {file}, which does not exist")]
+    MissingFile { path: PathBuf, key: String, file: PathBuf },
+}
+
+/// One invalid value: the dotted key and why. [`Validate`] returns these; the loader adds the
+/// file path.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Problem {
+    pub key: String,
+    pub reason: String,
+    /// The file that should exist, for "missing file" problems.
+    pub missing_file: Option<PathBuf>,
+}
+
+impl Problem {
+    pub fn new(key: impl Into<String>, reason: impl Into<String>) -> Self {
+        Problem { key: key.into(), reason: reason.into(), missing_file: None }
+    }
+}
+
+/// Checks a config's values; paths are already resolved against the config file's folder.
+pub trait Validate {
+    fn validate(&self) -> Result<(), Problem>;
+}
+
+/// Paths in a config file are relative to that file's folder; this makes them absolute.
+pub trait ResolvePaths {
+    fn resolve_paths(&mut self, base_dir: &Path);
+}
+
+pub(crate) fn resolve(path: &mut PathBuf, base_dir: &Path) {
+    if path.is_relative() && !path.as_os_str().is_empty() {
+        *path = base_dir.join(&*path);
+    }
+}
+
+/// A problem unless `file` exists.
+pub(crate) fn require_file(key: &str, file: &Path) -> Result<(), Problem> {
+    if file.is_file() {
+        Ok(())
+    } else {
+        Err(Problem { key: key.into(), reason: "names a missing file".into(), missing_file: Some(file.into()) })
+    }
+}
+
+/// A problem unless `value` is finite and inside `range`.
+pub(crate) fn require_range(key: &str, value: f64, range: std::ops::RangeInclusive<f64>) -> Result<(), Problem> {
+    if value.is_finite() && range.contains(&value) {
+        Ok(())
+    } else {
+        Err(Problem::new(key, format!("is {value}, must be in {}..={}", range.start(), range.end())))
+    }
+}
+
+/// A problem unless `value` is finite and > 0.
+pub(crate) fn require_positive(key: &str, value: f64) -> Result<(), Problem> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(Problem::new(key, format!("is {value}, must be greater than 0")))
+    }
+}
+
+/// Parses TOML text as a config, resolves its paths against `base_dir` and validates it.
+/// `path` is only used in error messages.
+pub fn parse<T>(text: &str, path: &Path, base_dir: &Path) -> Result<T, ConfigError>
+where
+    T: DeserializeOwned + Validate + ResolvePaths,
+{
+    let mut config: T =
+        toml::from_str(text).map_err(|e| ConfigError::Parse { path: path.into(), message: e.to_string() })?;
+    config.resolve_paths(base_dir);
+    config.validate().map_err(|problem| match problem.missing_file {
+        Some(file) => ConfigError::MissingFile { path: path.into(), key: problem.key, file },
+        None => ConfigError::Invalid { path: path.into(), key: problem.key, reason: problem.reason },
+    })?;
+    Ok(config)
+}
+
+/// Reads, parses and validates a config file.
+pub fn load<T>(path: &Path) -> Result<T, ConfigError>
+where
+    T: DeserializeOwned + Validate + ResolvePaths,
+{
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.into(), source })?;
+    let base_dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+    parse(&text, path, &base_dir)
+}
+
+/// Loads a robot's config (`planloc edge --config robot.toml`).
+pub fn load_edge(path: &Path) -> Result<EdgeConfig, ConfigError> {
+    load(path)
+}
+
+/// Loads the cloud's config (`planloc cloud --config cloud.toml`).
+pub fn load_cloud(path: &Path) -> Result<CloudConfig, ConfigError> {
+    load(path)
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,101 @@
+use super::*;
+use std::path::Path;
+
+fn example(name: &str) -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../ops/config").join(name)
+}
+
+fn parse_edge(text: &str) -> Result<EdgeConfig, ConfigError> {
+    parse(text, Path::new("robot.toml"), Path::new("/nonexistent-base"))
+}
+
+fn parse_cloud(text: &str) -> Result<CloudConfig, ConfigError> {
+    parse(text, Path::new("cloud.toml"), Path::new("/nonexistent-base"))
+}
+
+#[test]
+fn the_example_files_load_and_hold_the_paper_defaults() {
+    let cloud = load_cloud(&example("cloud.toml")).unwrap();
+    assert_eq!(cloud.training, TrainingConfig::default());
+    assert_eq!(cloud.continual, ContinualConfig::default());
+    assert_eq!(cloud.online, OnlineLearningConfig::default());
+    assert_eq!(cloud.fleet.zenoh.listen, vec!["tcp/127.0.0.1:7447".to_string()]);
+    for (file, id) in [("robot-1.toml", "robot-1"), ("robot-2.toml", "robot-2")] {
+        let robot = load_edge(&example(file)).unwrap();
+        assert_eq!(robot.robot.id, id);
+        assert_eq!(robot.icp, IcpConfig::default());
+        assert_eq!(robot.pseudolabel, PseudolabelConfig::default());
+        assert_eq!(robot.fleet.zenoh.connect, cloud.fleet.zenoh.listen, "robots connect to the cloud");
+        assert!(robot.robot.data_dir.is_absolute(), "paths are resolved against the file's folder");
+    }
+}
+
+#[test]
+fn an_empty_file_gives_the_paper_values() {
+    let edge = parse_edge("").unwrap();
+    assert_eq!(edge.icp.min_points, 500);
+    assert_eq!(edge.icp.trimmed_ratio, 0.8);
+    assert_eq!(edge.icp.max_normal_angle_rad, 1.5);
+    assert_eq!(edge.icp.dof, Dof::Six);
+    assert_eq!(edge.pseudolabel.distance_threshold_m, 0.1);
+    assert_eq!(edge.pseudolabel.superpixels, 400);
+    assert!(!edge.fleet.zenoh.multicast_scouting);
+    let cloud = parse_cloud("").unwrap();
+    assert_eq!(cloud.training.batch_size, 10);
+    assert_eq!(cloud.continual.strategy, Strategy::Replay);
+    assert_eq!(cloud.continual.replay_fraction, 0.1);
+}
+
+#[test]
+fn defaults_survive_a_toml_round_trip() {
+    let text = toml::to_string(&EdgeConfig::default()).unwrap();
+    assert_eq!(parse_edge(&text).unwrap().icp, IcpConfig::default());
+    let text = toml::to_string(&CloudConfig::default()).unwrap();
+    assert_eq!(parse_cloud(&text).unwrap().continual, ContinualConfig::default());
+}
+
+#[test]
+fn an_unknown_key_is_an_error_naming_the_key_and_file() {
+    let err = parse_edge("[icp]\nmin_pionts = 3\n").unwrap_err().to_string();
+    assert!(err.contains("robot.toml"), "{err}");
+    assert!(err.contains("min_pionts"), "{err}");
+    let err = parse_cloud("[clod]\ndata_dir = \"x\"\n").unwrap_err().to_string();
+    assert!(err.contains("clod") && err.contains("cloud.toml"), "{err}");
+}
+
+#[test]
+fn invalid_values_say_what_is_wrong() {
+    let cases: &[(&str, &str)] = &[
+        ("[pseudolabel]\ndistance_threshold_m = -0.1\n", "pseudolabel.distance_threshold_m"),
+        ("[icp]\ntrimmed_ratio = 1.5\n", "icp.trimmed_ratio"),
+        ("[fleet]\nname = \"\"\n", "fleet.name"),
+        ("[robot]\nid = \"a/b\"\n", "robot.id"),
+        ("[fleet.zenoh]\nmode = \"client\"\n", "fleet.zenoh.connect"),
+        ("[fleet.zenoh]\nconnect = [\"udp/1.2.3.4:1\"]\n", "fleet.zenoh.connect"),
+        ("[fleet.zenoh]\nconnect = [\"tls/127.0.0.1:7447\"]\n", "fleet.zenoh.tls"),
+        ("[segmentation]\ninput_height = 100\n", "segmentation.input_height"),
+    ];
+    for (text, key) in cases {
+        match parse_edge(text) {
+            Err(ConfigError::Invalid { key: got, reason, .. }) => assert_eq!(&got, key, "{text}: {reason}"),
+            other => panic!("{text}: expected Invalid for {key}, got {other:?}"),
+        }
+    }
+    match parse_cloud("[continual]\nstrategy = \"forget-everything\"\n") {
+        Err(ConfigError::Parse { message, .. }) => assert!(message.contains("forget-everything"), "{message}"),
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn a_missing_file_is_named() {
+    match parse_edge("[robot]\nfloorplan = \"no-such-plan.ply\"\n") {
+        Err(ConfigError::MissingFile { key, file, .. }) => {
+            assert_eq!(key, "robot.floorplan");
+            assert_eq!(file, Path::new("/nonexistent-base/no-such-plan.ply"));
+        }
+        other => panic!("{other:?}"),
+    }
+    let err = load_edge(Path::new("/no/such/robot.toml")).unwrap_err().to_string();
+    assert!(err.contains("/no/such/robot.toml"), "{err}");
+}

@@ -1,0 +1,5 @@
+//! The robot node: reads its sensors, segments, localises in the floorplan by point-to-plane
+//! ICP, makes pseudolabels, keeps them in a durable outbox until the cloud acks them, and swaps
+//! in verified model updates.
+//!
+//! Lands with issues 4, 5 and 8; the algorithms will be plain functions on plain data.

@@ -1,0 +1,62 @@
+//! `planloc config ...`: check a config file, print the defaults, name a floorplan.
+
+use anyhow::{Context, Result};
+use clap::{Subcommand, ValueEnum};
+use planloc_config::{CloudConfig, EdgeConfig};
+use planloc_protocol::FloorplanId;
+use std::path::PathBuf;
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum NodeKind {
+    /// A robot (`planloc edge --config`).
+    Edge,
+    /// The cloud (`planloc cloud --config`).
+    Cloud,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum ConfigCommand {
+    /// Load and validate a config file; print it with every default filled in.
+    Check {
+        /// Which node the file configures.
+        #[arg(long, value_enum)]
+        kind: NodeKind,
+        /// The TOML file.
+        file: PathBuf,
+    },
+    /// Print the default configuration (the paper's parameters) as TOML.
+    Defaults {
+        #[arg(value_enum)]
+        kind: NodeKind,
+    },
+    /// Print a mesh file's floorplan ID (the hex SHA-256 of its bytes), the task it trains.
+    FloorplanId {
+        /// The floorplan mesh (PLY, OBJ, STL or OFF).
+        mesh: PathBuf,
+    },
+}
+
+pub fn run(command: ConfigCommand) -> Result<()> {
+    match command {
+        ConfigCommand::Check { kind, file } => {
+            let text = match kind {
+                NodeKind::Edge => toml::to_string(&planloc_config::load_edge(&file)?)?,
+                NodeKind::Cloud => toml::to_string(&planloc_config::load_cloud(&file)?)?,
+            };
+            tracing::info!("{} is valid", file.display());
+            print!("{text}");
+        }
+        ConfigCommand::Defaults { kind } => {
+            let text = match kind {
+                NodeKind::Edge => toml::to_string(&EdgeConfig::default())?,
+                NodeKind::Cloud => toml::to_string(&CloudConfig::default())?,
+            };
+            print!("{text}");
+        }
+        ConfigCommand::FloorplanId { mesh } => {
+            let bytes = std::fs::read(&mesh).with_context(|| format!("reading {}", mesh.display()))?;
+            println!("{}", FloorplanId::from_mesh_bytes(&bytes));
+        }
+    }
+    Ok(())
+}
