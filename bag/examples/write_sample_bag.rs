@@ -9,27 +9,15 @@ use planloc_bag::*;
 
 fn write(bag_dir: &std::path::Path) -> Result<BagSummary, BagError> {
     let t0_ns: u64 = 1_700_000_000_000_000_000;
-    let header = |i: u64, frame: &str| Header {
-        stamp: Time::from_ns(t0_ns + i * 100_000_000),
-        frame_id: frame.to_string(),
-    };
+    let header =
+        |i: u64, frame: &str| Header { stamp: Time::from_ns(t0_ns + i * 100_000_000), frame_id: frame.to_string() };
     let mut bag = BagWriter::create(bag_dir)?;
     for i in 0..3u64 {
         let log_time_ns = t0_ns + i * 100_000_000;
-        let points: Vec<[f32; 3]> = (0..50)
-            .map(|k| [k as f32 * 0.1, i as f32, 1.0 - k as f32 * 0.01])
-            .collect();
-        bag.write(
-            "/lidar/points",
-            log_time_ns,
-            &PointCloud2::from_xyz(header(i, "lidar"), &points),
-        )?;
+        let points: Vec<[f32; 3]> = (0..50).map(|k| [k as f32 * 0.1, i as f32, 1.0 - k as f32 * 0.01]).collect();
+        bag.write("/lidar/points", log_time_ns, &PointCloud2::from_xyz(header(i, "lidar"), &points))?;
         let rgb: Vec<u8> = (0..4 * 3 * 3).map(|v| (v * 7 + i as usize) as u8).collect();
-        bag.write(
-            "/camera/image",
-            log_time_ns + 1,
-            &Image::rgb8(header(i, "camera"), 4, 3, rgb)?,
-        )?;
+        bag.write("/camera/image", log_time_ns + 1, &Image::rgb8(header(i, "camera"), 4, 3, rgb)?)?;
         bag.write(
             "/camera/mono",
             log_time_ns + 2,
@@ -38,44 +26,23 @@ fn write(bag_dir: &std::path::Path) -> Result<BagSummary, BagError> {
         bag.write(
             "/camera/compressed",
             log_time_ns + 3,
-            &CompressedImage {
-                header: header(i, "camera"),
-                format: "jpeg".into(),
-                data: vec![0xff, 0xd8, 0xff, 0xd9],
-            },
+            &CompressedImage { header: header(i, "camera"), format: "jpeg".into(), data: vec![0xff, 0xd8, 0xff, 0xd9] },
         )?;
         let transform = TransformStamped {
             header: header(i, "map"),
             child_frame_id: "base_link".into(),
             transform: Transform {
-                translation: Vector3 {
-                    x: i as f64,
-                    y: 0.5,
-                    z: 0.0,
-                },
+                translation: Vector3 { x: i as f64, y: 0.5, z: 0.0 },
                 rotation: Quaternion::default(),
             },
         };
-        bag.write(
-            "/tf",
-            log_time_ns + 4,
-            &TFMessage {
-                transforms: vec![transform],
-            },
-        )?;
+        bag.write("/tf", log_time_ns + 4, &TFMessage { transforms: vec![transform] })?;
         bag.write(
             "/pose",
             log_time_ns + 5,
             &PoseStamped {
                 header: header(i, "map"),
-                pose: Pose {
-                    position: Point {
-                        x: i as f64,
-                        y: 1.0,
-                        z: 2.0,
-                    },
-                    orientation: Quaternion::default(),
-                },
+                pose: Pose { position: Point { x: i as f64, y: 1.0, z: 2.0 }, orientation: Quaternion::default() },
             },
         )?;
     }

@@ -144,18 +144,10 @@ pub struct CdrReader<'a> {
 impl<'a> CdrReader<'a> {
     /// Checks the encapsulation header; `type_name` is only used in error messages.
     pub fn new(bytes: &'a [u8], type_name: &'static str) -> Result<CdrReader<'a>, BagError> {
-        let err = |problem: String| BagError::Cdr {
-            type_name,
-            at: None,
-            field: "encapsulation header",
-            offset: 0,
-            problem,
-        };
+        let err =
+            |problem: String| BagError::Cdr { type_name, at: None, field: "encapsulation header", offset: 0, problem };
         let Some((header, payload)) = bytes.split_first_chunk::<HEADER_LEN>() else {
-            return Err(err(format!(
-                "message has {} bytes, fewer than the 4-byte header",
-                bytes.len()
-            )));
+            return Err(err(format!("message has {} bytes, fewer than the 4-byte header", bytes.len())));
         };
         let big_endian = match [header[0], header[1]] {
             CDR_LE => false,
@@ -167,12 +159,7 @@ impl<'a> CdrReader<'a> {
                 )));
             }
         };
-        Ok(CdrReader {
-            payload,
-            pos: 0,
-            big_endian,
-            type_name,
-        })
+        Ok(CdrReader { payload, pos: 0, big_endian, type_name })
     }
 
     /// Bytes of payload consumed so far.
@@ -185,23 +172,14 @@ impl<'a> CdrReader<'a> {
     }
 
     fn error(&self, field: &'static str, problem: String) -> BagError {
-        BagError::Cdr {
-            type_name: self.type_name,
-            at: None,
-            field,
-            offset: self.pos,
-            problem,
-        }
+        BagError::Cdr { type_name: self.type_name, at: None, field, offset: self.pos, problem }
     }
 
     fn take(&mut self, len: usize, field: &'static str) -> Result<&'a [u8], BagError> {
         if len > self.remaining() {
             return Err(self.error(
                 field,
-                format!(
-                    "needs {len} bytes but only {} remain (truncated message or wrong type?)",
-                    self.remaining()
-                ),
+                format!("needs {len} bytes but only {} remain (truncated message or wrong type?)", self.remaining()),
             ));
         }
         let bytes = &self.payload[self.pos..self.pos + len];
@@ -255,11 +233,7 @@ impl<'a> CdrReader<'a> {
 
     /// Reads a sequence count and checks that `count` elements of at least
     /// `min_element_bytes` each can still fit, so a garbage count cannot drive an allocation.
-    pub fn read_seq_len(
-        &mut self,
-        field: &'static str,
-        min_element_bytes: usize,
-    ) -> Result<usize, BagError> {
+    pub fn read_seq_len(&mut self, field: &'static str, min_element_bytes: usize) -> Result<usize, BagError> {
         let count = self.read_u32(field)? as usize;
         let needed = count.saturating_mul(min_element_bytes.max(1));
         if needed > self.remaining() {
@@ -313,10 +287,7 @@ impl<'a> CdrReader<'a> {
     }
 
     /// A fixed `float64[N]` array: no count.
-    pub fn read_f64_array<const N: usize>(
-        &mut self,
-        field: &'static str,
-    ) -> Result<[f64; N], BagError> {
+    pub fn read_f64_array<const N: usize>(&mut self, field: &'static str) -> Result<[f64; N], BagError> {
         let mut out = [0.0; N];
         for v in &mut out {
             *v = self.read_f64(field)?;

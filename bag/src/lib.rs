@@ -31,9 +31,8 @@ mod tests;
 pub use cdr::{CdrReader, CdrWriter, RosMessage, decode, encode};
 pub use error::{BagError, ImageProblem, MessageAt, PointCloudProblem};
 pub use messages::{
-    CameraInfo, CompressedImage, Header, Image, Point, PointCloud2, PointField, Pose,
-    PoseStamped, Quaternion, RegionOfInterest, TFMessage, Time, Transform, TransformStamped,
-    Vector3,
+    CameraInfo, CompressedImage, Header, Image, Point, PointCloud2, PointField, Pose, PoseStamped, Quaternion,
+    RegionOfInterest, TFMessage, Time, Transform, TransformStamped, Vector3,
 };
 pub use reader::{BagReader, Messages, RawMessage, Stamped, TopicInfo, TopicMessages};
 pub use writer::{BagSummary, BagWriter};

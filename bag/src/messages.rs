@@ -32,12 +32,7 @@ macro_rules! header_msg {
 }
 macro_rules! header_deps {
     () => {
-        concat!(
-            sep!("std_msgs/Header"),
-            header_msg!(),
-            sep!("builtin_interfaces/Time"),
-            time_msg!()
-        )
+        concat!(sep!("std_msgs/Header"), header_msg!(), sep!("builtin_interfaces/Time"), time_msg!())
     };
 }
 macro_rules! point_field_msg {
@@ -122,12 +117,7 @@ macro_rules! pose_msg {
 }
 macro_rules! pose_deps {
     () => {
-        concat!(
-            sep!("geometry_msgs/Point"),
-            xyz_msg!(),
-            sep!("geometry_msgs/Quaternion"),
-            quaternion_msg!()
-        )
+        concat!(sep!("geometry_msgs/Point"), xyz_msg!(), sep!("geometry_msgs/Quaternion"), quaternion_msg!())
     };
 }
 macro_rules! transform_msg {
@@ -137,12 +127,7 @@ macro_rules! transform_msg {
 }
 macro_rules! transform_deps {
     () => {
-        concat!(
-            sep!("geometry_msgs/Vector3"),
-            xyz_msg!(),
-            sep!("geometry_msgs/Quaternion"),
-            quaternion_msg!()
-        )
+        concat!(sep!("geometry_msgs/Vector3"), xyz_msg!(), sep!("geometry_msgs/Quaternion"), quaternion_msg!())
     };
 }
 macro_rules! transform_stamped_msg {
@@ -152,12 +137,7 @@ macro_rules! transform_stamped_msg {
 }
 macro_rules! transform_stamped_deps {
     () => {
-        concat!(
-            header_deps!(),
-            sep!("geometry_msgs/Transform"),
-            transform_msg!(),
-            transform_deps!()
-        )
+        concat!(header_deps!(), sep!("geometry_msgs/Transform"), transform_msg!(), transform_deps!())
     };
 }
 
@@ -171,10 +151,7 @@ pub struct Time {
 impl Time {
     /// ROS 2 keeps seconds in an i32, so times after 2038-01-19 saturate at `i32::MAX` s.
     pub fn from_ns(ns: u64) -> Time {
-        Time {
-            sec: i32::try_from(ns / 1_000_000_000).unwrap_or(i32::MAX),
-            nanosec: (ns % 1_000_000_000) as u32,
-        }
+        Time { sec: i32::try_from(ns / 1_000_000_000).unwrap_or(i32::MAX), nanosec: (ns % 1_000_000_000) as u32 }
     }
 
     /// Nanoseconds since the epoch; times before it saturate at 0.
@@ -192,10 +169,7 @@ impl RosMessage for Time {
         w.write_u32(self.nanosec);
     }
     fn read_cdr(r: &mut CdrReader<'_>) -> Result<Self, BagError> {
-        Ok(Time {
-            sec: r.read_i32("sec")?,
-            nanosec: r.read_u32("nanosec")?,
-        })
+        Ok(Time { sec: r.read_i32("sec")?, nanosec: r.read_u32("nanosec")? })
     }
 }
 
@@ -208,17 +182,13 @@ pub struct Header {
 
 impl RosMessage for Header {
     const TYPE: &'static str = "std_msgs/msg/Header";
-    const DEFINITION: &'static str =
-        concat!(header_msg!(), sep!("builtin_interfaces/Time"), time_msg!());
+    const DEFINITION: &'static str = concat!(header_msg!(), sep!("builtin_interfaces/Time"), time_msg!());
     fn write_cdr(&self, w: &mut CdrWriter) {
         self.stamp.write_cdr(w);
         w.write_string(&self.frame_id);
     }
     fn read_cdr(r: &mut CdrReader<'_>) -> Result<Self, BagError> {
-        Ok(Header {
-            stamp: Time::read_cdr(r)?,
-            frame_id: r.read_string("frame_id")?,
-        })
+        Ok(Header { stamp: Time::read_cdr(r)?, frame_id: r.read_string("frame_id")? })
     }
 }
 
@@ -257,12 +227,7 @@ impl PointField {
     }
 
     fn float32(name: &str, offset: u32) -> PointField {
-        PointField {
-            name: name.to_string(),
-            offset,
-            datatype: Self::FLOAT32,
-            count: 1,
-        }
+        PointField { name: name.to_string(), offset, datatype: Self::FLOAT32, count: 1 }
     }
 }
 
@@ -301,6 +266,7 @@ pub struct PointCloud2 {
 
 impl PointCloud2 {
     /// An unorganised cloud (height 1) of float32 x, y, z at offsets 0, 4, 8, little endian.
+    /// Panics past u32::MAX / 12 points (a 4 GiB row), which ROS 2 could not carry either.
     pub fn from_xyz(header: Header, points: &[[f32; 3]]) -> PointCloud2 {
         let mut data = Vec::with_capacity(points.len() * 12);
         for p in points {
@@ -310,18 +276,12 @@ impl PointCloud2 {
         }
         // A cloud too big for u32 cannot be published over ROS 2 either.
         let width = u32::try_from(points.len()).expect("PointCloud2 holds at most u32::MAX points");
-        let row_step = width
-            .checked_mul(12)
-            .expect("PointCloud2 rows hold at most u32::MAX bytes");
+        let row_step = width.checked_mul(12).expect("PointCloud2 rows hold at most u32::MAX bytes");
         PointCloud2 {
             header,
             height: 1,
             width,
-            fields: vec![
-                PointField::float32("x", 0),
-                PointField::float32("y", 4),
-                PointField::float32("z", 8),
-            ],
+            fields: vec![PointField::float32("x", 0), PointField::float32("y", 4), PointField::float32("z", 8)],
             is_bigendian: false,
             point_step: 12,
             row_step,
@@ -334,10 +294,7 @@ impl PointCloud2 {
     fn float32_offset(&self, name: &'static str) -> Result<u32, PointCloudProblem> {
         let Some(field) = self.fields.iter().find(|f| f.name == name) else {
             let available: Vec<&str> = self.fields.iter().map(|f| f.name.as_str()).collect();
-            return Err(PointCloudProblem::MissingField {
-                field: name,
-                available: available.join(", "),
-            });
+            return Err(PointCloudProblem::MissingField { field: name, available: available.join(", ") });
         };
         if field.datatype != PointField::FLOAT32 {
             return Err(PointCloudProblem::FieldNotFloat32 {
@@ -352,22 +309,13 @@ impl PointCloud2 {
     /// The finite x, y, z of every point, whatever the field order, offsets, extra fields and
     /// endianness; points with a NaN or infinite coordinate are skipped.
     pub fn read_xyz(&self) -> Result<Vec<[f32; 3]>, BagError> {
-        self.read_xyz_inner()
-            .map_err(|problem| BagError::PointCloud { at: None, problem })
+        self.read_xyz_inner().map_err(|problem| BagError::PointCloud { at: None, problem })
     }
 
     fn read_xyz_inner(&self) -> Result<Vec<[f32; 3]>, PointCloudProblem> {
-        let offsets = [
-            self.float32_offset("x")?,
-            self.float32_offset("y")?,
-            self.float32_offset("z")?,
-        ];
-        let (needed, field) = offsets
-            .iter()
-            .zip(["x", "y", "z"])
-            .map(|(&o, name)| (u64::from(o) + 4, name))
-            .max()
-            .unwrap_or((0, "x"));
+        let offsets = [self.float32_offset("x")?, self.float32_offset("y")?, self.float32_offset("z")?];
+        let (needed, field) =
+            offsets.iter().zip(["x", "y", "z"]).map(|(&o, name)| (u64::from(o) + 4, name)).max().unwrap_or((0, "x"));
         if u64::from(self.point_step) < needed {
             return Err(PointCloudProblem::PointStepTooSmall {
                 point_step: self.point_step,
@@ -402,11 +350,7 @@ impl PointCloud2 {
         let offsets = offsets.map(|o| o as usize);
         let read_f32 = |at: usize| -> Option<f32> {
             let bytes: [u8; 4] = self.data.get(at..at + 4)?.try_into().ok()?;
-            Some(if self.is_bigendian {
-                f32::from_be_bytes(bytes)
-            } else {
-                f32::from_le_bytes(bytes)
-            })
+            Some(if self.is_bigendian { f32::from_be_bytes(bytes) } else { f32::from_le_bytes(bytes) })
         };
         let mut points = Vec::with_capacity(self.width as usize * self.height as usize);
         for row in 0..self.height as usize {
@@ -427,12 +371,8 @@ impl PointCloud2 {
 
 impl RosMessage for PointCloud2 {
     const TYPE: &'static str = "sensor_msgs/msg/PointCloud2";
-    const DEFINITION: &'static str = concat!(
-        point_cloud2_msg!(),
-        header_deps!(),
-        sep!("sensor_msgs/PointField"),
-        point_field_msg!()
-    );
+    const DEFINITION: &'static str =
+        concat!(point_cloud2_msg!(), header_deps!(), sep!("sensor_msgs/PointField"), point_field_msg!());
     fn write_cdr(&self, w: &mut CdrWriter) {
         self.header.write_cdr(w);
         w.write_u32(self.height);
@@ -490,12 +430,7 @@ impl Image {
     }
 
     /// Tightly packed grey, 1 byte a pixel, rows top to bottom.
-    pub fn mono8(
-        header: Header,
-        width: u32,
-        height: u32,
-        grey: Vec<u8>,
-    ) -> Result<Image, BagError> {
+    pub fn mono8(header: Header, width: u32, height: u32, grey: Vec<u8>) -> Result<Image, BagError> {
         Image::packed(header, width, height, "mono8", 1, grey)
     }
 
@@ -511,34 +446,19 @@ impl Image {
         let expected = step * u64::from(height);
         let wrong = || BagError::Image {
             at: None,
-            problem: ImageProblem::WrongPixelCount {
-                encoding,
-                width,
-                height,
-                expected,
-                data_len: data.len(),
-            },
+            problem: ImageProblem::WrongPixelCount { encoding, width, height, expected, data_len: data.len() },
         };
         let step = u32::try_from(step).map_err(|_| wrong())?;
         if data.len() as u64 != expected {
             return Err(wrong());
         }
-        Ok(Image {
-            header,
-            height,
-            width,
-            encoding: encoding.to_string(),
-            is_bigendian: 0,
-            step,
-            data,
-        })
+        Ok(Image { header, height, width, encoding: encoding.to_string(), is_bigendian: 0, step, data })
     }
 
     /// Tightly packed RGB from rgb8, bgr8 or mono8 (grey copied to all three channels),
     /// dropping any row padding that `step` declares.
     pub fn to_rgb8(&self) -> Result<(u32, u32, Vec<u8>), BagError> {
-        self.to_rgb8_inner()
-            .map_err(|problem| BagError::Image { at: None, problem })
+        self.to_rgb8_inner().map_err(|problem| BagError::Image { at: None, problem })
     }
 
     fn to_rgb8_inner(&self) -> Result<(u32, u32, Vec<u8>), ImageProblem> {
@@ -546,9 +466,7 @@ impl Image {
             "rgb8" | "bgr8" => 3,
             "mono8" => 1,
             _ => {
-                return Err(ImageProblem::UnsupportedEncoding {
-                    encoding: self.encoding.clone(),
-                });
+                return Err(ImageProblem::UnsupportedEncoding { encoding: self.encoding.clone() });
             }
         };
         let min_step = u64::from(self.width) * channels;
@@ -694,12 +612,8 @@ pub struct CameraInfo {
 
 impl RosMessage for CameraInfo {
     const TYPE: &'static str = "sensor_msgs/msg/CameraInfo";
-    const DEFINITION: &'static str = concat!(
-        camera_info_msg!(),
-        header_deps!(),
-        sep!("sensor_msgs/RegionOfInterest"),
-        roi_msg!()
-    );
+    const DEFINITION: &'static str =
+        concat!(camera_info_msg!(), header_deps!(), sep!("sensor_msgs/RegionOfInterest"), roi_msg!());
     fn write_cdr(&self, w: &mut CdrWriter) {
         self.header.write_cdr(w);
         w.write_u32(self.height);
@@ -750,21 +664,13 @@ macro_rules! xyz_type {
                 w.write_f64(self.z);
             }
             fn read_cdr(r: &mut CdrReader<'_>) -> Result<Self, BagError> {
-                Ok($name {
-                    x: r.read_f64("x")?,
-                    y: r.read_f64("y")?,
-                    z: r.read_f64("z")?,
-                })
+                Ok($name { x: r.read_f64("x")?, y: r.read_f64("y")?, z: r.read_f64("z")? })
             }
         }
     };
 }
 
-xyz_type!(
-    Vector3,
-    "geometry_msgs/msg/Vector3",
-    "`geometry_msgs/msg/Vector3`."
-);
+xyz_type!(Vector3, "geometry_msgs/msg/Vector3", "`geometry_msgs/msg/Vector3`.");
 xyz_type!(Point, "geometry_msgs/msg/Point", "`geometry_msgs/msg/Point`.");
 
 /// `geometry_msgs/msg/Quaternion`; the default is the identity rotation, as in ROS 2.
@@ -778,12 +684,7 @@ pub struct Quaternion {
 
 impl Default for Quaternion {
     fn default() -> Self {
-        Quaternion {
-            x: 0.0,
-            y: 0.0,
-            z: 0.0,
-            w: 1.0,
-        }
+        Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 }
     }
 }
 
@@ -797,12 +698,7 @@ impl RosMessage for Quaternion {
         w.write_f64(self.w);
     }
     fn read_cdr(r: &mut CdrReader<'_>) -> Result<Self, BagError> {
-        Ok(Quaternion {
-            x: r.read_f64("x")?,
-            y: r.read_f64("y")?,
-            z: r.read_f64("z")?,
-            w: r.read_f64("w")?,
-        })
+        Ok(Quaternion { x: r.read_f64("x")?, y: r.read_f64("y")?, z: r.read_f64("z")?, w: r.read_f64("w")? })
     }
 }
 
@@ -821,10 +717,7 @@ impl RosMessage for Pose {
         self.orientation.write_cdr(w);
     }
     fn read_cdr(r: &mut CdrReader<'_>) -> Result<Self, BagError> {
-        Ok(Pose {
-            position: Point::read_cdr(r)?,
-            orientation: Quaternion::read_cdr(r)?,
-        })
+        Ok(Pose { position: Point::read_cdr(r)?, orientation: Quaternion::read_cdr(r)? })
     }
 }
 
@@ -843,10 +736,7 @@ impl RosMessage for Transform {
         self.rotation.write_cdr(w);
     }
     fn read_cdr(r: &mut CdrReader<'_>) -> Result<Self, BagError> {
-        Ok(Transform {
-            translation: Vector3::read_cdr(r)?,
-            rotation: Quaternion::read_cdr(r)?,
-        })
+        Ok(Transform { translation: Vector3::read_cdr(r)?, rotation: Quaternion::read_cdr(r)? })
     }
 }
 
@@ -860,8 +750,7 @@ pub struct TransformStamped {
 
 impl RosMessage for TransformStamped {
     const TYPE: &'static str = "geometry_msgs/msg/TransformStamped";
-    const DEFINITION: &'static str =
-        concat!(transform_stamped_msg!(), transform_stamped_deps!());
+    const DEFINITION: &'static str = concat!(transform_stamped_msg!(), transform_stamped_deps!());
     fn write_cdr(&self, w: &mut CdrWriter) {
         self.header.write_cdr(w);
         w.write_string(&self.child_frame_id);
@@ -897,10 +786,7 @@ impl RosMessage for PoseStamped {
         self.pose.write_cdr(w);
     }
     fn read_cdr(r: &mut CdrReader<'_>) -> Result<Self, BagError> {
-        Ok(PoseStamped {
-            header: Header::read_cdr(r)?,
-            pose: Pose::read_cdr(r)?,
-        })
+        Ok(PoseStamped { header: Header::read_cdr(r)?, pose: Pose::read_cdr(r)? })
     }
 }
 

@@ -66,41 +66,22 @@ impl BagReader {
     /// Opens a rosbag2 bag directory (through its `metadata.yaml`, or the one `.mcap` in it)
     /// or a `.mcap` file.
     pub fn open(path: &Path) -> Result<BagReader, BagError> {
-        let mcap_path = if path.is_dir() {
-            mcap_in_bag_dir(path)?
-        } else {
-            path.to_path_buf()
-        };
-        let io = |action, source| BagError::Io {
-            action,
-            path: mcap_path.clone(),
-            source,
-        };
-        let bag_error = |problem: String| BagError::Bag {
-            path: mcap_path.clone(),
-            problem,
-        };
+        let mcap_path = if path.is_dir() { mcap_in_bag_dir(path)? } else { path.to_path_buf() };
+        let io = |action, source| BagError::Io { action, path: mcap_path.clone(), source };
+        let bag_error = |problem: String| BagError::Bag { path: mcap_path.clone(), problem };
         let file = File::open(&mcap_path).map_err(|e| io("open", e))?;
         let file_len = file.metadata().map_err(|e| io("stat", e))?.len();
         if file_len < MIN_MCAP_BYTES {
-            return Err(bag_error(format!(
-                "{file_len} bytes is too short for an MCAP file (truncated or empty?)"
-            )));
+            return Err(bag_error(format!("{file_len} bytes is too short for an MCAP file (truncated or empty?)")));
         }
         // SAFETY: the map is read-only. Another process truncating the file while it is mapped
         // would fault, as with any mmap reader; bags are not rewritten in place.
         #[allow(unsafe_code)]
         let mmap = unsafe { Mmap::map(&file) }.map_err(|e| io("memory-map", e))?;
         if !mmap.starts_with(mcap::MAGIC) {
-            return Err(bag_error(
-                "does not start with the MCAP magic bytes; not an MCAP file".into(),
-            ));
+            return Err(bag_error("does not start with the MCAP magic bytes; not an MCAP file".into()));
         }
-        let mcap_error = |doing, source| BagError::Mcap {
-            path: mcap_path.clone(),
-            doing,
-            source,
-        };
+        let mcap_error = |doing, source| BagError::Mcap { path: mcap_path.clone(), doing, source };
         let summary = mcap::Summary::read(&mmap).map_err(|e| {
             mcap_error(
                 "reading the summary (a recording cut off before its end has none; \
@@ -110,9 +91,7 @@ impl BagReader {
         })?;
         let summary = summary.filter(|s| {
             // Without statistics or chunk indexes the summary cannot list or find messages.
-            s.stats
-                .as_ref()
-                .is_some_and(|st| st.message_count == 0 || !s.chunk_indexes.is_empty())
+            s.stats.as_ref().is_some_and(|st| st.message_count == 0 || !s.chunk_indexes.is_empty())
         });
         let mut channels = BTreeMap::new();
         let mut counts: BTreeMap<u16, u64> = BTreeMap::new();
@@ -129,21 +108,19 @@ impl BagReader {
             None => {
                 for message in mcap::MessageStream::new(&mmap).map_err(|e| mcap_error("scanning", e))? {
                     let message = message.map_err(|e| mcap_error("scanning messages", e))?;
-                    channels
-                        .entry(message.channel.id)
-                        .or_insert_with(|| channel_info(&message.channel));
+                    channels.entry(message.channel.id).or_insert_with(|| channel_info(&message.channel));
                     *counts.entry(message.channel.id).or_default() += 1;
                 }
             }
         }
         let topics = topic_list(&channels, &counts);
-        Ok(BagReader {
-            mcap_path,
-            mmap,
-            channels,
-            topics,
-            summary,
-        })
+        Ok(BagReader { mcap_path, mmap, channels, topics, summary })
+    }
+
+    /// Whether messages come from a linear scan because the file has no usable summary.
+    #[cfg(test)]
+    pub(crate) fn reads_by_scan(&self) -> bool {
+        self.summary.is_none()
     }
 
     /// The `.mcap` file being read.
@@ -163,12 +140,8 @@ impl BagReader {
 
     /// The messages of `topic` decoded as `M`, in log-time order. Fails at once if the topic
     /// is missing, holds another type or is not CDR.
-    pub fn read_topic<M: RosMessage>(
-        &self,
-        topic: &str,
-    ) -> Result<TopicMessages<'_, M>, BagError> {
-        let on_topic: Vec<&ChannelInfo> =
-            self.channels.values().filter(|c| c.topic == topic).collect();
+    pub fn read_topic<M: RosMessage>(&self, topic: &str) -> Result<TopicMessages<'_, M>, BagError> {
+        let on_topic: Vec<&ChannelInfo> = self.channels.values().filter(|c| c.topic == topic).collect();
         if on_topic.is_empty() {
             let names: Vec<&str> = self.topics.iter().map(|t| t.name.as_str()).collect();
             return Err(BagError::UnknownTopic {
@@ -194,10 +167,7 @@ impl BagReader {
                 });
             }
         }
-        Ok(TopicMessages {
-            messages: Messages::new(self, Some(topic)),
-            message_type: PhantomData,
-        })
+        Ok(TopicMessages { messages: Messages::new(self, Some(topic)), message_type: PhantomData })
     }
 }
 
@@ -218,8 +188,7 @@ fn channel_info(ch: &mcap::Channel<'_>) -> ChannelInfo {
 fn topic_list(channels: &BTreeMap<u16, ChannelInfo>, counts: &BTreeMap<u16, u64>) -> Vec<TopicInfo> {
     let mut by_topic: BTreeMap<(&str, &str), u64> = BTreeMap::new();
     for (id, c) in channels {
-        *by_topic.entry((&c.topic, &c.message_type)).or_default() +=
-            counts.get(id).copied().unwrap_or(0);
+        *by_topic.entry((&c.topic, &c.message_type)).or_default() += counts.get(id).copied().unwrap_or(0);
     }
     by_topic
         .into_iter()
@@ -263,10 +232,7 @@ fn check_chunk_indexes(summary: &mcap::Summary, file_len: u64) -> Result<(), Str
 
 /// The `.mcap` a bag directory stores its messages in.
 fn mcap_in_bag_dir(dir: &Path) -> Result<PathBuf, BagError> {
-    let bag_error = |problem: String| BagError::Bag {
-        path: dir.to_path_buf(),
-        problem,
-    };
+    let bag_error = |problem: String| BagError::Bag { path: dir.to_path_buf(), problem };
     let yaml_path = dir.join("metadata.yaml");
     match fs::read_to_string(&yaml_path) {
         Ok(text) => {
@@ -295,11 +261,8 @@ fn mcap_in_bag_dir(dir: &Path) -> Result<PathBuf, BagError> {
             Ok(path)
         }
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            let entries = fs::read_dir(dir).map_err(|source| BagError::Io {
-                action: "list",
-                path: dir.to_path_buf(),
-                source,
-            })?;
+            let entries =
+                fs::read_dir(dir).map_err(|source| BagError::Io { action: "list", path: dir.to_path_buf(), source })?;
             let mut mcaps: Vec<PathBuf> = entries
                 .filter_map(|e| e.ok().map(|e| e.path()))
                 .filter(|p| p.extension().is_some_and(|x| x == "mcap") && p.is_file())
@@ -307,16 +270,10 @@ fn mcap_in_bag_dir(dir: &Path) -> Result<PathBuf, BagError> {
             mcaps.sort();
             match mcaps.len() {
                 1 => Ok(mcaps.remove(0)),
-                n => Err(bag_error(format!(
-                    "has no metadata.yaml and {n} .mcap files; pass the .mcap file itself"
-                ))),
+                n => Err(bag_error(format!("has no metadata.yaml and {n} .mcap files; pass the .mcap file itself"))),
             }
         }
-        Err(source) => Err(BagError::Io {
-            action: "read",
-            path: yaml_path,
-            source,
-        }),
+        Err(source) => Err(BagError::Io { action: "read", path: yaml_path, source }),
     }
 }
 
@@ -338,11 +295,7 @@ fn parse_metadata(text: &str) -> BagMetadata {
         } else if let Some(value) = line.strip_prefix("relative_file_paths:") {
             let value = value.trim();
             if let Some(inner) = value.strip_prefix('[').and_then(|v| v.strip_suffix(']')) {
-                meta.relative_file_paths = inner
-                    .split(',')
-                    .map(yaml_scalar)
-                    .filter(|s| !s.is_empty())
-                    .collect();
+                meta.relative_file_paths = inner.split(',').map(yaml_scalar).filter(|s| !s.is_empty()).collect();
                 continue;
             }
             while let Some(next) = lines.peek().map(|l| l.trim()) {
@@ -399,15 +352,10 @@ pub struct Messages<'a> {
 
 impl<'a> Messages<'a> {
     fn new(bag: &'a BagReader, topic: Option<&str>) -> Messages<'a> {
-        let mcap_error = |doing, source| BagError::Mcap {
-            path: bag.mcap_path.clone(),
-            doing,
-            source,
-        };
+        let mcap_error = |doing, source| BagError::Mcap { path: bag.mcap_path.clone(), doing, source };
         let source = match &bag.summary {
             Some(summary) => {
-                let mut options = IndexedReaderOptions::new()
-                    .with_record_length_limit(MAX_CHUNK_BYTES as usize);
+                let mut options = IndexedReaderOptions::new().with_record_length_limit(MAX_CHUNK_BYTES as usize);
                 if let Some(topic) = topic {
                     options = options.include_topics([topic]);
                 }
@@ -419,8 +367,7 @@ impl<'a> Messages<'a> {
             None => {
                 let scan = || -> Result<Vec<_>, BagError> {
                     let mut all = Vec::new();
-                    let stream =
-                        mcap::MessageStream::new(&bag.mmap).map_err(|e| mcap_error("scanning", e))?;
+                    let stream = mcap::MessageStream::new(&bag.mmap).map_err(|e| mcap_error("scanning", e))?;
                     for m in stream {
                         let m = m.map_err(|e| mcap_error("scanning messages", e))?;
                         if topic.is_none_or(|t| t == m.channel.topic) {
@@ -467,11 +414,7 @@ impl<'a> Messages<'a> {
 
     fn next_indexed(&mut self) -> Option<Result<RawMessage<'a>, BagError>> {
         let bag = self.bag;
-        let mcap_error = |e| BagError::Mcap {
-            path: bag.mcap_path.clone(),
-            doing: "reading messages",
-            source: e,
-        };
+        let mcap_error = |e| BagError::Mcap { path: bag.mcap_path.clone(), doing: "reading messages", source: e };
         loop {
             let Source::Indexed(reader) = &mut self.source else {
                 return None;
@@ -480,19 +423,11 @@ impl<'a> Messages<'a> {
                 Err(e) => return Some(Err(mcap_error(e))),
                 Ok(IndexedReadEvent::Message { header, data }) => {
                     let data = data.to_vec();
-                    return Some(Self::raw(
-                        bag,
-                        header.channel_id,
-                        header.log_time,
-                        header.publish_time,
-                        data,
-                    ));
+                    return Some(Self::raw(bag, header.channel_id, header.log_time, header.publish_time, data));
                 }
                 Ok(IndexedReadEvent::ReadChunkRequest { offset, length }) => (offset, length),
             };
-            let chunk = usize::try_from(offset)
-                .ok()
-                .and_then(|start| bag.mmap.get(start..start.checked_add(length)?));
+            let chunk = usize::try_from(offset).ok().and_then(|start| bag.mmap.get(start..start.checked_add(length)?));
             let Some(chunk) = chunk else {
                 return Some(Err(BagError::Bag {
                     path: bag.mcap_path.clone(),
@@ -529,7 +464,8 @@ impl<'a> Iterator for Messages<'a> {
     }
 }
 
-/// Iterator over one topic's messages decoded as `M`; see [`BagReader::read_topic`].
+/// Iterator over one topic's messages decoded as `M`; see [`BagReader::read_topic`]. A message
+/// that fails to decode is an error item and the next one is still read; a file error ends it.
 pub struct TopicMessages<'a, M> {
     messages: Messages<'a>,
     message_type: PhantomData<fn() -> M>,
@@ -545,10 +481,7 @@ impl<M: RosMessage> Iterator for TopicMessages<'_, M> {
         };
         Some(
             decode::<M>(&raw.data)
-                .map(|message| Stamped {
-                    log_time_ns: raw.log_time_ns,
-                    message,
-                })
+                .map(|message| Stamped { log_time_ns: raw.log_time_ns, message })
                 .map_err(|e| e.at(raw.topic, raw.log_time_ns)),
         )
     }

@@ -9,13 +9,7 @@ use proptest::prelude::*;
 use crate::*;
 
 fn header(sec: i32, frame: &str) -> Header {
-    Header {
-        stamp: Time {
-            sec,
-            nanosec: 500_000_000,
-        },
-        frame_id: frame.to_string(),
-    }
+    Header { stamp: Time { sec, nanosec: 500_000_000 }, frame_id: frame.to_string() }
 }
 
 fn transform_stamped() -> TransformStamped {
@@ -23,16 +17,12 @@ fn transform_stamped() -> TransformStamped {
         header: header(7, "map"),
         child_frame_id: "base_link".into(),
         transform: Transform {
-            translation: Vector3 {
-                x: 1.5,
-                y: -2.0,
-                z: 0.25,
-            },
+            translation: Vector3 { x: 1.5, y: -2.0, z: 0.25 },
             rotation: Quaternion {
                 x: 0.0,
                 y: 0.0,
-                z: 0.7071,
-                w: 0.7071,
+                z: std::f64::consts::FRAC_1_SQRT_2,
+                w: std::f64::consts::FRAC_1_SQRT_2,
             },
         },
     }
@@ -47,18 +37,10 @@ fn camera_info() -> CameraInfo {
         d: vec![0.1, -0.2, 0.001, 0.002, 0.0],
         k: [500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0],
         r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        p: [
-            500.0, 0.0, 320.0, 0.0, 0.0, 500.0, 240.0, 0.0, 0.0, 0.0, 1.0, 0.0,
-        ],
+        p: [500.0, 0.0, 320.0, 0.0, 0.0, 500.0, 240.0, 0.0, 0.0, 0.0, 1.0, 0.0],
         binning_x: 1,
         binning_y: 2,
-        roi: RegionOfInterest {
-            x_offset: 10,
-            y_offset: 20,
-            height: 100,
-            width: 200,
-            do_rectify: true,
-        },
+        roi: RegionOfInterest { x_offset: 10, y_offset: 20, height: 100, width: 200, do_rectify: true },
     }
 }
 
@@ -77,29 +59,16 @@ fn round_trip<M: RosMessage + PartialEq + Debug>(message: &M) {
     assert_eq!(&back, message, "{} round trip", M::TYPE);
     // Every strict prefix is missing a field, so it must fail (and not panic).
     for len in 0..bytes.len() {
-        assert!(
-            decode::<M>(&bytes[..len]).is_err(),
-            "{} truncated to {len} of {} bytes decoded",
-            M::TYPE,
-            bytes.len()
-        );
+        assert!(decode::<M>(&bytes[..len]).is_err(), "{} truncated to {len} of {} bytes decoded", M::TYPE, bytes.len());
     }
 }
 
 #[test]
 fn every_message_type_round_trips_and_truncations_fail() {
-    round_trip(&Time {
-        sec: -3,
-        nanosec: 999_999_999,
-    });
+    round_trip(&Time { sec: -3, nanosec: 999_999_999 });
     round_trip(&header(1, "base_link"));
     round_trip(&header(0, ""));
-    round_trip(&PointField {
-        name: "intensity".into(),
-        offset: 16,
-        datatype: PointField::FLOAT32,
-        count: 1,
-    });
+    round_trip(&PointField { name: "intensity".into(), offset: 16, datatype: PointField::FLOAT32, count: 1 });
     round_trip(&cloud());
     round_trip(&image());
     round_trip(&CompressedImage {
@@ -107,56 +76,25 @@ fn every_message_type_round_trips_and_truncations_fail() {
         format: "jpeg".into(),
         data: vec![0xff, 0xd8, 0xff, 0xe0, 0, 1, 2],
     });
-    round_trip(&RegionOfInterest {
-        x_offset: 1,
-        y_offset: 2,
-        height: 3,
-        width: 4,
-        do_rectify: false,
-    });
+    round_trip(&RegionOfInterest { x_offset: 1, y_offset: 2, height: 3, width: 4, do_rectify: false });
     round_trip(&camera_info());
-    round_trip(&Vector3 {
-        x: 1.0,
-        y: 2.0,
-        z: 3.0,
-    });
+    round_trip(&Vector3 { x: 1.0, y: 2.0, z: 3.0 });
     round_trip(&Quaternion::default());
-    round_trip(&Point {
-        x: -1.0,
-        y: 0.5,
-        z: 1e9,
-    });
+    round_trip(&Point { x: -1.0, y: 0.5, z: 1e9 });
     round_trip(&Pose {
-        position: Point {
-            x: 1.0,
-            y: 2.0,
-            z: 3.0,
-        },
-        orientation: Quaternion {
-            x: 0.5,
-            y: 0.5,
-            z: 0.5,
-            w: 0.5,
-        },
+        position: Point { x: 1.0, y: 2.0, z: 3.0 },
+        orientation: Quaternion { x: 0.5, y: 0.5, z: 0.5, w: 0.5 },
     });
     round_trip(&transform_stamped().transform);
     round_trip(&transform_stamped());
-    round_trip(&PoseStamped {
-        header: header(9, "map"),
-        pose: Pose::default(),
-    });
-    round_trip(&TFMessage {
-        transforms: vec![transform_stamped(), TransformStamped::default()],
-    });
+    round_trip(&PoseStamped { header: header(9, "map"), pose: Pose::default() });
+    round_trip(&TFMessage { transforms: vec![transform_stamped(), TransformStamped::default()] });
     round_trip(&TFMessage::default());
 }
 
 #[test]
 fn header_encodes_to_hand_computed_bytes() {
-    let h = Header {
-        stamp: Time { sec: 1, nanosec: 2 },
-        frame_id: "ab".into(),
-    };
+    let h = Header { stamp: Time { sec: 1, nanosec: 2 }, frame_id: "ab".into() };
     let expected = [
         0x00, 0x01, 0x00, 0x00, // CDR_LE, options
         0x01, 0x00, 0x00, 0x00, // sec
@@ -172,10 +110,7 @@ fn alignment_counts_from_the_end_of_the_header() {
     // Header with a 1-char frame: 4 + 4 + 4 + 2 = 14 payload bytes, so the first float64
     // of the pose pads to 16.
     let p = PoseStamped {
-        header: Header {
-            stamp: Time { sec: 0, nanosec: 0 },
-            frame_id: "m".into(),
-        },
+        header: Header { stamp: Time { sec: 0, nanosec: 0 }, frame_id: "m".into() },
         pose: Pose::default(),
     };
     let bytes = encode(&p);
@@ -207,30 +142,18 @@ fn garbage_cdr_gives_typed_errors() {
     let err = decode::<Image>(&bytes).unwrap_err();
     assert!(matches!(err, BagError::Cdr { field: "data", .. }), "{err}");
     let text = err.at("/camera/image", 42).to_string();
-    assert!(
-        text.starts_with("sensor_msgs/msg/Image CDR on /camera/image at 42 ns: field data"),
-        "{text}"
-    );
+    assert!(text.starts_with("sensor_msgs/msg/Image CDR on /camera/image at 42 ns: field data"), "{text}");
     // A string without its NUL.
     let mut bytes = encode(&header(1, "ab"));
     let last = bytes.len() - 1;
     bytes[last] = b'c';
-    assert!(matches!(
-        decode::<Header>(&bytes),
-        Err(BagError::Cdr { field: "frame_id", .. })
-    ));
+    assert!(matches!(decode::<Header>(&bytes), Err(BagError::Cdr { field: "frame_id", .. })));
 }
 
 #[test]
 fn time_converts_to_and_from_ns() {
     let t = Time::from_ns(1_700_000_000_123_456_789);
-    assert_eq!(
-        t,
-        Time {
-            sec: 1_700_000_000,
-            nanosec: 123_456_789
-        }
-    );
+    assert_eq!(t, Time { sec: 1_700_000_000, nanosec: 123_456_789 });
     assert_eq!(t.to_ns(), 1_700_000_000_123_456_789);
     assert_eq!(Time::from_ns(u64::MAX).sec, i32::MAX);
     assert_eq!(Time { sec: -1, nanosec: 0 }.to_ns(), 0);
@@ -240,8 +163,8 @@ fn time_converts_to_and_from_ns() {
 #[test]
 fn definitions_are_self_contained_ros2msg_texts() {
     const PRIMITIVES: &[&str] = &[
-        "bool", "byte", "char", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64",
-        "uint64", "float32", "float64", "string",
+        "bool", "byte", "char", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64", "float32",
+        "float64", "string",
     ];
     let separator = format!("\n{}\nMSG: ", "=".repeat(80));
     let definitions = [
@@ -286,15 +209,8 @@ fn definitions_are_self_contained_ros2msg_texts() {
                 if PRIMITIVES.contains(&base) {
                     continue;
                 }
-                let full = if base.contains('/') {
-                    base.to_string()
-                } else {
-                    format!("{pkg}/{base}")
-                };
-                assert!(
-                    defined.contains(&full.as_str()),
-                    "{type_name}: {name} uses {full}, which has no MSG: section"
-                );
+                let full = if base.contains('/') { base.to_string() } else { format!("{pkg}/{base}") };
+                assert!(defined.contains(&full.as_str()), "{type_name}: {name} uses {full}, which has no MSG: section");
             }
         }
     }
@@ -314,12 +230,7 @@ fn definitions_are_self_contained_ros2msg_texts() {
 
 /// A cloud laid out as intensity, z, x, y with 4 bytes of padding per point and per row.
 fn odd_cloud(points: &[[f32; 3]], width: u32, big_endian: bool) -> PointCloud2 {
-    let field = |name: &str, offset| PointField {
-        name: name.into(),
-        offset,
-        datatype: PointField::FLOAT32,
-        count: 1,
-    };
+    let field = |name: &str, offset| PointField { name: name.into(), offset, datatype: PointField::FLOAT32, count: 1 };
     let point_step = 24;
     let row_step = width * point_step + 4;
     let height = points.len() as u32 / width;
@@ -328,11 +239,7 @@ fn odd_cloud(points: &[[f32; 3]], width: u32, big_endian: bool) -> PointCloud2 {
         let (row, col) = (i as u32 / width, i as u32 % width);
         let base = (row * row_step + col * point_step) as usize;
         for (value, offset) in [(99.0, 0), (p[2], 4), (p[0], 12), (p[1], 16)] {
-            let bytes: [u8; 4] = if big_endian {
-                f32::to_be_bytes(value)
-            } else {
-                f32::to_le_bytes(value)
-            };
+            let bytes: [u8; 4] = if big_endian { f32::to_be_bytes(value) } else { f32::to_le_bytes(value) };
             data[base + offset..base + offset + 4].copy_from_slice(&bytes);
         }
     }
@@ -340,12 +247,7 @@ fn odd_cloud(points: &[[f32; 3]], width: u32, big_endian: bool) -> PointCloud2 {
         header: header(1, "lidar"),
         height,
         width,
-        fields: vec![
-            field("intensity", 0),
-            field("z", 4),
-            field("x", 12),
-            field("y", 16),
-        ],
+        fields: vec![field("intensity", 0), field("z", 4), field("x", 12), field("y", 16)],
         is_bigendian: big_endian,
         point_step,
         row_step,
@@ -364,12 +266,7 @@ fn read_xyz_handles_any_layout_and_skips_non_finite_points() {
         [-1.0, -2.0, -3.0],
         [0.5, 0.25, 0.125],
     ];
-    let finite = vec![
-        [1.0, 2.0, 3.0],
-        [4.0, 5.0, 6.0],
-        [-1.0, -2.0, -3.0],
-        [0.5, 0.25, 0.125],
-    ];
+    let finite = vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0], [-1.0, -2.0, -3.0], [0.5, 0.25, 0.125]];
     for big_endian in [false, true] {
         let c = odd_cloud(&points, 3, big_endian);
         assert_eq!(c.height, 2);
@@ -404,10 +301,7 @@ fn read_xyz_rejects_broken_clouds_with_typed_errors() {
         "{err}"
     );
     let text = err.at("/lidar/points", 123).to_string();
-    assert!(
-        text.starts_with("PointCloud2 on /lidar/points at 123 ns: point_step 8 but fields need 12"),
-        "{text}"
-    );
+    assert!(text.starts_with("PointCloud2 on /lidar/points at 123 ns: point_step 8 but fields need 12"), "{text}");
 
     let mut c = cloud();
     c.data.truncate(20);
@@ -415,14 +309,7 @@ fn read_xyz_rejects_broken_clouds_with_typed_errors() {
     assert!(
         matches!(
             err,
-            BagError::PointCloud {
-                problem: PointCloudProblem::DataTruncated {
-                    data_len: 20,
-                    needed: 24,
-                    ..
-                },
-                ..
-            }
+            BagError::PointCloud { problem: PointCloudProblem::DataTruncated { data_len: 20, needed: 24, .. }, .. }
         ),
         "{err}"
     );
@@ -431,13 +318,7 @@ fn read_xyz_rejects_broken_clouds_with_typed_errors() {
     c.row_step = 12;
     let err = c.read_xyz().unwrap_err();
     assert!(
-        matches!(
-            err,
-            BagError::PointCloud {
-                problem: PointCloudProblem::RowStepTooSmall { row_bytes: 24, .. },
-                ..
-            }
-        ),
+        matches!(err, BagError::PointCloud { problem: PointCloudProblem::RowStepTooSmall { row_bytes: 24, .. }, .. }),
         "{err}"
     );
 
@@ -462,11 +343,7 @@ fn read_xyz_rejects_broken_clouds_with_typed_errors() {
         matches!(
             err,
             BagError::PointCloud {
-                problem: PointCloudProblem::FieldNotFloat32 {
-                    field: "x",
-                    datatype: 8,
-                    datatype_name: "FLOAT64"
-                },
+                problem: PointCloudProblem::FieldNotFloat32 { field: "x", datatype: 8, datatype_name: "FLOAT64" },
                 ..
             }
         ),
@@ -495,32 +372,19 @@ fn images_convert_to_rgb8() {
 
     let mono = Image::mono8(h.clone(), 3, 1, vec![0, 128, 255]).unwrap();
     assert_eq!(mono.step, 3);
-    assert_eq!(
-        mono.to_rgb8().unwrap(),
-        (3, 1, vec![0, 0, 0, 128, 128, 128, 255, 255, 255])
-    );
+    assert_eq!(mono.to_rgb8().unwrap(), (3, 1, vec![0, 0, 0, 128, 128, 128, 255, 255, 255]));
 
     let mut short = bgr.clone();
     short.data.pop();
     assert!(matches!(
         short.to_rgb8(),
-        Err(BagError::Image {
-            problem: ImageProblem::DataTooShort {
-                needed: 10,
-                data_len: 9,
-                ..
-            },
-            ..
-        })
+        Err(BagError::Image { problem: ImageProblem::DataTooShort { needed: 10, data_len: 9, .. }, .. })
     ));
     let mut narrow = bgr.clone();
     narrow.step = 2;
     assert!(matches!(
         narrow.to_rgb8(),
-        Err(BagError::Image {
-            problem: ImageProblem::StepTooSmall { min_step: 3, .. },
-            ..
-        })
+        Err(BagError::Image { problem: ImageProblem::StepTooSmall { min_step: 3, .. }, .. })
     ));
     let mut bayer = bgr;
     bayer.encoding = "bayer_rggb8".into();
@@ -528,10 +392,7 @@ fn images_convert_to_rgb8() {
     assert!(err.to_string().contains("bayer_rggb8"), "{err}");
     assert!(matches!(
         Image::rgb8(h, 2, 2, vec![0; 11]),
-        Err(BagError::Image {
-            problem: ImageProblem::WrongPixelCount { expected: 12, .. },
-            ..
-        })
+        Err(BagError::Image { problem: ImageProblem::WrongPixelCount { expected: 12, .. }, .. })
     ));
 }
 
@@ -613,10 +474,7 @@ fn write_sample_bag(dir: &Path) -> BagSummary {
     let mut w = BagWriter::create(dir).unwrap();
     w.write("/lidar/points", 300, &cloud()).unwrap();
     w.write("/camera/image", 100, &image()).unwrap();
-    w.write("/tf", 200, &TFMessage {
-        transforms: vec![transform_stamped()],
-    })
-    .unwrap();
+    w.write("/tf", 200, &TFMessage { transforms: vec![transform_stamped()] }).unwrap();
     let mut second = cloud();
     second.header.stamp.sec = 6;
     w.write("/lidar/points", 150, &second).unwrap();
@@ -633,37 +491,23 @@ fn writer_then_reader_round_trips() {
     assert_eq!(summary.log_time_range_ns, Some((100, 300)));
     assert_eq!(summary.mcap_path, dir.join("run1.mcap"));
     let expected_topics = vec![
-        TopicInfo {
-            name: "/camera/image".into(),
-            message_type: "sensor_msgs/msg/Image".into(),
-            message_count: 1,
-        },
-        TopicInfo {
-            name: "/camera/info".into(),
-            message_type: "sensor_msgs/msg/CameraInfo".into(),
-            message_count: 1,
-        },
+        TopicInfo { name: "/camera/image".into(), message_type: "sensor_msgs/msg/Image".into(), message_count: 1 },
+        TopicInfo { name: "/camera/info".into(), message_type: "sensor_msgs/msg/CameraInfo".into(), message_count: 1 },
         TopicInfo {
             name: "/lidar/points".into(),
             message_type: "sensor_msgs/msg/PointCloud2".into(),
             message_count: 2,
         },
-        TopicInfo {
-            name: "/tf".into(),
-            message_type: "tf2_msgs/msg/TFMessage".into(),
-            message_count: 1,
-        },
+        TopicInfo { name: "/tf".into(), message_type: "tf2_msgs/msg/TFMessage".into(), message_count: 1 },
     ];
     assert_eq!(summary.topics, expected_topics);
 
     for path in [dir.clone(), dir.join("run1.mcap")] {
         let bag = BagReader::open(&path).unwrap();
+        assert!(!bag.reads_by_scan());
         assert_eq!(bag.topics(), expected_topics);
-        let order: Vec<(String, u64)> = bag
-            .messages()
-            .map(|m| m.map(|m| (m.topic.to_string(), m.log_time_ns)))
-            .collect::<Result<_, _>>()
-            .unwrap();
+        let order: Vec<(String, u64)> =
+            bag.messages().map(|m| m.map(|m| (m.topic.to_string(), m.log_time_ns))).collect::<Result<_, _>>().unwrap();
         assert_eq!(
             order,
             [
@@ -678,20 +522,14 @@ fn writer_then_reader_round_trips() {
         assert_eq!(first.message_type, "sensor_msgs/msg/Image");
         assert_eq!(first.data, encode(&image()));
 
-        let clouds: Vec<Stamped<PointCloud2>> = bag
-            .read_topic("/lidar/points")
-            .unwrap()
-            .collect::<Result<_, _>>()
-            .unwrap();
+        let clouds: Vec<Stamped<PointCloud2>> =
+            bag.read_topic("/lidar/points").unwrap().collect::<Result<_, _>>().unwrap();
         assert_eq!(clouds.len(), 2);
         assert_eq!(clouds[0].log_time_ns, 150);
         assert_eq!(clouds[0].message.header.stamp.sec, 6);
         assert_eq!(clouds[1].message, cloud());
-        let infos: Vec<Stamped<CameraInfo>> = bag
-            .read_topic("/camera/info")
-            .unwrap()
-            .collect::<Result<_, _>>()
-            .unwrap();
+        let infos: Vec<Stamped<CameraInfo>> =
+            bag.read_topic("/camera/info").unwrap().collect::<Result<_, _>>().unwrap();
         assert_eq!(infos[0].message, camera_info());
 
         let err = bag.read_topic::<Image>("/lidar/points").err().unwrap();
@@ -745,20 +583,13 @@ fn writer_rejects_type_change_and_non_empty_directory() {
     assert!(
         matches!(
             err,
-            BagError::TopicTypeConflict {
-                existing: "std_msgs/msg/Header",
-                requested: "sensor_msgs/msg/Image",
-                ..
-            }
+            BagError::TopicTypeConflict { existing: "std_msgs/msg/Header", requested: "sensor_msgs/msg/Image", .. }
         ),
         "{err}"
     );
     let summary = w.finish().unwrap();
     assert_eq!(summary.message_count, 1);
-    assert!(matches!(
-        BagWriter::create(&dir),
-        Err(BagError::Bag { .. })
-    ));
+    assert!(matches!(BagWriter::create(&dir), Err(BagError::Bag { .. })));
     // An existing empty directory is fine (e.g. one made by the caller).
     let empty = tmp.path().join("empty");
     std::fs::create_dir(&empty).unwrap();
@@ -805,38 +636,19 @@ fn reader_scans_a_file_without_summary() {
         .emit_summary_offsets(false)
         .create(file)
         .unwrap();
-    let schema = w
-        .add_schema(Header::TYPE, "ros2msg", Header::DEFINITION.as_bytes())
-        .unwrap();
-    let channel = w
-        .add_channel(schema, "/h", "cdr", &Default::default())
-        .unwrap();
+    let schema = w.add_schema(Header::TYPE, "ros2msg", Header::DEFINITION.as_bytes()).unwrap();
+    let channel = w.add_channel(schema, "/h", "cdr", &Default::default()).unwrap();
     for (sec, log_time) in [(1, 30u64), (2, 10), (3, 20)] {
-        let header = mcap::records::MessageHeader {
-            channel_id: channel,
-            sequence: 0,
-            log_time,
-            publish_time: log_time,
-        };
-        w.write_to_known_channel(&header, &encode(&self::header(sec, "f")))
-            .unwrap();
+        let header =
+            mcap::records::MessageHeader { channel_id: channel, sequence: 0, log_time, publish_time: log_time };
+        w.write_to_known_channel(&header, &encode(&self::header(sec, "f"))).unwrap();
     }
     w.finish().unwrap();
     drop(w);
     let bag = BagReader::open(&path).unwrap();
-    assert_eq!(
-        bag.topics(),
-        [TopicInfo {
-            name: "/h".into(),
-            message_type: Header::TYPE.into(),
-            message_count: 3,
-        }]
-    );
-    let secs: Vec<i32> = bag
-        .read_topic::<Header>("/h")
-        .unwrap()
-        .map(|m| m.unwrap().message.stamp.sec)
-        .collect();
+    assert!(bag.reads_by_scan());
+    assert_eq!(bag.topics(), [TopicInfo { name: "/h".into(), message_type: Header::TYPE.into(), message_count: 3 }]);
+    let secs: Vec<i32> = bag.read_topic::<Header>("/h").unwrap().map(|m| m.unwrap().message.stamp.sec).collect();
     assert_eq!(secs, [2, 3, 1]);
 }
 
@@ -880,7 +692,7 @@ fn truncated_and_garbage_files_give_errors() {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(64))]
+    #![proptest_config(ProptestConfig::with_cases(256))]
     #[test]
     fn corrupted_files_never_panic(flips in proptest::collection::vec((any::<usize>(), any::<u8>()), 1..6)) {
         // One bag per process, reused: the bytes are deterministic.
@@ -900,4 +712,59 @@ proptest! {
         std::fs::write(&path, &bytes).unwrap();
         read_everything(&path);
     }
+}
+
+/// A bag from another writer: Python `rosbags` (metadata version 9, uncompressed chunks, its
+/// own schema layout); regenerate with bag/testdata/make_rosbags_fixture.py.
+#[test]
+fn reads_a_bag_written_by_rosbags() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/rosbags_written");
+    let bag = BagReader::open(&dir).unwrap();
+    assert!(!bag.reads_by_scan());
+    assert_eq!(
+        bag.topics(),
+        [
+            TopicInfo { name: "/image".into(), message_type: Image::TYPE.into(), message_count: 1 },
+            TopicInfo { name: "/points".into(), message_type: PointCloud2::TYPE.into(), message_count: 1 },
+        ]
+    );
+    let raw: Vec<RawMessage<'_>> = bag.messages().collect::<Result<_, _>>().unwrap();
+    assert_eq!(raw.len(), 2);
+    assert_eq!((raw[0].topic, raw[0].log_time_ns), ("/image", 500));
+    assert_eq!((raw[1].topic, raw[1].log_time_ns), ("/points", 1000));
+
+    let cloud = bag.read_topic::<PointCloud2>("/points").unwrap().next().unwrap().unwrap();
+    assert_eq!(cloud.message.header.frame_id, "lidar");
+    assert_eq!(cloud.message.read_xyz().unwrap(), vec![[1.0, 3.0, 5.0], [2.0, 4.0, 6.0]]);
+    // Our encoder reproduces rosbags' bytes exactly.
+    assert_eq!(encode(&cloud.message), raw[1].data);
+
+    let image = bag.read_topic::<Image>("/image").unwrap().next().unwrap().unwrap();
+    assert_eq!(image.message.to_rgb8().unwrap(), (2, 2, vec![2, 1, 0, 5, 4, 3, 10, 9, 8, 13, 12, 11]));
+    assert_eq!(encode(&image.message), raw[0].data);
+}
+
+#[test]
+fn log_time_order_holds_across_overlapping_chunks() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("big");
+    let mut w = BagWriter::create(&dir).unwrap();
+    // 700 kB each: the 1 MiB chunks close after two messages, so the chunks overlap in time.
+    let times = [50u64, 10, 40, 20, 30, 0];
+    for (i, &t) in times.iter().enumerate() {
+        let data = vec![i as u8; 700_000];
+        w.write("/c", t, &CompressedImage { header: header(i as i32, "cam"), format: "png".into(), data }).unwrap();
+    }
+    let summary = w.finish().unwrap();
+    let bytes = std::fs::read(&summary.mcap_path).unwrap();
+    let chunks = mcap::Summary::read(&bytes).unwrap().unwrap().chunk_indexes;
+    assert_eq!(chunks.len(), 3, "the test needs several chunks");
+    let bag = BagReader::open(&dir).unwrap();
+    let got: Vec<(u64, u8)> = bag
+        .read_topic::<CompressedImage>("/c")
+        .unwrap()
+        .map(|m| m.map(|m| (m.log_time_ns, m.message.data[0])))
+        .collect::<Result<_, _>>()
+        .unwrap();
+    assert_eq!(got, [(0, 5), (10, 1), (20, 3), (30, 4), (40, 2), (50, 0)]);
 }

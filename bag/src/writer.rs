@@ -47,28 +47,19 @@ pub struct BagWriter {
 impl BagWriter {
     /// Creates `bag_dir` (it may exist if empty) and `bag_dir/<dirname>.mcap` inside it.
     pub fn create(bag_dir: &Path) -> Result<BagWriter, BagError> {
-        let bag_error = |problem: String| BagError::Bag {
-            path: bag_dir.to_path_buf(),
-            problem,
-        };
+        let bag_error = |problem: String| BagError::Bag { path: bag_dir.to_path_buf(), problem };
         let Some(dir_name) = bag_dir.file_name().and_then(|n| n.to_str()) else {
-            return Err(bag_error(
-                "a bag directory needs a UTF-8 final name (it names the .mcap inside)".into(),
-            ));
+            return Err(bag_error("a bag directory needs a UTF-8 final name (it names the .mcap inside)".into()));
         };
-        let io = |action: &'static str, source: std::io::Error| BagError::Io {
-            action,
-            path: bag_dir.to_path_buf(),
-            source,
-        };
+        let io =
+            |action: &'static str, source: std::io::Error| BagError::Io { action, path: bag_dir.to_path_buf(), source };
         match fs::create_dir(bag_dir) {
             Ok(()) => {}
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
                 let mut entries = fs::read_dir(bag_dir).map_err(|e| io("list", e))?;
                 if entries.next().is_some() {
                     return Err(bag_error(
-                        "already exists and is not empty; pick a new bag directory or remove it"
-                            .into(),
+                        "already exists and is not empty; pick a new bag directory or remove it".into(),
                     ));
                 }
             }
@@ -87,13 +78,11 @@ impl BagWriter {
             .compression(Some(mcap::Compression::Zstd))
             // Single-threaded zstd: the bytes then do not depend on the machine's core count.
             .compression_threads(0);
-        let mcap = options
-            .create(BufWriter::new(file))
-            .map_err(|source| BagError::Mcap {
-                path: mcap_path.clone(),
-                doing: "starting the MCAP file",
-                source,
-            })?;
+        let mcap = options.create(BufWriter::new(file)).map_err(|source| BagError::Mcap {
+            path: mcap_path.clone(),
+            doing: "starting the MCAP file",
+            source,
+        })?;
         Ok(BagWriter {
             bag_dir: bag_dir.to_path_buf(),
             mcap_name,
@@ -107,12 +96,7 @@ impl BagWriter {
 
     /// Appends `message` to `topic`; the first message on a topic fixes its type.
     /// Log times need not be in order; readers sort by them.
-    pub fn write<M: RosMessage>(
-        &mut self,
-        topic: &str,
-        log_time_ns: u64,
-        message: &M,
-    ) -> Result<(), BagError> {
+    pub fn write<M: RosMessage>(&mut self, topic: &str, log_time_ns: u64, message: &M) -> Result<(), BagError> {
         let t = topic_for::<M>(&mut self.topics, &mut self.mcap, &self.mcap_path, topic)?;
         let header = mcap::records::MessageHeader {
             channel_id: t.channel_id,
@@ -121,13 +105,11 @@ impl BagWriter {
             log_time: log_time_ns,
             publish_time: log_time_ns,
         };
-        self.mcap
-            .write_to_known_channel(&header, &encode(message))
-            .map_err(|source| BagError::Mcap {
-                path: self.mcap_path.clone(),
-                doing: "writing a message",
-                source,
-            })?;
+        self.mcap.write_to_known_channel(&header, &encode(message)).map_err(|source| BagError::Mcap {
+            path: self.mcap_path.clone(),
+            doing: "writing a message",
+            source,
+        })?;
         t.message_count += 1;
         self.message_count += 1;
         self.log_time_range_ns = Some(match self.log_time_range_ns {
@@ -139,15 +121,7 @@ impl BagWriter {
 
     /// Closes the MCAP file (summary, indexes) and writes `metadata.yaml`.
     pub fn finish(self) -> Result<BagSummary, BagError> {
-        let BagWriter {
-            bag_dir,
-            mcap_name,
-            mcap_path,
-            mut mcap,
-            topics,
-            message_count,
-            log_time_range_ns,
-        } = self;
+        let BagWriter { bag_dir, mcap_name, mcap_path, mut mcap, topics, message_count, log_time_range_ns } = self;
         mcap.finish().map_err(|source| BagError::Mcap {
             path: mcap_path.clone(),
             doing: "finishing the MCAP file",
@@ -157,11 +131,7 @@ impl BagWriter {
             .into_inner()
             .map_err(|e| e.into_error())
             .and_then(|mut f| f.flush())
-            .map_err(|source| BagError::Io {
-                action: "flush",
-                path: mcap_path.clone(),
-                source,
-            })?;
+            .map_err(|source| BagError::Io { action: "flush", path: mcap_path.clone(), source })?;
         let topics: Vec<TopicInfo> = topics
             .into_iter()
             .map(|(name, t)| TopicInfo {
@@ -172,18 +142,8 @@ impl BagWriter {
             .collect();
         let yaml = metadata_yaml(&mcap_name, &topics, message_count, log_time_range_ns);
         let yaml_path = bag_dir.join("metadata.yaml");
-        fs::write(&yaml_path, yaml).map_err(|source| BagError::Io {
-            action: "write",
-            path: yaml_path,
-            source,
-        })?;
-        Ok(BagSummary {
-            bag_dir,
-            mcap_path,
-            topics,
-            message_count,
-            log_time_range_ns,
-        })
+        fs::write(&yaml_path, yaml).map_err(|source| BagError::Io { action: "write", path: yaml_path, source })?;
+        Ok(BagSummary { bag_dir, mcap_path, topics, message_count, log_time_range_ns })
     }
 }
 
@@ -194,11 +154,7 @@ fn topic_for<'t, M: RosMessage>(
     mcap_path: &Path,
     topic: &str,
 ) -> Result<&'t mut WriterTopic, BagError> {
-    let mcap_error = |doing, source| BagError::Mcap {
-        path: mcap_path.to_path_buf(),
-        doing,
-        source,
-    };
+    let mcap_error = |doing, source| BagError::Mcap { path: mcap_path.to_path_buf(), doing, source };
     match topics.entry(topic.to_string()) {
         Entry::Occupied(entry) => {
             let t = entry.into_mut();
@@ -218,14 +174,9 @@ fn topic_for<'t, M: RosMessage>(
                 .map_err(|e| mcap_error("adding a schema", e))?;
             // rosbag2 keeps each topic's QoS here; empty means "use the defaults".
             let metadata = BTreeMap::from([("offered_qos_profiles".into(), String::new())]);
-            let channel_id = mcap
-                .add_channel(schema_id, topic, "cdr", &metadata)
-                .map_err(|e| mcap_error("adding a channel", e))?;
-            Ok(entry.insert(WriterTopic {
-                message_type: M::TYPE,
-                channel_id,
-                message_count: 0,
-            }))
+            let channel_id =
+                mcap.add_channel(schema_id, topic, "cdr", &metadata).map_err(|e| mcap_error("adding a channel", e))?;
+            Ok(entry.insert(WriterTopic { message_type: M::TYPE, channel_id, message_count: 0 }))
         }
     }
 }
@@ -263,9 +214,7 @@ fn metadata_yaml(
     y.push_str(&format!("  version: {METADATA_VERSION}\n"));
     y.push_str("  storage_identifier: mcap\n");
     y.push_str(&format!("  duration:\n    nanoseconds: {duration_ns}\n"));
-    y.push_str(&format!(
-        "  starting_time:\n    nanoseconds_since_epoch: {start_ns}\n"
-    ));
+    y.push_str(&format!("  starting_time:\n    nanoseconds_since_epoch: {start_ns}\n"));
     y.push_str(&format!("  message_count: {message_count}\n"));
     if topics.is_empty() {
         y.push_str("  topics_with_message_count: []\n");
@@ -285,9 +234,7 @@ fn metadata_yaml(
     y.push_str(&format!("  relative_file_paths:\n    - {file}\n"));
     y.push_str("  files:\n");
     y.push_str(&format!("    - path: {file}\n"));
-    y.push_str(&format!(
-        "      starting_time:\n        nanoseconds_since_epoch: {start_ns}\n"
-    ));
+    y.push_str(&format!("      starting_time:\n        nanoseconds_since_epoch: {start_ns}\n"));
     y.push_str(&format!("      duration:\n        nanoseconds: {duration_ns}\n"));
     y.push_str(&format!("      message_count: {message_count}\n"));
     y

@@ -23,35 +23,19 @@ pub enum MeshError {
     Truncated { name: String, what: String },
     /// The file is not a well-formed file of its format.
     #[error("{name}: {location}: {what}")]
-    Malformed {
-        name: String,
-        location: String,
-        what: String,
-    },
+    Malformed { name: String, location: String, what: String },
     /// A valid file using a feature of its format that this crate does not read.
     #[error("{name}: {location}: unsupported: {what}")]
-    Unsupported {
-        name: String,
-        location: String,
-        what: String,
-    },
+    Unsupported { name: String, location: String, what: String },
     /// A face refers to a vertex that does not exist.
     #[error("{name}: {location}: vertex index {index} out of range ({vertex_count} vertices)")]
-    IndexOutOfRange {
-        name: String,
-        location: String,
-        index: i64,
-        vertex_count: usize,
-    },
+    IndexOutOfRange { name: String, location: String, index: i64, vertex_count: usize },
     /// A coordinate is NaN or infinite.
     #[error("{name}: {location}: non-finite coordinate")]
     NonFinite { name: String, location: String },
     /// No triangle is left once degenerate ones are dropped (or the file has none).
     #[error("{name}: no triangles ({degenerate_dropped} degenerate dropped)")]
-    Empty {
-        name: String,
-        degenerate_dropped: usize,
-    },
+    Empty { name: String, degenerate_dropped: usize },
     /// A [`crate::TriangleMesh`] built in memory breaks an invariant (see
     /// [`crate::TriangleMesh::validate`]).
     #[error("invalid mesh: {what}")]

@@ -32,11 +32,7 @@ pub struct RayHit {
 impl RayHit {
     /// The normal flipped to point against the ray, i.e. towards the sensor.
     pub fn facing_normal(&self) -> Vector3<f64> {
-        if self.back_face {
-            -self.normal
-        } else {
-            self.normal
-        }
+        if self.back_face { -self.normal } else { self.normal }
     }
 }
 
@@ -79,63 +75,44 @@ impl MeshIndex {
     /// Builds the BVH. Fails if the mesh is invalid or has no non-degenerate triangle, or if
     /// it is too large for `f32` (over ~1e38 m across).
     pub fn new(mesh: &TriangleMesh) -> Result<MeshIndex, MeshError> {
+        Self::from_mesh(mesh.clone())
+    }
+
+    /// [`MeshIndex::new`] without copying the mesh.
+    pub fn from_mesh(mesh: TriangleMesh) -> Result<MeshIndex, MeshError> {
         mesh.validate()?;
         let (min, max) = mesh.bounds();
-        let origin_m = if mesh.vertices_m.is_empty() {
-            Vector3::zeros()
-        } else {
-            (min.coords + max.coords) / 2.0
-        };
+        let origin_m = if mesh.vertices_m.is_empty() { Vector3::zeros() } else { (min.coords + max.coords) / 2.0 };
         let mut input_triangle = Vec::with_capacity(mesh.triangles.len());
         let mut indices = Vec::with_capacity(mesh.triangles.len());
         for (i, &t) in mesh.triangles.iter().enumerate() {
             if !is_degenerate(&mesh.vertices_m, t) {
                 // Triangles, unlike vertices, are not bounded by u32 indices.
-                let i = u32::try_from(i).map_err(|_| MeshError::InvalidMesh {
-                    what: "more than u32::MAX triangles".into(),
-                })?;
+                let i = u32::try_from(i)
+                    .map_err(|_| MeshError::InvalidMesh { what: "more than u32::MAX triangles".into() })?;
                 input_triangle.push(i);
                 indices.push(t);
             }
         }
         if indices.is_empty() {
             return Err(MeshError::InvalidMesh {
-                what: format!(
-                    "no triangle to index ({} triangles, all degenerate or none)",
-                    mesh.triangles.len()
-                ),
+                what: format!("no triangle to index ({} triangles, all degenerate or none)", mesh.triangles.len()),
             });
         }
-        let vertices: Vec<_> = mesh
-            .vertices_m
-            .iter()
-            .map(|p| point_to_parry(p, &origin_m))
-            .collect();
+        let vertices: Vec<_> = mesh.vertices_m.iter().map(|p| point_to_parry(p, &origin_m)).collect();
         if !vertices.iter().all(|v| v.is_finite()) {
-            return Err(MeshError::InvalidMesh {
-                what: "coordinates overflow f32 after centring".into(),
-            });
+            return Err(MeshError::InvalidMesh { what: "coordinates overflow f32 after centring".into() });
         }
-        let trimesh = TriMesh::new(vertices, indices).map_err(|e| MeshError::InvalidMesh {
-            what: format!("parry3d refused the mesh: {e}"),
-        })?;
+        let trimesh = TriMesh::new(vertices, indices)
+            .map_err(|e| MeshError::InvalidMesh { what: format!("parry3d refused the mesh: {e}") })?;
         // parry keeps triangles in order unless asked to clean up (no flags here); if that
         // ever changes, the index map would be wrong, so refuse rather than mislabel.
         if trimesh.num_triangles() != input_triangle.len() {
             return Err(MeshError::InvalidMesh {
-                what: format!(
-                    "parry3d kept {} of {} triangles",
-                    trimesh.num_triangles(),
-                    input_triangle.len()
-                ),
+                what: format!("parry3d kept {} of {} triangles", trimesh.num_triangles(), input_triangle.len()),
             });
         }
-        Ok(MeshIndex {
-            mesh: mesh.clone(),
-            trimesh,
-            origin_m,
-            input_triangle,
-        })
+        Ok(MeshIndex { mesh, trimesh, origin_m, input_triangle })
     }
 
     /// The mesh this index was built from.
@@ -152,50 +129,29 @@ impl MeshIndex {
     ///
     /// `direction` need not be unit length. `None` for a miss, and for a zero or non-finite
     /// direction, a non-finite origin or a negative range. `f64::INFINITY` is a valid range.
-    pub fn cast_ray(
-        &self,
-        origin: &Point3<f64>,
-        direction: &Vector3<f64>,
-        max_range_m: f64,
-    ) -> Option<RayHit> {
+    pub fn cast_ray(&self, origin: &Point3<f64>, direction: &Vector3<f64>, max_range_m: f64) -> Option<RayHit> {
         let norm = direction.norm();
-        if !(norm > 0.0 && norm.is_finite())
-            || !origin.coords.iter().all(|c| c.is_finite())
-            || !(max_range_m >= 0.0)
-        {
+        // `>=` is false for a NaN range.
+        let usable =
+            norm > 0.0 && norm.is_finite() && origin.coords.iter().all(|c| c.is_finite()) && max_range_m >= 0.0;
+        if !usable {
             return None;
         }
         let dir = direction / norm;
-        let ray = Ray::new(
-            point_to_parry(origin, &self.origin_m),
-            vector_to_parry(&dir),
-        );
-        let (k, toi_f32) = CompositeShapeRef(&self.trimesh).cast_local_ray(
-            &ray,
-            f32_limit(max_range_m),
-            true,
-        )?;
+        let ray = Ray::new(point_to_parry(origin, &self.origin_m), vector_to_parry(&dir));
+        let (k, toi_f32) = CompositeShapeRef(&self.trimesh).cast_local_ray(&ray, f32_limit(max_range_m), true)?;
         let triangle = self.input_triangle[k as usize];
         let corners = self.mesh.triangle(triangle as usize);
         let normal = triangle_normal(&corners);
         let along = dir.dot(&normal);
         // Exact plane distance in f64; a grazing ray keeps parry's value (the plane
         // intersection is ill-conditioned there, and so is any answer).
-        let distance_m = if along.abs() > 1e-6 {
-            ((corners[0] - origin).dot(&normal) / along).max(0.0)
-        } else {
-            f64::from(toi_f32)
-        };
+        let distance_m =
+            if along.abs() > 1e-6 { ((corners[0] - origin).dot(&normal) / along).max(0.0) } else { f64::from(toi_f32) };
         if distance_m > max_range_m {
             return None;
         }
-        Some(RayHit {
-            distance_m,
-            point: origin + dir * distance_m,
-            triangle,
-            normal,
-            back_face: along > 0.0,
-        })
+        Some(RayHit { distance_m, point: origin + dir * distance_m, triangle, normal, back_face: along > 0.0 })
     }
 
     /// The closest point of the mesh to `p`.
@@ -203,25 +159,21 @@ impl MeshIndex {
     /// `p` must be finite: a NaN or infinite `p` gives `distance_m = NaN` (and `point = p`,
     /// `triangle = 0`, a NaN normal), so that the NaN propagates rather than panicking.
     pub fn closest_point(&self, p: &Point3<f64>) -> ClosestPoint {
-        self.closest_point_within(p, f64::INFINITY)
-            .unwrap_or(ClosestPoint {
-                point: *p,
-                distance_m: f64::NAN,
-                triangle: 0,
-                normal: Vector3::repeat(f64::NAN),
-            })
+        self.closest_point_within(p, f64::INFINITY).unwrap_or(ClosestPoint {
+            point: *p,
+            distance_m: f64::NAN,
+            triangle: 0,
+            normal: Vector3::repeat(f64::NAN),
+        })
     }
 
     /// The closest point of the mesh to `p` if it is at most `max_distance_m` away.
     ///
     /// Cheaper than [`MeshIndex::closest_point`] when the mesh is far: the BVH prunes every
     /// box further than the limit. `None` also for a non-finite `p` or a negative limit.
-    pub fn closest_point_within(
-        &self,
-        p: &Point3<f64>,
-        max_distance_m: f64,
-    ) -> Option<ClosestPoint> {
-        if !p.coords.iter().all(|c| c.is_finite()) || !(max_distance_m >= 0.0) {
+    pub fn closest_point_within(&self, p: &Point3<f64>, max_distance_m: f64) -> Option<ClosestPoint> {
+        // `>=` is false for a NaN limit.
+        if !(p.coords.iter().all(|c| c.is_finite()) && max_distance_m >= 0.0) {
             return None;
         }
         let (k, _) = CompositeShapeRef(&self.trimesh).project_local_point(
@@ -251,11 +203,7 @@ impl MeshIndex {
 /// never loses a candidate the exact `f64` check would keep (parry also compares with `<`).
 fn f32_limit(limit_m: f64) -> f32 {
     let loose = limit_m * (1.0 + 1e-5) + 1e-4;
-    if loose < f64::from(f32::MAX) {
-        loose as f32
-    } else {
-        f32::MAX
-    }
+    if loose < f64::from(f32::MAX) { loose as f32 } else { f32::MAX }
 }
 
 #[cfg(test)]

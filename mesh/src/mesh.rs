@@ -22,10 +22,7 @@ pub struct TriangleMesh {
 impl TriangleMesh {
     /// A mesh from its parts, checked by [`TriangleMesh::validate`].
     pub fn new(vertices_m: Vec<Point3<f64>>, triangles: Vec<[u32; 3]>) -> Result<Self, MeshError> {
-        let mesh = Self {
-            vertices_m,
-            triangles,
-        };
+        let mesh = Self { vertices_m, triangles };
         mesh.validate()?;
         Ok(mesh)
     }
@@ -36,20 +33,11 @@ impl TriangleMesh {
     pub fn validate(&self) -> Result<(), MeshError> {
         if self.vertices_m.len() > u32::MAX as usize + 1 {
             return Err(MeshError::InvalidMesh {
-                what: format!(
-                    "{} vertices do not fit u32 indices",
-                    self.vertices_m.len()
-                ),
+                what: format!("{} vertices do not fit u32 indices", self.vertices_m.len()),
             });
         }
-        if let Some(i) = self
-            .vertices_m
-            .iter()
-            .position(|p| !p.coords.iter().all(|c| c.is_finite()))
-        {
-            return Err(MeshError::InvalidMesh {
-                what: format!("vertex {i} has a non-finite coordinate"),
-            });
+        if let Some(i) = self.vertices_m.iter().position(|p| !p.coords.iter().all(|c| c.is_finite())) {
+            return Err(MeshError::InvalidMesh { what: format!("vertex {i} has a non-finite coordinate") });
         }
         for (t, tri) in self.triangles.iter().enumerate() {
             if let Some(&i) = tri.iter().find(|&&i| i as usize >= self.vertices_m.len()) {
@@ -90,9 +78,7 @@ impl TriangleMesh {
 
     /// Sum of all triangle areas in m^2.
     pub fn total_area_m2(&self) -> f64 {
-        (0..self.triangles.len())
-            .map(|i| self.triangle_area(i))
-            .sum()
+        (0..self.triangles.len()).map(|i| self.triangle_area(i)).sum()
     }
 
     /// Component-wise `(min, max)` over all vertices (referenced or not).
@@ -120,8 +106,7 @@ impl TriangleMesh {
         // In range by the assert (an index can be u32::MAX only if the sum fits).
         let offset = self.vertices_m.len() as u32;
         self.vertices_m.extend_from_slice(&other.vertices_m);
-        self.triangles
-            .extend(other.triangles.iter().map(|t| t.map(|i| i + offset)));
+        self.triangles.extend(other.triangles.iter().map(|t| t.map(|i| i + offset)));
     }
 
     /// A copy with every vertex moved by `pose` (triangles unchanged).
@@ -135,10 +120,7 @@ impl TriangleMesh {
 
 /// Unit right-hand normal of a triangle; zero when it is degenerate.
 pub(crate) fn triangle_normal(t: &[Point3<f64>; 3]) -> Vector3<f64> {
-    (t[1] - t[0])
-        .cross(&(t[2] - t[0]))
-        .try_normalize(0.0)
-        .unwrap_or_else(Vector3::zeros)
+    (t[1] - t[0]).cross(&(t[2] - t[0])).try_normalize(0.0).unwrap_or_else(Vector3::zeros)
 }
 
 pub(crate) fn triangle_area(t: &[Point3<f64>; 3]) -> f64 {
@@ -151,8 +133,8 @@ pub(crate) fn is_degenerate(vertices_m: &[Point3<f64>], tri: [u32; 3]) -> bool {
         return true;
     }
     let t = tri.map(|i| vertices_m[i as usize]);
-    // Written as `!(area >= limit)` so a NaN area also counts as degenerate.
-    !(triangle_area(&t) >= DEGENERATE_AREA_M2)
+    let area = triangle_area(&t);
+    area.is_nan() || area < DEGENERATE_AREA_M2
 }
 
 #[cfg(test)]
@@ -162,11 +144,7 @@ mod tests {
 
     fn unit_triangle() -> TriangleMesh {
         TriangleMesh::new(
-            vec![
-                Point3::new(0.0, 0.0, 0.0),
-                Point3::new(1.0, 0.0, 0.0),
-                Point3::new(0.0, 1.0, 0.0),
-            ],
+            vec![Point3::new(0.0, 0.0, 0.0), Point3::new(1.0, 0.0, 0.0), Point3::new(0.0, 1.0, 0.0)],
             vec![[0, 1, 2]],
         )
         .unwrap()

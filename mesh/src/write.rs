@@ -14,11 +14,7 @@ use crate::{MeshError, TriangleMesh};
 /// Writes the mesh as it is; [`write_ply_binary`] checks it first. Indices that do not fit an
 /// `int` (more than 2^31 vertices) switch the index type to `uint`.
 pub fn ply_binary_bytes(mesh: &TriangleMesh) -> Vec<u8> {
-    let index_type = if mesh.vertices_m.len() > i32::MAX as usize {
-        "uint"
-    } else {
-        "int"
-    };
+    let index_type = if mesh.vertices_m.len() > i32::MAX as usize { "uint" } else { "int" };
     let header = format!(
         "ply\nformat binary_little_endian 1.0\ncomment planloc-mesh\nelement vertex {}\n\
          property float x\nproperty float y\nproperty float z\nelement face {}\n\
@@ -26,8 +22,7 @@ pub fn ply_binary_bytes(mesh: &TriangleMesh) -> Vec<u8> {
         mesh.vertices_m.len(),
         mesh.triangles.len()
     );
-    let mut out =
-        Vec::with_capacity(header.len() + 12 * mesh.vertices_m.len() + 13 * mesh.triangles.len());
+    let mut out = Vec::with_capacity(header.len() + 12 * mesh.vertices_m.len() + 13 * mesh.triangles.len());
     out.extend_from_slice(header.as_bytes());
     for p in &mesh.vertices_m {
         for c in [p.x, p.y, p.z] {
@@ -68,10 +63,7 @@ pub fn write_obj(mesh: &TriangleMesh, path: &Path) -> Result<(), MeshError> {
 }
 
 fn write_file(path: &Path, bytes: &[u8]) -> Result<(), MeshError> {
-    std::fs::write(path, bytes).map_err(|source| MeshError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
+    std::fs::write(path, bytes).map_err(|source| MeshError::Io { path: path.to_path_buf(), source })
 }
 
 #[cfg(test)]
@@ -85,7 +77,7 @@ mod tests {
             vec![
                 Point3::new(0.0, 0.0, 0.0),
                 Point3::new(1.5, -2.25, 0.125),
-                Point3::new(-3.0, 4.0, 1e-3 as f32 as f64),
+                Point3::new(-3.0, 4.0, f64::from(1e-3_f32)),
                 Point3::new(10.0, 10.0, 10.0),
             ],
             vec![[0, 1, 2], [1, 3, 2]],

@@ -1,6 +1,7 @@
 //! `planloc`: the one binary. Each subcommand is a thin wrapper over a library crate.
 
 mod config_cmd;
+mod sim_cmd;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -18,6 +19,8 @@ enum Command {
     /// Check configuration files, print the defaults, or name a floorplan.
     #[command(subcommand)]
     Config(config_cmd::ConfigCommand),
+    /// Generate a synthetic building and record robot drives through it (ROS 2 MCAP bags).
+    Sim(sim_cmd::SimArgs),
 }
 
 fn main() -> ExitCode {
@@ -28,6 +31,7 @@ fn main() -> ExitCode {
     init_logging();
     let result = match cli.command {
         Command::Config(command) => config_cmd::run(command),
+        Command::Sim(args) => sim_cmd::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

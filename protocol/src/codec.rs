@@ -109,7 +109,7 @@ mod tests {
             floorplan: FloorplanId::from_mesh_bytes(b"garage"),
             stamp_ns: 1_700_000_000_123_456_789,
             camera: "cam1".into(),
-            map_from_camera: Pose { translation_m: [1.0, 2.0, 0.5], rotation_xyzw: [0.0, 0.0, 0.7071, 0.7071] },
+            map_from_camera: Pose { translation_m: [1.0, 2.0, 0.5], rotation_xyzw: [0.0, 0.0, 0.6, 0.8] },
             model_version: Some(3),
             rgb_png: vec![0x89, b'P', b'N', b'G', 1, 2, 3],
             label_png: LabelMask::filled(4, 3, LabelMask::FOREGROUND).to_png(),

@@ -113,6 +113,9 @@ fn bounding_rect(points: &[Point2<f64>]) -> Rect {
 /// One clutter object: shapes with their materials.
 type Object = Vec<(Shape, Material)>;
 
+/// Makes an object at a position with a heading.
+type MakeObject = fn(&mut Builder, [f64; 2], f64) -> Object;
+
 struct Builder {
     rng: ChaCha8Rng,
     palette: Palette,
@@ -160,9 +163,17 @@ impl Builder {
 
     /// Structure exactly as planned.
     fn structure(&mut self, shape: Shape, material: Material) {
-        self.taken.push(bounding_rect(&shape.footprint()));
+        self.block(&shape);
         self.plan.push(shape.clone());
         self.parts.push(Part { shape, surface: Surface::Planned, material });
+    }
+
+    /// Marks a shape's footprint as taken if it stands where clutter would (not floor or ceiling).
+    fn block(&mut self, shape: &Shape) {
+        let (z0, z1) = shape.z_range_m();
+        if z0 < ROBOT_HEIGHT_M && z1 > 0.05 {
+            self.taken.push(bounding_rect(&shape.footprint()));
+        }
     }
 
     /// An interior wall from `a` to `b` (axis-aligned), with doorways `(offset from a, width)`.
@@ -171,8 +182,8 @@ impl Builder {
         let along_x = (a[1] - b[1]).abs() < 1e-9;
         let (start, end) = if along_x { (a[0].min(b[0]), a[0].max(b[0])) } else { (a[1].min(b[1]), a[1].max(b[1])) };
         let line = if along_x { a[1] } else { a[0] };
-        let shift_m = if self.rng.random_bool(shift_probability) {
-            let magnitude = self.rng.random_range(0.01..0.04);
+        let shift_m: f64 = if self.rng.random_bool(shift_probability) {
+            let magnitude: f64 = self.rng.random_range(0.01..0.04);
             if self.rng.random_bool(0.5) { magnitude } else { -magnitude }
         } else {
             0.0
@@ -216,7 +227,7 @@ impl Builder {
             } else {
                 Shape::aabb([line - h + shift_m, from, z0], [line + h + shift_m, to, z1])
             };
-            self.taken.push(bounding_rect(&built.footprint()));
+            self.block(&built);
             self.plan.push(planned);
             self.parts.push(Part { shape: built, surface: Surface::Planned, material: wall });
         }
@@ -225,7 +236,10 @@ impl Builder {
     fn pillar(&mut self, center: [f64; 2], size_m: f64) {
         let h = size_m / 2.0;
         let pillar = self.palette.pillar;
-        self.structure(Shape::aabb([center[0] - h, center[1] - h, 0.0], [center[0] + h, center[1] + h, self.ceiling_m]), pillar);
+        self.structure(
+            Shape::aabb([center[0] - h, center[1] - h, 0.0], [center[0] + h, center[1] + h, self.ceiling_m]),
+            pillar,
+        );
     }
 
     /// Places an object if its footprint is free; returns whether it was placed.
@@ -254,7 +268,7 @@ impl Builder {
     }
 
     /// Tries up to `attempts` random positions in `area` for objects made by `make`.
-    fn scatter(&mut self, area: Rect, count: usize, attempts: usize, make: fn(&mut Builder, [f64; 2], f64) -> Object) {
+    fn scatter(&mut self, area: Rect, count: usize, attempts: usize, make: MakeObject) {
         let mut placed = 0;
         for _ in 0..attempts {
             if placed == count {
@@ -326,7 +340,8 @@ fn pile(b: &mut Builder, center: [f64; 2], yaw: f64) -> Object {
     (0..n)
         .map(|i| {
             let local = [b.rng.random_range(-0.6..0.6), b.rng.random_range(-0.6..0.6)];
-            let size = Vector3::new(b.rng.random_range(0.3..1.0), b.rng.random_range(0.3..0.9), b.rng.random_range(0.15..0.5));
+            let size =
+                Vector3::new(b.rng.random_range(0.3..1.0), b.rng.random_range(0.3..0.9), b.rng.random_range(0.15..0.5));
             let roll = b.rng.random_range(-0.3..0.3);
             let pitch = b.rng.random_range(-0.3..0.3);
             let xy = yawed(center, yaw, local);
@@ -348,9 +363,14 @@ fn scaffolding(b: &mut Builder, center: [f64; 2], yaw: f64) -> Object {
     let plank = b.clutter_material();
     let (len, depth, height) = (2.5, 0.8, b.ceiling_m - 0.4);
     let mut object = Vec::new();
-    for (lx, ly) in [(len / 2.0, depth / 2.0), (len / 2.0, -depth / 2.0), (-len / 2.0, depth / 2.0), (-len / 2.0, -depth / 2.0)] {
+    for (lx, ly) in
+        [(len / 2.0, depth / 2.0), (len / 2.0, -depth / 2.0), (-len / 2.0, depth / 2.0), (-len / 2.0, -depth / 2.0)]
+    {
         let xy = yawed(center, yaw, [lx, ly]);
-        object.push((Shape::Prism { center: Point2::new(xy[0], xy[1]), radius_m: 0.04, z_min_m: 0.0, z_max_m: height, sides: 6 }, steel));
+        object.push((
+            Shape::Prism { center: Point2::new(xy[0], xy[1]), radius_m: 0.04, z_min_m: 0.0, z_max_m: height, sides: 6 },
+            steel,
+        ));
     }
     for level in [0.9, 1.9] {
         if level + 0.05 < height {
@@ -362,7 +382,16 @@ fn scaffolding(b: &mut Builder, center: [f64; 2], yaw: f64) -> Object {
 
 fn barrel(b: &mut Builder, center: [f64; 2], _yaw: f64) -> Object {
     let material = b.clutter_material();
-    vec![(Shape::Prism { center: Point2::new(center[0], center[1]), radius_m: 0.3, z_min_m: 0.0, z_max_m: 0.9, sides: 12 }, material)]
+    vec![(
+        Shape::Prism {
+            center: Point2::new(center[0], center[1]),
+            radius_m: 0.3,
+            z_min_m: 0.0,
+            z_max_m: 0.9,
+            sides: 12,
+        },
+        material,
+    )]
 }
 
 fn crate_stack(b: &mut Builder, center: [f64; 2], yaw: f64) -> Object {
@@ -386,7 +415,10 @@ fn desk_with_chair(b: &mut Builder, center: [f64; 2], yaw: f64) -> Object {
     let chair = b.clutter_material();
     object.push((Shape::standing_box(seat, [0.48, 0.48, 0.08], 0.42, yaw), chair));
     object.push((Shape::standing_box(yawed(center, yaw, [0.0, -0.88]), [0.48, 0.06, 0.5], 0.5, yaw), chair));
-    object.push((Shape::Prism { center: Point2::new(seat[0], seat[1]), radius_m: 0.05, z_min_m: 0.0, z_max_m: 0.42, sides: 6 }, dark));
+    object.push((
+        Shape::Prism { center: Point2::new(seat[0], seat[1]), radius_m: 0.05, z_min_m: 0.0, z_max_m: 0.42, sides: 6 },
+        dark,
+    ));
     object
 }
 
@@ -404,7 +436,10 @@ fn shelf(b: &mut Builder, center: [f64; 2], yaw: f64) -> Object {
     let goods = b.clutter_material();
     for i in 0..4 {
         let lx = b.rng.random_range(-0.5..0.5);
-        object.push((Shape::standing_box(yawed(center, yaw, [lx, 0.0]), [0.5, 0.3, 0.3], 0.08 + i as f64 * 0.45, yaw), goods));
+        object.push((
+            Shape::standing_box(yawed(center, yaw, [lx, 0.0]), [0.5, 0.3, 0.3], 0.08 + i as f64 * 0.45, yaw),
+            goods,
+        ));
     }
     object
 }
@@ -488,8 +523,13 @@ fn add_partition(b: &mut Builder, area: Rect) {
     }
 }
 
-fn garage(rng: ChaCha8Rng) -> Building {
-    let (w, d, h) = (30.0, 20.0, 2.8);
+/// A dimension drawn around `nominal_m`, rounded to half metres as architects do.
+fn dimension(rng: &mut ChaCha8Rng, nominal_m: f64, spread: f64) -> f64 {
+    (nominal_m * rng.random_range(1.0 - spread..1.0 + spread) * 2.0).round() / 2.0
+}
+
+fn garage(mut rng: ChaCha8Rng) -> Building {
+    let (w, d, h) = (dimension(&mut rng, 30.0, 0.12), dimension(&mut rng, 20.0, 0.1), 2.8);
     let mut b = Builder::new(Style::Garage, rng, [w, d], h);
     // Pillars on two rows; the drive lanes between rows stay clear.
     let rows = [d / 3.0, 2.0 * d / 3.0];
@@ -504,7 +544,12 @@ fn garage(rng: ChaCha8Rng) -> Building {
     b.keep_clear.push([1.5, d - 6.2, w - 1.5, d - 5.0]);
     b.keep_clear.push([1.5, d / 2.0 - 0.6, w - 1.5, d / 2.0 + 0.6]);
     // Parked cars, nose to the wall or to the pillar line; under half the bays are taken.
-    let bay_rows = [(2.4, std::f64::consts::FRAC_PI_2), (d - 2.4, std::f64::consts::FRAC_PI_2), (rows[0] + 2.4, std::f64::consts::FRAC_PI_2), (rows[1] - 2.4, std::f64::consts::FRAC_PI_2)];
+    let bay_rows = [
+        (2.4, std::f64::consts::FRAC_PI_2),
+        (d - 2.4, std::f64::consts::FRAC_PI_2),
+        (rows[0] + 2.4, std::f64::consts::FRAC_PI_2),
+        (rows[1] - 2.4, std::f64::consts::FRAC_PI_2),
+    ];
     for (y, yaw) in bay_rows {
         let mut x = 2.0;
         while x < w - 1.5 {
@@ -525,8 +570,8 @@ fn garage(rng: ChaCha8Rng) -> Building {
     b.finish(Style::Garage, [0.0, 0.0], [w, d], spacing)
 }
 
-fn construction(rng: ChaCha8Rng) -> Building {
-    let (w, d, h) = (22.0, 16.0, 3.0);
+fn construction(mut rng: ChaCha8Rng) -> Building {
+    let (w, d, h) = (dimension(&mut rng, 22.0, 0.1), dimension(&mut rng, 16.0, 0.1), 3.0);
     let mut b = Builder::new(Style::Construction, rng, [w, d], h);
     // A 3 x 2 grid of rooms with wide openings.
     let xs = [w / 3.0, 2.0 * w / 3.0];
@@ -554,15 +599,16 @@ fn construction(rng: ChaCha8Rng) -> Building {
     b.finish(Style::Construction, [0.0, 0.0], [w, d], spacing)
 }
 
-fn office(rng: ChaCha8Rng) -> Building {
-    let (w, d, h) = (24.0, 14.0, 2.7);
+fn office(mut rng: ChaCha8Rng) -> Building {
+    let (w, d, h) = (dimension(&mut rng, 24.0, 0.1), 14.0, 2.7);
     let mut b = Builder::new(Style::Office, rng, [w, d], h);
     let (corridor_lo, corridor_hi) = (6.0, 8.0);
-    let room_w = 4.0;
-    let rooms = (w / room_w) as usize;
+    let rooms = (w / 4.0).round() as usize;
+    let room_w = w / rooms as f64;
     // Corridor walls, one door per room.
     for y in [corridor_lo, corridor_hi] {
-        let doors: Vec<(f64, f64)> = (0..rooms).map(|i| (i as f64 * room_w + b.rng.random_range(0.6..room_w - 1.6), 1.0)).collect();
+        let doors: Vec<(f64, f64)> =
+            (0..rooms).map(|i| (i as f64 * room_w + b.rng.random_range(0.6..room_w - 1.6), 1.0)).collect();
         b.wall([0.0, y], [w, y], &doors, 0.3);
     }
     // Walls between rooms.
@@ -603,20 +649,30 @@ fn source(rng: ChaCha8Rng) -> Building {
         let x = i as f64 * room_w;
         for j in 0..rows {
             let door = b.rng.random_range(0.5..room_d - 1.5);
-            b.wall([x, j as f64 * room_d], [x, (j + 1) as f64 * room_d], &[(door, 0.9)], 0.0);
+            b.wall([x, j as f64 * room_d], [x, (j + 1) as f64 * room_d], &[(door, 1.0)], 0.0);
         }
     }
     for j in 1..rows {
         let y = j as f64 * room_d;
         for i in 0..cols {
             let door = b.rng.random_range(0.5..room_w - 1.5);
-            b.wall([i as f64 * room_w + WALL_T / 2.0, y], [(i + 1) as f64 * room_w - WALL_T / 2.0, y], &[(door, 0.9)], 0.0);
+            b.wall(
+                [i as f64 * room_w + WALL_T / 2.0, y],
+                [(i + 1) as f64 * room_w - WALL_T / 2.0, y],
+                &[(door, 1.0)],
+                0.0,
+            );
         }
     }
-    let makers: [fn(&mut Builder, [f64; 2], f64) -> Object; 6] = [sofa, bed, table_with_chairs, shelf, cabinet, plant];
+    let makers: [MakeObject; 6] = [sofa, bed, table_with_chairs, shelf, cabinet, plant];
     for i in 0..cols {
         for j in 0..rows {
-            let area = [i as f64 * room_w + 0.5, j as f64 * room_d + 0.5, (i + 1) as f64 * room_w - 0.5, (j + 1) as f64 * room_d - 0.5];
+            let area = [
+                i as f64 * room_w + 0.5,
+                j as f64 * room_d + 0.5,
+                (i + 1) as f64 * room_w - 0.5,
+                (j + 1) as f64 * room_d - 0.5,
+            ];
             let count = b.rng.random_range(2..5);
             for _ in 0..count {
                 let make = *makers.choose(&mut b.rng).expect("invariant: non-empty");
@@ -652,7 +708,11 @@ mod tests {
             assert!(building.stats.clutter_objects >= 5, "{style}: {:?}", building.stats);
             let unplanned = building.parts.iter().filter(|p| p.surface == Surface::Unplanned).count();
             assert!(unplanned > building.stats.clutter_objects);
-            assert_eq!(building.plan.len(), building.parts.len() - unplanned, "{style}: the plan is the planned structure");
+            assert_eq!(
+                building.plan.len(),
+                building.parts.len() - unplanned,
+                "{style}: the plan is the planned structure"
+            );
             if style != Style::Source {
                 assert_eq!(building.stats.unplanned_partitions, 1, "{style}");
             }

@@ -1,5 +1,21 @@
-//! Synthetic buildings and robot recordings: procedural floorplans with clutter, a spinning
-//! LiDAR and three cameras by ray casting, ground truth, written as a floorplan mesh and ROS 2
-//! MCAP bags that the rest of planloc reads exactly as it reads a real robot's.
+//! Synthetic buildings and robot recordings, read by the rest of planloc exactly as it reads a
+//! real robot's bags.
 //!
-//! Lands with issue 3.
+//! A [`building::Building`] has a floorplan (structure only) and a built world: the structure a
+//! few centimetres off the plan, an unplanned partition, and the clutter of its [`Style`].
+//! [`render::Scene`] ray-casts that world for a spinning LiDAR and three cameras (one BVH, so
+//! images and scans agree) with ground-truth labels; [`trajectory`] drives a robot through free
+//! space. Start at [`record::simulate`], which writes `floorplan.ply`, `world.json` and one ROS 2
+//! bag per drive. Never here: localisation, learning, networking.
+
+pub mod building;
+pub mod record;
+pub mod render;
+pub mod rig;
+pub mod shapes;
+pub mod style;
+pub mod texture;
+pub mod trajectory;
+
+pub use record::{SimConfig, SimError, TrajectoryInfo, WorldInfo, simulate};
+pub use style::Style;

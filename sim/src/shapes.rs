@@ -64,20 +64,26 @@ impl Shape {
         let triangles = match self {
             // Corner index bits: x = bit 0, y = bit 1, z = bit 2.
             Shape::Box { .. } => vec![
-                [0, 2, 3], [0, 3, 1], // bottom (-z)
-                [4, 5, 7], [4, 7, 6], // top (+z)
-                [0, 1, 5], [0, 5, 4], // -y
-                [2, 6, 7], [2, 7, 3], // +y
-                [0, 4, 6], [0, 6, 2], // -x
-                [1, 3, 7], [1, 7, 5], // +x
+                [0, 2, 3],
+                [0, 3, 1], // bottom (-z)
+                [4, 5, 7],
+                [4, 7, 6], // top (+z)
+                [0, 1, 5],
+                [0, 5, 4], // -y
+                [2, 6, 7],
+                [2, 7, 3], // +y
+                [0, 4, 6],
+                [0, 6, 2], // -x
+                [1, 3, 7],
+                [1, 7, 5], // +x
             ],
             Shape::Prism { sides, .. } => {
                 let n = *sides as u32;
                 let mut t = Vec::with_capacity(4 * *sides);
                 for i in 0..n {
                     let j = (i + 1) % n;
-                    t.push([i, j + n, j]);
-                    t.push([i, i + n, j + n]);
+                    t.push([i, j, j + n]);
+                    t.push([i, j + n, i + n]);
                 }
                 for i in 1..n - 1 {
                     t.push([0, i + 1, i]); // bottom
@@ -111,7 +117,8 @@ pub fn convex_hull(mut points: Vec<Point2<f64>>) -> Vec<Point2<f64>> {
     if points.len() < 3 {
         return points;
     }
-    let cross = |o: &Point2<f64>, a: &Point2<f64>, b: &Point2<f64>| (a.x - o.x) * (b.y - o.y) - (a.y - o.y) * (b.x - o.x);
+    let cross =
+        |o: &Point2<f64>, a: &Point2<f64>, b: &Point2<f64>| (a.x - o.x) * (b.y - o.y) - (a.y - o.y) * (b.x - o.x);
     let mut hull: Vec<Point2<f64>> = Vec::with_capacity(points.len() * 2);
     for pass in 0..2 {
         let start = hull.len();
@@ -167,7 +174,8 @@ mod tests {
 
     #[test]
     fn a_prism_mesh_faces_outwards() {
-        let shape = Shape::Prism { center: Point2::new(0.0, 0.0), radius_m: 0.5, z_min_m: 0.0, z_max_m: 1.8, sides: 12 };
+        let shape =
+            Shape::Prism { center: Point2::new(0.0, 0.0), radius_m: 0.5, z_min_m: 0.0, z_max_m: 1.8, sides: 12 };
         total_area_and_outward(&shape.to_mesh(), Point3::new(0.0, 0.0, 0.9));
         let footprint = shape.footprint();
         assert!(inside_convex(&footprint, &Point2::new(0.3, 0.1)));

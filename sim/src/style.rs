@@ -43,10 +43,7 @@ pub struct UnknownStyle(pub String);
 impl FromStr for Style {
     type Err = UnknownStyle;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Style::ALL
-            .into_iter()
-            .find(|style| style.name() == s)
-            .ok_or_else(|| UnknownStyle(s.to_owned()))
+        Style::ALL.into_iter().find(|style| style.name() == s).ok_or_else(|| UnknownStyle(s.to_owned()))
     }
 }
 
@@ -86,7 +83,7 @@ pub struct Lighting {
     pub light_rgb: [f32; 3],
     /// Uniform light reaching every surface.
     pub ambient: f32,
-    /// Strength of each ceiling lamp.
+    /// Relative strength of the ceiling lamps (normalised so the floor gets about 1).
     pub lamp_power: f32,
     /// Lamp grid spacing, metres.
     pub lamp_spacing_m: f64,
@@ -102,7 +99,7 @@ pub struct Palette {
     pub wall: Material,
     pub ceiling: Material,
     pub pillar: Material,
-    pub clutter: &'static [Material],
+    pub clutter: Vec<Material>,
     pub lighting: Lighting,
 }
 
@@ -113,11 +110,14 @@ const fn plain(rgb: [f32; 3], noise: f32) -> Material {
 pub fn palette(style: Style) -> Palette {
     match style {
         Style::Garage => Palette {
-            floor: Material::new([0.35, 0.35, 0.36], Texture::Stripes { period_m: 2.5, width_m: 0.12, rgb: [0.8, 0.7, 0.15] }),
+            floor: Material::new(
+                [0.35, 0.35, 0.36],
+                Texture::Stripes { period_m: 2.5, width_m: 0.12, rgb: [0.8, 0.7, 0.15] },
+            ),
             wall: Material::new([0.55, 0.55, 0.53], Texture::Concrete { blotch: 0.12 }),
             ceiling: Material::new([0.6, 0.6, 0.6], Texture::Concrete { blotch: 0.08 }),
             pillar: Material::new([0.62, 0.6, 0.55], Texture::Concrete { blotch: 0.1 }),
-            clutter: &[
+            clutter: vec![
                 plain([0.6, 0.05, 0.05], 0.02),
                 plain([0.05, 0.12, 0.45], 0.02),
                 plain([0.8, 0.8, 0.82], 0.02),
@@ -128,7 +128,7 @@ pub fn palette(style: Style) -> Palette {
             lighting: Lighting {
                 light_rgb: [0.95, 1.0, 1.05],
                 ambient: 0.25,
-                lamp_power: 1.6,
+                lamp_power: 1.0,
                 lamp_spacing_m: 6.0,
                 exposure: 1.1,
                 noise_std: 3.0,
@@ -139,7 +139,7 @@ pub fn palette(style: Style) -> Palette {
             wall: Material::new([0.62, 0.6, 0.56], Texture::Concrete { blotch: 0.2 }),
             ceiling: Material::new([0.55, 0.54, 0.52], Texture::Concrete { blotch: 0.2 }),
             pillar: Material::new([0.6, 0.58, 0.54], Texture::Concrete { blotch: 0.2 }),
-            clutter: &[
+            clutter: vec![
                 plain([0.85, 0.45, 0.05], 0.05),
                 Material::new([0.55, 0.4, 0.22], Texture::Wood { rings_per_m: 12.0 }),
                 plain([0.2, 0.3, 0.6], 0.04),
@@ -150,7 +150,7 @@ pub fn palette(style: Style) -> Palette {
             lighting: Lighting {
                 light_rgb: [1.1, 0.98, 0.82],
                 ambient: 0.22,
-                lamp_power: 1.4,
+                lamp_power: 1.0,
                 lamp_spacing_m: 5.0,
                 exposure: 1.0,
                 noise_std: 4.0,
@@ -161,7 +161,7 @@ pub fn palette(style: Style) -> Palette {
             wall: plain([0.85, 0.85, 0.82], 0.015),
             ceiling: Material::new([0.9, 0.9, 0.9], Texture::Tiles { size_m: 0.6, grout: 0.15 }),
             pillar: plain([0.8, 0.8, 0.78], 0.015),
-            clutter: &[
+            clutter: vec![
                 Material::new([0.6, 0.45, 0.3], Texture::Wood { rings_per_m: 20.0 }),
                 plain([0.15, 0.15, 0.17], 0.02),
                 plain([0.7, 0.72, 0.75], 0.02),
@@ -172,7 +172,7 @@ pub fn palette(style: Style) -> Palette {
             lighting: Lighting {
                 light_rgb: [1.0, 1.0, 1.0],
                 ambient: 0.35,
-                lamp_power: 1.2,
+                lamp_power: 1.0,
                 lamp_spacing_m: 3.0,
                 exposure: 1.0,
                 noise_std: 2.5,
@@ -183,7 +183,7 @@ pub fn palette(style: Style) -> Palette {
             wall: plain([0.9, 0.8, 0.62], 0.02),
             ceiling: plain([0.95, 0.93, 0.88], 0.01),
             pillar: plain([0.85, 0.75, 0.6], 0.02),
-            clutter: &[
+            clutter: vec![
                 plain([0.7, 0.2, 0.25], 0.03),
                 plain([0.25, 0.5, 0.35], 0.03),
                 Material::new([0.5, 0.3, 0.15], Texture::Wood { rings_per_m: 15.0 }),
@@ -194,7 +194,7 @@ pub fn palette(style: Style) -> Palette {
             lighting: Lighting {
                 light_rgb: [1.15, 1.0, 0.78],
                 ambient: 0.3,
-                lamp_power: 1.1,
+                lamp_power: 1.0,
                 lamp_spacing_m: 2.5,
                 exposure: 1.1,
                 noise_std: 2.0,

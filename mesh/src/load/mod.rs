@@ -64,24 +64,14 @@ pub struct LoadedMesh {
 pub fn load_mesh(path: &Path) -> Result<LoadedMesh, MeshError> {
     let format = MeshFormat::from_path(path).ok_or_else(|| MeshError::UnknownFormat {
         path: path.to_path_buf(),
-        extension: path
-            .extension()
-            .map(|e| e.to_string_lossy().into_owned())
-            .unwrap_or_default(),
+        extension: path.extension().map(|e| e.to_string_lossy().into_owned()).unwrap_or_default(),
     })?;
-    let bytes = std::fs::read(path).map_err(|source| MeshError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let bytes = std::fs::read(path).map_err(|source| MeshError::Io { path: path.to_path_buf(), source })?;
     parse_mesh(&bytes, format, &path.display().to_string())
 }
 
 /// Parses a mesh from the bytes of a file; `name_for_errors` names it in errors and logs.
-pub fn parse_mesh(
-    bytes: &[u8],
-    format: MeshFormat,
-    name_for_errors: &str,
-) -> Result<LoadedMesh, MeshError> {
+pub fn parse_mesh(bytes: &[u8], format: MeshFormat, name_for_errors: &str) -> Result<LoadedMesh, MeshError> {
     let mut builder = Builder::new(name_for_errors);
     match format {
         MeshFormat::Ply => ply::parse(bytes, &mut builder)?,
@@ -104,13 +94,7 @@ pub(crate) struct Builder<'a> {
 
 impl<'a> Builder<'a> {
     fn new(name: &'a str) -> Self {
-        Builder {
-            name,
-            vertices_m: Vec::new(),
-            triangles: Vec::new(),
-            polygons_triangulated: 0,
-            short_faces: 0,
-        }
+        Builder { name, vertices_m: Vec::new(), triangles: Vec::new(), polygons_triangulated: 0, short_faces: 0 }
     }
 
     pub(crate) fn vertex_count(&self) -> usize {
@@ -119,26 +103,17 @@ impl<'a> Builder<'a> {
 
     /// Reserves room for `count` more vertices, bounded by what `remaining_bytes` can hold.
     pub(crate) fn reserve_vertices(&mut self, count: u64, remaining_bytes: usize, min_bytes: usize) {
-        self.vertices_m
-            .reserve(bounded_capacity(count, remaining_bytes, min_bytes));
+        self.vertices_m.reserve(bounded_capacity(count, remaining_bytes, min_bytes));
     }
 
     pub(crate) fn reserve_faces(&mut self, count: u64, remaining_bytes: usize, min_bytes: usize) {
-        self.triangles
-            .reserve(bounded_capacity(count, remaining_bytes, min_bytes));
+        self.triangles.reserve(bounded_capacity(count, remaining_bytes, min_bytes));
     }
 
     /// Adds a vertex; `location` is only called to build an error.
-    pub(crate) fn push_vertex(
-        &mut self,
-        xyz: [f64; 3],
-        location: impl FnOnce() -> String,
-    ) -> Result<(), MeshError> {
+    pub(crate) fn push_vertex(&mut self, xyz: [f64; 3], location: impl FnOnce() -> String) -> Result<(), MeshError> {
         if !xyz.iter().all(|c| c.is_finite()) {
-            return Err(MeshError::NonFinite {
-                name: self.name.to_owned(),
-                location: location(),
-            });
+            return Err(MeshError::NonFinite { name: self.name.to_owned(), location: location() });
         }
         if self.vertices_m.len() > u32::MAX as usize {
             return Err(self.malformed(location(), "more vertices than u32 indices can address"));
@@ -148,11 +123,7 @@ impl<'a> Builder<'a> {
     }
 
     /// Checks a raw index from the file against the vertices read so far.
-    pub(crate) fn check_index(
-        &self,
-        index: i64,
-        location: impl FnOnce() -> String,
-    ) -> Result<u32, MeshError> {
+    pub(crate) fn check_index(&self, index: i64, location: impl FnOnce() -> String) -> Result<u32, MeshError> {
         if index >= 0 && (index as u64) < self.vertices_m.len() as u64 {
             Ok(index as u32)
         } else {
@@ -168,43 +139,26 @@ impl<'a> Builder<'a> {
             n => {
                 self.polygons_triangulated += 1;
                 for k in 1..n - 1 {
-                    self.triangles
-                        .push([indices[0], indices[k], indices[k + 1]]);
+                    self.triangles.push([indices[0], indices[k], indices[k + 1]]);
                 }
             }
         }
     }
 
     pub(crate) fn malformed(&self, location: String, what: impl Into<String>) -> MeshError {
-        MeshError::Malformed {
-            name: self.name.to_owned(),
-            location,
-            what: what.into(),
-        }
+        MeshError::Malformed { name: self.name.to_owned(), location, what: what.into() }
     }
 
     pub(crate) fn truncated(&self, what: impl Into<String>) -> MeshError {
-        MeshError::Truncated {
-            name: self.name.to_owned(),
-            what: what.into(),
-        }
+        MeshError::Truncated { name: self.name.to_owned(), what: what.into() }
     }
 
     pub(crate) fn unsupported(&self, location: String, what: impl Into<String>) -> MeshError {
-        MeshError::Unsupported {
-            name: self.name.to_owned(),
-            location,
-            what: what.into(),
-        }
+        MeshError::Unsupported { name: self.name.to_owned(), location, what: what.into() }
     }
 
     pub(crate) fn out_of_range(&self, index: i64, location: String) -> MeshError {
-        MeshError::IndexOutOfRange {
-            name: self.name.to_owned(),
-            location,
-            index,
-            vertex_count: self.vertices_m.len(),
-        }
+        MeshError::IndexOutOfRange { name: self.name.to_owned(), location, index, vertex_count: self.vertices_m.len() }
     }
 
     fn finish(self) -> Result<LoadedMesh, MeshError> {
@@ -217,11 +171,7 @@ impl<'a> Builder<'a> {
         }
         let before = self.triangles.len();
         let vertices_m = self.vertices_m;
-        let triangles: Vec<[u32; 3]> = self
-            .triangles
-            .into_iter()
-            .filter(|&t| !is_degenerate(&vertices_m, t))
-            .collect();
+        let triangles: Vec<[u32; 3]> = self.triangles.into_iter().filter(|&t| !is_degenerate(&vertices_m, t)).collect();
         let degenerate_dropped = before - triangles.len() + self.short_faces;
         if degenerate_dropped > 0 {
             tracing::warn!(
@@ -231,16 +181,10 @@ impl<'a> Builder<'a> {
             );
         }
         if triangles.is_empty() {
-            return Err(MeshError::Empty {
-                name: self.name.to_owned(),
-                degenerate_dropped,
-            });
+            return Err(MeshError::Empty { name: self.name.to_owned(), degenerate_dropped });
         }
         Ok(LoadedMesh {
-            mesh: TriangleMesh {
-                vertices_m,
-                triangles,
-            },
+            mesh: TriangleMesh { vertices_m, triangles },
             degenerate_dropped,
             polygons_triangulated: self.polygons_triangulated,
         })

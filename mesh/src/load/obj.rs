@@ -14,14 +14,11 @@ pub(super) fn parse(bytes: &[u8], b: &mut Builder) -> Result<(), MeshError> {
             Some(b"v") => {
                 let mut xyz = [0.0; 3];
                 for c in &mut xyz {
-                    let tok = toks.next().ok_or_else(|| {
-                        b.malformed(format!("line {line_no}"), "vertex needs 3 coordinates")
-                    })?;
+                    let tok = toks
+                        .next()
+                        .ok_or_else(|| b.malformed(format!("line {line_no}"), "vertex needs 3 coordinates"))?;
                     *c = parse_f64(tok).ok_or_else(|| {
-                        b.malformed(
-                            format!("line {line_no}"),
-                            format!("bad coordinate {:?}", show(tok)),
-                        )
+                        b.malformed(format!("line {line_no}"), format!("bad coordinate {:?}", show(tok)))
                     })?;
                 }
                 b.push_vertex(xyz, || format!("line {line_no}"))?;
@@ -32,10 +29,7 @@ pub(super) fn parse(bytes: &[u8], b: &mut Builder) -> Result<(), MeshError> {
                     // Only the position index matters: `i/t/n` -> `i`.
                     let pos = tok.split(|&c| c == b'/').next().unwrap_or(tok);
                     let raw = parse_i64(pos).ok_or_else(|| {
-                        b.malformed(
-                            format!("line {line_no}"),
-                            format!("bad face index {:?}", show(tok)),
-                        )
+                        b.malformed(format!("line {line_no}"), format!("bad face index {:?}", show(tok)))
                     })?;
                     // 1-based; negative counts back from the last vertex so far; 0 is invalid.
                     let index = match raw {
@@ -43,15 +37,11 @@ pub(super) fn parse(bytes: &[u8], b: &mut Builder) -> Result<(), MeshError> {
                         r if r > 0 => r - 1,
                         r => (b.vertex_count() as i64).saturating_add(r),
                     };
-                    let index = b.check_index(index, || format!("line {line_no}")).map_err(
-                        |_| MeshError::IndexOutOfRange {
-                            name: b.name.to_owned(),
-                            location: format!("line {line_no}"),
-                            index: raw,
-                            vertex_count: b.vertex_count(),
-                        },
-                    )?;
-                    face.push(index);
+                    if index < 0 || index as u64 >= b.vertex_count() as u64 {
+                        // Report the index as written, not as resolved.
+                        return Err(b.out_of_range(raw, format!("line {line_no}")));
+                    }
+                    face.push(index as u32);
                 }
                 b.push_polygon(&face);
             }

@@ -9,13 +9,9 @@ use crate::MeshError;
 
 pub(super) fn parse(bytes: &[u8], b: &mut Builder) -> Result<(), MeshError> {
     // Comment-free, non-blank lines with their numbers.
-    let mut content = lines(bytes)
-        .map(|(n, l)| (n, strip_comment(l)))
-        .filter(|(_, l)| tokens(l).next().is_some());
+    let mut content = lines(bytes).map(|(n, l)| (n, strip_comment(l))).filter(|(_, l)| tokens(l).next().is_some());
 
-    let (header_line, header) = content
-        .next()
-        .ok_or_else(|| b.truncated("no OFF header"))?;
+    let (header_line, header) = content.next().ok_or_else(|| b.truncated("no OFF header"))?;
     let mut toks: Vec<&[u8]> = tokens(header).collect();
     let first = toks[0];
     if first.ends_with(b"OFF") {
@@ -25,16 +21,13 @@ pub(super) fn parse(bytes: &[u8], b: &mut Builder) -> Result<(), MeshError> {
         }
         toks.remove(0);
     } else if parse_i64(first).is_none() {
-        return Err(b.malformed(
-            format!("line {header_line}"),
-            format!("expected an OFF header, found {:?}", show(first)),
-        ));
+        return Err(
+            b.malformed(format!("line {header_line}"), format!("expected an OFF header, found {:?}", show(first)))
+        );
     }
     // The counts are on the header line after the keyword, or on the next line.
     let (counts_line, counts) = if toks.is_empty() {
-        let (n, l) = content
-            .next()
-            .ok_or_else(|| b.truncated("no vertex/face count line"))?;
+        let (n, l) = content.next().ok_or_else(|| b.truncated("no vertex/face count line"))?;
         (n, tokens(l).collect())
     } else {
         (header_line, toks)
@@ -44,12 +37,7 @@ pub(super) fn parse(bytes: &[u8], b: &mut Builder) -> Result<(), MeshError> {
             .get(i)
             .and_then(|t| parse_i64(t))
             .and_then(|c| u64::try_from(c).ok())
-            .ok_or_else(|| {
-                b.malformed(
-                    format!("line {counts_line}"),
-                    "expected vertex and face counts",
-                )
-            })
+            .ok_or_else(|| b.malformed(format!("line {counts_line}"), "expected vertex and face counts"))
     };
     let (n_vertices, n_faces) = (count(0)?, count(1)?);
     // "0 0 0\n" and "3 0 1 2\n": the fewest bytes a vertex / face line can take.
@@ -57,30 +45,23 @@ pub(super) fn parse(bytes: &[u8], b: &mut Builder) -> Result<(), MeshError> {
     b.reserve_faces(n_faces, bytes.len(), 8);
 
     for v in 0..n_vertices {
-        let (line_no, line) = content.next().ok_or_else(|| {
-            b.truncated(format!("{n_vertices} vertices declared, file ends at vertex {v}"))
-        })?;
+        let (line_no, line) = content
+            .next()
+            .ok_or_else(|| b.truncated(format!("{n_vertices} vertices declared, file ends at vertex {v}")))?;
         let mut xyz = [0.0; 3];
         let mut t = tokens(line);
         for c in &mut xyz {
-            let tok = t.next().ok_or_else(|| {
-                b.malformed(format!("line {line_no}"), "vertex needs 3 coordinates")
-            })?;
-            *c = parse_f64(tok).ok_or_else(|| {
-                b.malformed(
-                    format!("line {line_no}"),
-                    format!("bad coordinate {:?}", show(tok)),
-                )
-            })?;
+            let tok = t.next().ok_or_else(|| b.malformed(format!("line {line_no}"), "vertex needs 3 coordinates"))?;
+            *c = parse_f64(tok)
+                .ok_or_else(|| b.malformed(format!("line {line_no}"), format!("bad coordinate {:?}", show(tok))))?;
         }
         b.push_vertex(xyz, || format!("line {line_no}"))?;
     }
 
     let mut face: Vec<u32> = Vec::new();
     for f in 0..n_faces {
-        let (line_no, line) = content.next().ok_or_else(|| {
-            b.truncated(format!("{n_faces} faces declared, file ends at face {f}"))
-        })?;
+        let (line_no, line) =
+            content.next().ok_or_else(|| b.truncated(format!("{n_faces} faces declared, file ends at face {f}")))?;
         let mut t = tokens(line);
         let loc = || format!("line {line_no}");
         let n = t
@@ -90,12 +71,9 @@ pub(super) fn parse(bytes: &[u8], b: &mut Builder) -> Result<(), MeshError> {
             .ok_or_else(|| b.malformed(loc(), "expected a face vertex count"))?;
         face.clear();
         for k in 0..n {
-            let tok = t.next().ok_or_else(|| {
-                b.malformed(loc(), format!("face of {n} vertices has only {k} indices"))
-            })?;
-            let i = parse_i64(tok).ok_or_else(|| {
-                b.malformed(loc(), format!("bad face index {:?}", show(tok)))
-            })?;
+            let tok =
+                t.next().ok_or_else(|| b.malformed(loc(), format!("face of {n} vertices has only {k} indices")))?;
+            let i = parse_i64(tok).ok_or_else(|| b.malformed(loc(), format!("bad face index {:?}", show(tok))))?;
             face.push(b.check_index(i, loc)?);
         }
         // Anything after the indices is a face colour: ignored.
@@ -112,14 +90,8 @@ fn check_header_keyword(keyword: &[u8], line: usize, b: &Builder) -> Result<(), 
     }
     match rest {
         b"" => Ok(()),
-        b"4" | b"n" | b"4n" => Err(b.unsupported(
-            format!("line {line}"),
-            format!("{} (not 3D)", show(keyword)),
-        )),
-        _ => Err(b.malformed(
-            format!("line {line}"),
-            format!("unknown OFF header {:?}", show(keyword)),
-        )),
+        b"4" | b"n" | b"4n" => Err(b.unsupported(format!("line {line}"), format!("{} (not 3D)", show(keyword)))),
+        _ => Err(b.malformed(format!("line {line}"), format!("unknown OFF header {:?}", show(keyword)))),
     }
 }
 
@@ -138,8 +110,7 @@ mod tests {
             let m = parse(&format!("{header}{body}")).unwrap();
             assert_eq!(m.mesh.triangles, vec![[0, 1, 2]], "{header:?}");
         }
-        let m = parse("COFF\n3 1 0\n0 0 0 255 0 0 255\n1 0 0 1 2 3 4\n0 1 0 1 2 3 4\n3 0 1 2 1 1 1\n")
-            .unwrap();
+        let m = parse("COFF\n3 1 0\n0 0 0 255 0 0 255\n1 0 0 1 2 3 4\n0 1 0 1 2 3 4\n3 0 1 2 1 1 1\n").unwrap();
         assert_eq!(m.mesh.vertices_m[1].x, 1.0);
         let m = parse("NOFF\n3 1 0\n0 0 0 0 0 1\n1 0 0 0 0 1\n0 1 0 0 0 1\n3 0 1 2\n").unwrap();
         assert_eq!(m.mesh.triangles.len(), 1);

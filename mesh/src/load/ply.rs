@@ -110,11 +110,7 @@ pub(super) fn parse(bytes: &[u8], b: &mut Builder) -> Result<(), MeshError> {
     let body = &bytes[header.body_start..];
     let mut reader = match header.encoding {
         Encoding::Ascii => Reader::Ascii(Tokens::new(body, header.body_line)),
-        e => Reader::Binary {
-            bytes: body,
-            pos: 0,
-            big_endian: e == Encoding::BigEndian,
-        },
+        e => Reader::Binary { bytes: body, pos: 0, big_endian: e == Encoding::BigEndian },
     };
     let mut seen_vertex = false;
     for element in &header.elements {
@@ -132,10 +128,7 @@ pub(super) fn parse(bytes: &[u8], b: &mut Builder) -> Result<(), MeshError> {
         match element.name.as_slice() {
             b"vertex" => {
                 if seen_vertex {
-                    return Err(b.malformed(
-                        format!("header line {}", element.header_line),
-                        "second vertex element",
-                    ));
+                    return Err(b.malformed(format!("header line {}", element.header_line), "second vertex element"));
                 }
                 seen_vertex = true;
                 read_vertices(element, &mut reader, b, remaining, min)?;
@@ -170,23 +163,20 @@ fn read_vertices(
     min: usize,
 ) -> Result<(), MeshError> {
     let find = |axis: &[u8]| {
-        element
-            .properties
-            .iter()
-            .position(|p| matches!(p, Property::Scalar { name, .. } if name == axis))
-            .ok_or_else(|| {
+        element.properties.iter().position(|p| matches!(p, Property::Scalar { name, .. } if name == axis)).ok_or_else(
+            || {
                 b.malformed(
                     format!("header line {}", element.header_line),
                     format!("vertex element has no scalar property {}", show(axis)),
                 )
-            })
+            },
+        )
     };
     let axes = [find(b"x")?, find(b"y")?, find(b"z")?];
     if element.count > u64::from(u32::MAX) + 1 {
-        return Err(b.malformed(
-            format!("header line {}", element.header_line),
-            "more vertices than u32 indices can address",
-        ));
+        return Err(
+            b.malformed(format!("header line {}", element.header_line), "more vertices than u32 indices can address")
+        );
     }
     b.reserve_vertices(element.count, remaining, min);
     for i in 0..element.count {
@@ -224,12 +214,14 @@ fn read_faces(
                 if name == b"vertex_indices" || name == b"vertex_index")
         })
         .ok_or_else(|| {
-            b.malformed(
-                format!("header line {}", element.header_line),
-                "face element has no vertex_indices list",
-            )
+            b.malformed(format!("header line {}", element.header_line), "face element has no vertex_indices list")
         })?;
-    b.reserve_faces(element.count, remaining, min);
+    // A useful face has 3 indices: size the reservation by that, not by the bare minimum.
+    let item_bytes = match &element.properties[list] {
+        Property::List { item, .. } if matches!(reader, Reader::Binary { .. }) => item.size(),
+        _ => 2,
+    };
+    b.reserve_faces(element.count, remaining, min + 3 * item_bytes);
     let mut polygon: Vec<u32> = Vec::new();
     for i in 0..element.count {
         let loc = || item_location(element, i);
@@ -287,10 +279,7 @@ fn parse_header(bytes: &[u8], b: &Builder) -> Result<Header, MeshError> {
                     Some(b"binary_little_endian") => Encoding::LittleEndian,
                     Some(b"binary_big_endian") => Encoding::BigEndian,
                     other => {
-                        return Err(b.malformed(
-                            loc(),
-                            format!("unknown format {:?}", show(other.unwrap_or(b""))),
-                        ));
+                        return Err(b.malformed(loc(), format!("unknown format {:?}", show(other.unwrap_or(b"")))));
                     }
                 });
             }
@@ -300,12 +289,7 @@ fn parse_header(bytes: &[u8], b: &Builder) -> Result<Header, MeshError> {
                 let (Some(name), Some(count)) = (name, count) else {
                     return Err(b.malformed(loc(), "expected \"element <name> <count>\""));
                 };
-                elements.push(Element {
-                    name: name.to_vec(),
-                    count,
-                    properties: Vec::new(),
-                    header_line: line_no,
-                });
+                elements.push(Element { name: name.to_vec(), count, properties: Vec::new(), header_line: line_no });
             }
             Some(b"property") => {
                 let Some(element) = elements.last_mut() else {
@@ -313,9 +297,8 @@ fn parse_header(bytes: &[u8], b: &Builder) -> Result<Header, MeshError> {
                 };
                 let words: Vec<&[u8]> = t.collect();
                 let type_of = |w: &[u8]| {
-                    Scalar::from_name(w).ok_or_else(|| {
-                        b.malformed(loc(), format!("unknown property type {:?}", show(w)))
-                    })
+                    Scalar::from_name(w)
+                        .ok_or_else(|| b.malformed(loc(), format!("unknown property type {:?}", show(w))))
                 };
                 let property = match words.as_slice() {
                     [b"list", count, item, name] => {
@@ -326,16 +309,9 @@ fn parse_header(bytes: &[u8], b: &Builder) -> Result<Header, MeshError> {
                         if !item.is_integer() && (name == b"vertex_indices" || name == b"vertex_index") {
                             return Err(b.malformed(loc(), "vertex indices must be integers"));
                         }
-                        Property::List {
-                            count,
-                            item,
-                            name: name.to_vec(),
-                        }
+                        Property::List { count, item, name: name.to_vec() }
                     }
-                    [ty, name] if *ty != b"list" => Property::Scalar {
-                        ty: type_of(ty)?,
-                        name: name.to_vec(),
-                    },
+                    [ty, name] if *ty != b"list" => Property::Scalar { ty: type_of(ty)?, name: name.to_vec() },
                     _ => {
                         return Err(b.malformed(
                             loc(),
@@ -344,27 +320,16 @@ fn parse_header(bytes: &[u8], b: &Builder) -> Result<Header, MeshError> {
                     }
                 };
                 if element.properties.iter().any(|p| p.name() == property.name()) {
-                    return Err(b.malformed(
-                        loc(),
-                        format!("duplicate property {}", show(property.name())),
-                    ));
+                    return Err(b.malformed(loc(), format!("duplicate property {}", show(property.name()))));
                 }
                 element.properties.push(property);
             }
             Some(b"end_header") => {
                 let encoding = encoding.ok_or_else(|| b.malformed(loc(), "no format line"))?;
-                return Ok(Header {
-                    encoding,
-                    elements,
-                    body_start: offset,
-                    body_line: line_no + 1,
-                });
+                return Ok(Header { encoding, elements, body_start: offset, body_line: line_no + 1 });
             }
             Some(other) => {
-                return Err(b.malformed(
-                    loc(),
-                    format!("unknown header keyword {:?}", show(other)),
-                ));
+                return Err(b.malformed(loc(), format!("unknown header keyword {:?}", show(other))));
             }
         }
     }
@@ -374,11 +339,7 @@ fn parse_header(bytes: &[u8], b: &Builder) -> Result<Header, MeshError> {
 /// The body, read value by value in either encoding.
 enum Reader<'a> {
     Ascii(Tokens<'a>),
-    Binary {
-        bytes: &'a [u8],
-        pos: usize,
-        big_endian: bool,
-    },
+    Binary { bytes: &'a [u8], pos: usize, big_endian: bool },
 }
 
 impl Reader<'_> {
@@ -390,34 +351,16 @@ impl Reader<'_> {
     }
 
     /// One value of type `ty`, as `f64` (exact for every PLY integer type).
-    fn scalar(
-        &mut self,
-        ty: Scalar,
-        b: &Builder,
-        loc: impl FnOnce() -> String,
-    ) -> Result<f64, MeshError> {
+    fn scalar(&mut self, ty: Scalar, b: &Builder, loc: impl FnOnce() -> String) -> Result<f64, MeshError> {
         match self {
             Reader::Ascii(t) => {
                 let Some((tok, line)) = t.next_token() else {
                     return Err(b.truncated(format!("data ends at {}", loc())));
                 };
-                let v = if ty.is_integer() {
-                    parse_i64(tok).map(|v| v as f64)
-                } else {
-                    parse_f64(tok)
-                };
-                v.ok_or_else(|| {
-                    b.malformed(
-                        format!("line {line} ({})", loc()),
-                        format!("bad value {:?}", show(tok)),
-                    )
-                })
+                let v = if ty.is_integer() { parse_i64(tok).map(|v| v as f64) } else { parse_f64(tok) };
+                v.ok_or_else(|| b.malformed(format!("line {line} ({})", loc()), format!("bad value {:?}", show(tok))))
             }
-            Reader::Binary {
-                bytes,
-                pos,
-                big_endian,
-            } => {
+            Reader::Binary { bytes, pos, big_endian } => {
                 let n = ty.size();
                 let Some(raw) = bytes.get(*pos..*pos + n) else {
                     return Err(b.truncated(format!("data ends at {}", loc())));
@@ -429,12 +372,7 @@ impl Reader<'_> {
     }
 
     /// An integer value (list counts and indices are declared integer in the header).
-    fn integer(
-        &mut self,
-        ty: Scalar,
-        b: &Builder,
-        loc: impl FnOnce() -> String + Copy,
-    ) -> Result<i64, MeshError> {
+    fn integer(&mut self, ty: Scalar, b: &Builder, loc: impl FnOnce() -> String + Copy) -> Result<i64, MeshError> {
         let v = self.scalar(ty, b, loc)?;
         if v.fract() != 0.0 || v.abs() > 9.0e15 {
             // Ascii integers of the wrong range, or a float list read as integer.
@@ -452,8 +390,7 @@ impl Reader<'_> {
         loc: impl FnOnce() -> String + Copy,
     ) -> Result<u64, MeshError> {
         let n = self.integer(count, b, loc)?;
-        let n = u64::try_from(n)
-            .map_err(|_| b.malformed(loc(), format!("negative list length {n}")))?;
+        let n = u64::try_from(n).map_err(|_| b.malformed(loc(), format!("negative list length {n}")))?;
         let min = match self {
             Reader::Ascii(_) => 2,
             Reader::Binary { .. } => item.size(),
@@ -465,12 +402,7 @@ impl Reader<'_> {
         Ok(n)
     }
 
-    fn skip(
-        &mut self,
-        p: &Property,
-        b: &Builder,
-        loc: impl FnOnce() -> String + Copy,
-    ) -> Result<(), MeshError> {
+    fn skip(&mut self, p: &Property, b: &Builder, loc: impl FnOnce() -> String + Copy) -> Result<(), MeshError> {
         match p {
             Property::Scalar { ty, .. } => {
                 self.scalar(*ty, b, loc)?;
@@ -489,11 +421,7 @@ fn decode(ty: Scalar, raw: &[u8], big_endian: bool) -> f64 {
     macro_rules! num {
         ($t:ty) => {{
             let a = raw.try_into().unwrap();
-            if big_endian {
-                <$t>::from_be_bytes(a)
-            } else {
-                <$t>::from_le_bytes(a)
-            }
+            if big_endian { <$t>::from_be_bytes(a) } else { <$t>::from_le_bytes(a) }
         }};
     }
     match ty {

@@ -3,7 +3,8 @@
 //!
 //! Which one: a file starting with `solid` that parses as ASCII is ASCII. Otherwise it is
 //! binary if its size is exactly 84 + 50 n for the n in its header (many binary writers start
-//! the 80-byte header with `solid` too); otherwise the ASCII error is the answer.
+//! the 80-byte header with `solid` too) or if it holds control bytes; otherwise the ASCII
+//! error is the answer.
 
 use std::collections::HashMap;
 
@@ -12,10 +13,7 @@ use super::text::{Tokens, parse_f64, show};
 use crate::MeshError;
 
 pub(super) fn parse(bytes: &[u8], b: &mut Builder) -> Result<(), MeshError> {
-    let starts_solid = bytes
-        .trim_ascii_start()
-        .get(..5)
-        .is_some_and(|s| s.eq_ignore_ascii_case(b"solid"));
+    let starts_solid = bytes.trim_ascii_start().get(..5).is_some_and(|s| s.eq_ignore_ascii_case(b"solid"));
     if !starts_solid {
         return parse_binary(bytes, b);
     }
@@ -26,12 +24,19 @@ pub(super) fn parse(bytes: &[u8], b: &mut Builder) -> Result<(), MeshError> {
             *b = ascii;
             Ok(())
         }
-        Err(e) if binary_size_matches(bytes) => {
+        // A binary header may start with "solid" too: binary if the size says so, or if the
+        // bytes are not text (then a binary size error says more than the ASCII one).
+        Err(e) if binary_size_matches(bytes) || !looks_like_text(bytes) => {
             tracing::debug!(file = b.name, "not ASCII STL ({e}); reading as binary");
             parse_binary(bytes, b)
         }
         Err(e) => Err(e),
     }
+}
+
+/// No control bytes other than whitespace (binary floats and attributes hold zeros).
+fn looks_like_text(bytes: &[u8]) -> bool {
+    bytes.iter().all(|&c| c >= 0x20 || c.is_ascii_whitespace())
 }
 
 fn binary_size_matches(bytes: &[u8]) -> bool {
@@ -48,26 +53,20 @@ fn read_f32(bytes: &[u8], at: usize) -> f64 {
 
 fn parse_binary(bytes: &[u8], b: &mut Builder) -> Result<(), MeshError> {
     if bytes.len() < 84 {
-        return Err(b.truncated(format!(
-            "binary STL needs an 84-byte header, file has {} bytes",
-            bytes.len()
-        )));
+        return Err(b.truncated(format!("binary STL needs an 84-byte header, file has {} bytes", bytes.len())));
     }
     let n = read_u32(bytes, 80);
     let expected = 84 + 50 * u64::from(n);
     let actual = bytes.len() as u64;
     if actual < expected {
-        return Err(b.truncated(format!(
-            "binary STL header says {n} triangles ({expected} bytes), file has {actual} bytes"
-        )));
+        return Err(
+            b.truncated(format!("binary STL header says {n} triangles ({expected} bytes), file has {actual} bytes"))
+        );
     }
     if actual > expected {
         return Err(b.malformed(
             format!("byte {expected}"),
-            format!(
-                "{} bytes after the {n} triangles the binary STL header announces",
-                actual - expected
-            ),
+            format!("{} bytes after the {n} triangles the binary STL header announces", actual - expected),
         ));
     }
     // The size matched, so `n` is bounded by the file.
@@ -117,10 +116,9 @@ fn parse_ascii(bytes: &[u8], b: &mut Builder) -> Result<(), MeshError> {
             }
         }
         if !tok.eq_ignore_ascii_case(b"facet") {
-            return Err(b.malformed(
-                format!("line {line}"),
-                format!("expected facet or endsolid, found {:?}", show(tok)),
-            ));
+            return Err(
+                b.malformed(format!("line {line}"), format!("expected facet or endsolid, found {:?}", show(tok)))
+            );
         }
         expect(&mut toks, b, b"normal")?;
         for _ in 0..3 {
@@ -130,26 +128,23 @@ fn parse_ascii(bytes: &[u8], b: &mut Builder) -> Result<(), MeshError> {
         expect(&mut toks, b, b"loop")?;
         polygon.clear();
         loop {
-            let (tok, line) = toks.next_token().ok_or_else(|| {
-                b.truncated(format!("ASCII STL ends inside facet {facet}"))
-            })?;
+            let (tok, line) =
+                toks.next_token().ok_or_else(|| b.truncated(format!("ASCII STL ends inside facet {facet}")))?;
             if tok.eq_ignore_ascii_case(b"endloop") {
                 break;
             }
             if !tok.eq_ignore_ascii_case(b"vertex") {
-                return Err(b.malformed(
-                    format!("line {line}"),
-                    format!("expected vertex or endloop, found {:?}", show(tok)),
-                ));
+                return Err(
+                    b.malformed(format!("line {line}"), format!("expected vertex or endloop, found {:?}", show(tok)))
+                );
             }
             let xyz = [number(&mut toks, b)?, number(&mut toks, b)?, number(&mut toks, b)?];
             polygon.push(merge.index(b, xyz, || format!("line {line}"))?);
         }
         if polygon.len() < 3 {
-            return Err(b.malformed(
-                format!("line {}", toks.line()),
-                format!("facet {facet} has {} vertices", polygon.len()),
-            ));
+            return Err(
+                b.malformed(format!("line {}", toks.line()), format!("facet {facet} has {} vertices", polygon.len()))
+            );
         }
         expect(&mut toks, b, b"endfacet")?;
         b.push_polygon(&polygon);
@@ -161,19 +156,16 @@ fn expect(toks: &mut Tokens, b: &Builder, keyword: &[u8]) -> Result<(), MeshErro
     let kw = String::from_utf8_lossy(keyword);
     match toks.next_token() {
         Some((t, _)) if t.eq_ignore_ascii_case(keyword) => Ok(()),
-        Some((t, line)) => Err(b.malformed(
-            format!("line {line}"),
-            format!("expected {kw}, found {:?}", show(t)),
-        )),
+        Some((t, line)) => Err(b.malformed(format!("line {line}"), format!("expected {kw}, found {:?}", show(t)))),
         None => Err(b.truncated(format!("ASCII STL ends where {kw} was expected"))),
     }
 }
 
 fn number(toks: &mut Tokens, b: &Builder) -> Result<f64, MeshError> {
     match toks.next_token() {
-        Some((t, line)) => parse_f64(t).ok_or_else(|| {
-            b.malformed(format!("line {line}"), format!("bad number {:?}", show(t)))
-        }),
+        Some((t, line)) => {
+            parse_f64(t).ok_or_else(|| b.malformed(format!("line {line}"), format!("bad number {:?}", show(t))))
+        }
         None => Err(b.truncated("ASCII STL ends where a number was expected")),
     }
 }
@@ -185,17 +177,10 @@ struct Merger {
 
 impl Merger {
     fn with_capacity(n: usize) -> Self {
-        Merger {
-            seen: HashMap::with_capacity(n),
-        }
+        Merger { seen: HashMap::with_capacity(n) }
     }
 
-    fn index(
-        &mut self,
-        b: &mut Builder,
-        xyz: [f64; 3],
-        location: impl FnOnce() -> String,
-    ) -> Result<u32, MeshError> {
+    fn index(&mut self, b: &mut Builder, xyz: [f64; 3], location: impl FnOnce() -> String) -> Result<u32, MeshError> {
         // `+ 0.0` turns -0.0 into 0.0 so both merge.
         let key = xyz.map(|c| (c + 0.0).to_bits());
         if let Some(&i) = self.seen.get(&key) {

@@ -3,17 +3,12 @@
 
 /// Lines of `bytes` without their `\n` / `\r\n`, numbered from 1.
 pub(crate) fn lines(bytes: &[u8]) -> impl Iterator<Item = (usize, &[u8])> {
-    bytes
-        .split(|&b| b == b'\n')
-        .map(|l| l.strip_suffix(b"\r").unwrap_or(l))
-        .enumerate()
-        .map(|(i, l)| (i + 1, l))
+    bytes.split(|&b| b == b'\n').map(|l| l.strip_suffix(b"\r").unwrap_or(l)).enumerate().map(|(i, l)| (i + 1, l))
 }
 
 /// Whitespace-separated tokens of one line.
 pub(crate) fn tokens(line: &[u8]) -> impl Iterator<Item = &[u8]> {
-    line.split(|b| b.is_ascii_whitespace())
-        .filter(|t| !t.is_empty())
+    line.split(|b| b.is_ascii_whitespace()).filter(|t| !t.is_empty())
 }
 
 /// The line up to a `#` comment.
@@ -48,11 +43,7 @@ pub(crate) struct Tokens<'a> {
 impl<'a> Tokens<'a> {
     /// `first_line` is the line number of `bytes[0]` in the file.
     pub(crate) fn new(bytes: &'a [u8], first_line: usize) -> Self {
-        Tokens {
-            bytes,
-            pos: 0,
-            line: first_line,
-        }
+        Tokens { bytes, pos: 0, line: first_line }
     }
 
     /// The next token and its line number.
@@ -67,11 +58,7 @@ impl<'a> Tokens<'a> {
             self.pos += 1;
         }
         let start = self.pos;
-        while self
-            .bytes
-            .get(self.pos)
-            .is_some_and(|b| !b.is_ascii_whitespace())
-        {
+        while self.bytes.get(self.pos).is_some_and(|b| !b.is_ascii_whitespace()) {
             self.pos += 1;
         }
         (self.pos > start).then(|| (&self.bytes[start..self.pos], self.line))

@@ -1,0 +1,112 @@
+//! `planloc sim`: generate a building and record drives through it.
+
+use anyhow::{Context, Result};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use planloc_sim::{SimConfig, Style};
+use std::path::PathBuf;
+
+/// Generate a synthetic building (floorplan + cluttered world) and record ROS 2 bags of a robot
+/// driving through it, with ground-truth poses and labels.
+#[derive(Debug, Args)]
+pub struct SimArgs {
+    /// Building style: garage, construction, office or source (the pretraining set).
+    #[arg(long, value_parser = parse_style)]
+    style: Style,
+    /// Seed: the same seed and flags give the same bags.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output folder: floorplan.ply, world.json and one bag folder per drive (drive-N/).
+    #[arg(long)]
+    out: PathBuf,
+    /// Independent drives through the building.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    trajectories: u64,
+    /// LiDAR scans per drive (5 Hz).
+    #[arg(long, default_value_t = 300, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    frames: u64,
+    /// Camera image size, HEIGHTxWIDTH.
+    #[arg(long, default_value = "480x640", value_parser = parse_size)]
+    image_size: (u32, u32),
+    /// LiDAR beams and steps per revolution, RINGSxSTEPS.
+    #[arg(long, default_value = "16x1024", value_parser = parse_size)]
+    lidar: (u32, u32),
+    /// Std of the LiDAR range noise, metres.
+    #[arg(long, default_value_t = 0.01)]
+    range_noise_m: f64,
+    /// Stamp images this many milliseconds after their scan (a sync error to test against).
+    #[arg(long, default_value_t = 0.0)]
+    camera_offset_ms: f64,
+    /// Driving speed, metres per second.
+    #[arg(long, default_value_t = 1.0)]
+    speed_mps: f64,
+}
+
+fn parse_style(s: &str) -> Result<Style, String> {
+    s.parse::<Style>().map_err(|e| e.to_string())
+}
+
+/// `AxB` with two positive integers.
+fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    let (a, b) = s.split_once('x').ok_or_else(|| format!("{s:?} is not of the form AxB, e.g. 480x640"))?;
+    let parse = |v: &str| v.trim().parse::<u32>().map_err(|_| format!("{v:?} in {s:?} is not a whole number"));
+    let (a, b) = (parse(a)?, parse(b)?);
+    if a == 0 || b == 0 {
+        return Err(format!("{s:?}: both sizes must be at least 1"));
+    }
+    Ok((a, b))
+}
+
+pub fn run(args: SimArgs) -> Result<()> {
+    let mut config = SimConfig {
+        style: args.style,
+        seed: args.seed,
+        trajectories: args.trajectories as usize,
+        frames: args.frames as usize,
+        image_height: args.image_size.0,
+        image_width: args.image_size.1,
+        camera_offset_ms: args.camera_offset_ms,
+        speed_mps: args.speed_mps,
+        ..SimConfig::default()
+    };
+    config.lidar.rings = args.lidar.0 as usize;
+    config.lidar.steps_per_revolution = args.lidar.1 as usize;
+    config.lidar.range_noise_std_m = args.range_noise_m;
+    config.validate()?;
+    let bar = ProgressBar::new((config.trajectories * config.frames) as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} frames, {per_sec}, eta {eta}")
+            .expect("invariant: valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_message(format!("sim {}", config.style));
+    let started = std::time::Instant::now();
+    let info = planloc_sim::simulate(&config, &args.out, &|done, _| bar.set_position(done as u64))
+        .with_context(|| format!("simulating a {} building into {}", config.style, args.out.display()))?;
+    bar.finish_and_clear();
+    tracing::info!(
+        "{} building (seed {}): {} drives x {} frames in {:.1} s; floorplan {} ({}); foreground share {:.3}",
+        config.style,
+        config.seed,
+        info.trajectories.len(),
+        config.frames,
+        started.elapsed().as_secs_f64(),
+        args.out.join("floorplan.ply").display(),
+        info.floorplan_id.short(),
+        info.foreground_share
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sizes_parse_and_zero_is_refused() {
+        assert_eq!(parse_size("96x128"), Ok((96, 128)));
+        assert!(parse_size("0x128").is_err());
+        assert!(parse_size("96").is_err());
+        assert!(parse_size("ax1").is_err());
+    }
+}

@@ -1,0 +1,386 @@
+//! Writes a simulated building to disk: the floorplan, world.json and one ROS 2 bag per drive.
+
+use crate::building::{Building, ROBOT_HEIGHT_M, generate};
+use crate::render::{LidarPoint, Scene};
+use crate::rig::{CameraMount, LidarConfig, default_cameras};
+use crate::style::Style;
+use crate::trajectory::{DriveConfig, FreeSpace, drive};
+use nalgebra::Isometry3;
+use planloc_bag::messages::{
+    CameraInfo, Header, Image, Point, PointCloud2, PointField, Pose as RosPose, PoseStamped, Quaternion, TFMessage,
+    Time, Transform, TransformStamped, Vector3 as RosVector3,
+};
+use planloc_bag::{BagError, BagWriter};
+use planloc_protocol::{FloorplanId, Pose};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Everything that decides what `planloc sim` writes; the same config gives the same bytes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SimConfig {
+    pub style: Style,
+    pub seed: u64,
+    pub trajectories: usize,
+    /// Scans per trajectory.
+    pub frames: usize,
+    pub image_height: u32,
+    pub image_width: u32,
+    pub lidar: LidarConfig,
+    /// Images are stamped this long after their scan, milliseconds (a small sync error).
+    pub camera_offset_ms: f64,
+    pub speed_mps: f64,
+    pub lidar_height_m: f64,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            style: Style::Garage,
+            seed: 0,
+            trajectories: 3,
+            frames: 300,
+            image_height: 480,
+            image_width: 640,
+            lidar: LidarConfig::default(),
+            camera_offset_ms: 0.0,
+            speed_mps: 1.0,
+            lidar_height_m: 1.0,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("invalid simulation setting: {0}")]
+    Invalid(String),
+    #[error("writing {path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error(transparent)]
+    Mesh(#[from] planloc_mesh::MeshError),
+    #[error(transparent)]
+    Bag(#[from] BagError),
+    #[error("no drivable free space found in the {style} building (seed {seed})")]
+    NoFreeSpace { style: Style, seed: u64 },
+}
+
+impl SimConfig {
+    pub fn validate(&self) -> Result<(), SimError> {
+        let bad = |m: &str| Err(SimError::Invalid(m.to_owned()));
+        if self.trajectories == 0 {
+            return bad("--trajectories must be at least 1");
+        }
+        if self.frames == 0 {
+            return bad("--frames must be at least 1");
+        }
+        if self.image_height == 0 || self.image_width == 0 || self.image_height > 4096 || self.image_width > 4096 {
+            return bad("--image-size must be between 1x1 and 4096x4096");
+        }
+        if self.lidar.rings == 0
+            || self.lidar.steps_per_revolution == 0
+            || self.lidar.rings > 512
+            || self.lidar.steps_per_revolution > 16384
+        {
+            return bad("--lidar must be between 1x1 and 512x16384 (rings x steps)");
+        }
+        if !(self.lidar.rotation_hz > 0.0 && self.lidar.rotation_hz <= 100.0) {
+            return bad("LiDAR rotation rate must be in (0, 100] Hz");
+        }
+        if !(self.speed_mps > 0.0 && self.speed_mps < 5.0) {
+            return bad("speed must be in (0, 5) m/s");
+        }
+        if !self.camera_offset_ms.is_finite() || self.camera_offset_ms.abs() >= 1000.0 {
+            return bad("camera offset must be under 1 s");
+        }
+        Ok(())
+    }
+
+    pub fn cameras(&self) -> Vec<CameraMount> {
+        default_cameras(self.image_width, self.image_height)
+    }
+}
+
+/// One drive as recorded.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrajectoryInfo {
+    pub name: String,
+    /// The bag directory, relative to the output folder.
+    pub bag: String,
+    pub frames: usize,
+    pub initial_pose: Pose,
+    pub length_m: f64,
+}
+
+/// What `world.json` holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WorldInfo {
+    pub generator: String,
+    pub config: SimConfig,
+    pub floorplan: String,
+    pub floorplan_id: FloorplanId,
+    pub building: crate::building::BuildingStats,
+    pub cameras: Vec<CameraMount>,
+    pub topics: Topics,
+    pub trajectories: Vec<TrajectoryInfo>,
+    /// Share of labelled camera pixels that are foreground, over all frames.
+    pub foreground_share: f64,
+    /// Mean RGB of all rendered pixels, 0..255.
+    pub mean_rgb: [f64; 3],
+}
+
+/// Topic names of the recordings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Topics {
+    pub lidar_points: String,
+    pub tf_static: String,
+    pub ground_truth_pose: String,
+    /// `/<camera>/image_raw`, `/<camera>/camera_info`, `/ground_truth/<camera>/labels`.
+    pub camera_pattern: String,
+}
+
+impl Default for Topics {
+    fn default() -> Self {
+        Topics {
+            lidar_points: "/lidar/points".into(),
+            tf_static: "/tf_static".into(),
+            ground_truth_pose: "/ground_truth/pose".into(),
+            camera_pattern: "/<camera>/image_raw, /<camera>/camera_info, /ground_truth/<camera>/labels".into(),
+        }
+    }
+}
+
+/// Half the robot's width, metres: its centre keeps this far from obstacles.
+const ROBOT_RADIUS_M: f64 = 0.3;
+
+/// First scan stamp: a fixed date, so bags are reproducible.
+const START_NS: u64 = 1_700_000_000_000_000_000;
+
+fn header(stamp_ns: u64, frame_id: &str) -> Header {
+    Header { stamp: Time::from_ns(stamp_ns), frame_id: frame_id.to_owned() }
+}
+
+fn ros_quaternion(q: &nalgebra::UnitQuaternion<f64>) -> Quaternion {
+    Quaternion { x: q.i, y: q.j, z: q.k, w: q.w }
+}
+
+/// x, y, z, intensity (float32), ring (uint16) and the ground-truth label (uint8) per point:
+/// an extra field real bags lack, which readers that do not know it skip.
+fn point_cloud(stamp_ns: u64, points: &[LidarPoint]) -> PointCloud2 {
+    const STEP: u32 = 20;
+    let mut data = Vec::with_capacity(points.len() * STEP as usize);
+    for p in points {
+        for v in p.p_lidar {
+            data.extend_from_slice(&v.to_le_bytes());
+        }
+        data.extend_from_slice(&p.intensity.to_le_bytes());
+        data.extend_from_slice(&p.ring.to_le_bytes());
+        data.push(p.label);
+        data.push(0);
+    }
+    let field = |name: &str, offset, datatype| PointField { name: name.into(), offset, datatype, count: 1 };
+    PointCloud2 {
+        header: header(stamp_ns, "lidar"),
+        height: 1,
+        width: points.len() as u32,
+        fields: vec![
+            field("x", 0, PointField::FLOAT32),
+            field("y", 4, PointField::FLOAT32),
+            field("z", 8, PointField::FLOAT32),
+            field("intensity", 12, PointField::FLOAT32),
+            field("ring", 16, PointField::UINT16),
+            field("gt_label", 18, PointField::UINT8),
+        ],
+        is_bigendian: false,
+        point_step: STEP,
+        row_step: STEP * points.len() as u32,
+        data,
+        is_dense: true,
+    }
+}
+
+fn camera_info(stamp_ns: u64, mount: &CameraMount) -> CameraInfo {
+    let (model, d, k) = mount.camera.to_camera_info();
+    let p = [k[0], 0.0, k[2], 0.0, 0.0, k[4], k[5], 0.0, 0.0, 0.0, 1.0, 0.0];
+    CameraInfo {
+        header: header(stamp_ns, &format!("{}_optical", mount.name)),
+        height: mount.camera.height,
+        width: mount.camera.width,
+        distortion_model: model.into(),
+        d,
+        k,
+        r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p,
+        binning_x: 0,
+        binning_y: 0,
+        roi: Default::default(),
+    }
+}
+
+fn tf_static(stamp_ns: u64, cameras: &[CameraMount]) -> TFMessage {
+    TFMessage {
+        transforms: cameras
+            .iter()
+            .map(|mount| {
+                let lidar_from_camera = mount.lidar_from_camera();
+                let t = lidar_from_camera.translation.vector;
+                TransformStamped {
+                    header: header(stamp_ns, "lidar"),
+                    child_frame_id: format!("{}_optical", mount.name),
+                    transform: Transform {
+                        translation: RosVector3 { x: t.x, y: t.y, z: t.z },
+                        rotation: ros_quaternion(&lidar_from_camera.rotation),
+                    },
+                }
+            })
+            .collect(),
+    }
+}
+
+fn pose_stamped(stamp_ns: u64, map_from_lidar: &Isometry3<f64>) -> PoseStamped {
+    let t = map_from_lidar.translation.vector;
+    PoseStamped {
+        header: header(stamp_ns, "map"),
+        pose: RosPose {
+            position: Point { x: t.x, y: t.y, z: t.z },
+            orientation: ros_quaternion(&map_from_lidar.rotation),
+        },
+    }
+}
+
+/// Generates the building of `config` and writes it to `out_dir`: `floorplan.ply`,
+/// `world.json` and one bag directory per trajectory (`drive-N/`). `progress(done, total)` is
+/// called after every frame.
+pub fn simulate(
+    config: &SimConfig,
+    out_dir: &Path,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<WorldInfo, SimError> {
+    config.validate()?;
+    let io = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| SimError::Io { path, source }
+    };
+    std::fs::create_dir_all(out_dir).map_err(io(out_dir))?;
+    let building = generate(config.style, ChaCha8Rng::seed_from_u64(config.seed));
+    let plan_ply = planloc_mesh::ply_binary_bytes(&building.plan_mesh());
+    let floorplan_path = out_dir.join("floorplan.ply");
+    std::fs::write(&floorplan_path, &plan_ply).map_err(io(&floorplan_path))?;
+    let scene = Scene::new(&building)?;
+    let cameras = config.cameras();
+    let space = FreeSpace::new(building.min_xy, building.max_xy, &building.obstacles(), ROBOT_RADIUS_M);
+    if space.free_cells() < 100 {
+        return Err(SimError::NoFreeSpace { style: config.style, seed: config.seed });
+    }
+    let scan_period_secs = 1.0 / config.lidar.rotation_hz;
+    let drive_config = DriveConfig {
+        frames: config.frames,
+        scan_period_secs,
+        speed_mps: config.speed_mps,
+        lidar_height_m: config.lidar_height_m.min(ROBOT_HEIGHT_M),
+        min_goal_distance_m: 4.0,
+    };
+    let total = config.trajectories * config.frames;
+    let mut done = 0;
+    let mut trajectories = Vec::new();
+    let (mut foreground, mut labelled) = (0u64, 0u64);
+    let mut rgb_sum = [0f64; 3];
+    let mut pixels = 0u64;
+    for t in 0..config.trajectories {
+        let mut rng = ChaCha8Rng::seed_from_u64(config.seed.wrapping_mul(1000).wrapping_add(t as u64 + 1));
+        let poses = drive(&space, &drive_config, &mut rng)
+            .ok_or(SimError::NoFreeSpace { style: config.style, seed: config.seed })?;
+        let name = format!("drive-{t}");
+        let bag_dir = out_dir.join(&name);
+        remove_previous_bag(&bag_dir)?;
+        let mut bag = BagWriter::create(&bag_dir)?;
+        bag.write("/tf_static", START_NS, &tf_static(START_NS, &cameras))?;
+        for (k, map_from_lidar) in poses.iter().enumerate() {
+            let stamp_ns = START_NS + (k as f64 * scan_period_secs * 1e9) as u64;
+            let image_stamp_ns = (stamp_ns as i64 + (config.camera_offset_ms * 1e6) as i64) as u64;
+            let frame_seed = crate::texture::hash64(config.seed ^ ((t as u64) << 32) ^ k as u64);
+            bag.write("/ground_truth/pose", stamp_ns, &pose_stamped(stamp_ns, map_from_lidar))?;
+            let points = scene.scan(&config.lidar, map_from_lidar, frame_seed);
+            bag.write("/lidar/points", stamp_ns, &point_cloud(stamp_ns, &points))?;
+            for (c, mount) in cameras.iter().enumerate() {
+                let map_from_camera = map_from_lidar * mount.lidar_from_camera();
+                let image = scene.render(&mount.camera, &map_from_camera, frame_seed.wrapping_add(c as u64 + 1));
+                for label in image.labels.labels() {
+                    if *label != planloc_protocol::LabelMask::IGNORE {
+                        labelled += 1;
+                        foreground += u64::from(*label == planloc_protocol::LabelMask::FOREGROUND);
+                    }
+                }
+                for px in image.rgb.chunks_exact(3) {
+                    for i in 0..3 {
+                        rgb_sum[i] += px[i] as f64;
+                    }
+                }
+                pixels += (image.width * image.height) as u64;
+                let frame = format!("{}_optical", mount.name);
+                let rgb = Image::rgb8(header(image_stamp_ns, &frame), image.width, image.height, image.rgb)?;
+                bag.write(&format!("/{}/image_raw", mount.name), image_stamp_ns, &rgb)?;
+                bag.write(
+                    &format!("/{}/camera_info", mount.name),
+                    image_stamp_ns,
+                    &camera_info(image_stamp_ns, mount),
+                )?;
+                let labels = Image::mono8(
+                    header(image_stamp_ns, &frame),
+                    image.width,
+                    image.height,
+                    image.labels.labels().to_vec(),
+                )?;
+                bag.write(&format!("/ground_truth/{}/labels", mount.name), image_stamp_ns, &labels)?;
+            }
+            done += 1;
+            progress(done, total);
+        }
+        bag.finish()?;
+        let length_m = poses.windows(2).map(|w| (w[1].translation.vector - w[0].translation.vector).norm()).sum();
+        trajectories.push(TrajectoryInfo {
+            bag: name.clone(),
+            name,
+            frames: poses.len(),
+            initial_pose: Pose::from_isometry(&poses[0]),
+            length_m,
+        });
+    }
+    let info = WorldInfo {
+        generator: format!("planloc-sim {}", env!("CARGO_PKG_VERSION")),
+        config: config.clone(),
+        floorplan: "floorplan.ply".into(),
+        floorplan_id: FloorplanId::from_mesh_bytes(&plan_ply),
+        building: building.stats.clone(),
+        cameras,
+        topics: Topics::default(),
+        trajectories,
+        foreground_share: foreground as f64 / labelled.max(1) as f64,
+        mean_rgb: rgb_sum.map(|s| s / pixels.max(1) as f64),
+    };
+    let json_path = out_dir.join("world.json");
+    let json = serde_json::to_string_pretty(&info).expect("invariant: world info is plain data");
+    std::fs::write(&json_path, json).map_err(io(&json_path))?;
+    Ok(info)
+}
+
+/// A bag folder from an earlier run (only `metadata.yaml` and `.mcap` files) is replaced; any
+/// other folder in the way is an error, so nothing the user put there is deleted.
+fn remove_previous_bag(bag_dir: &Path) -> Result<(), SimError> {
+    let Ok(entries) = std::fs::read_dir(bag_dir) else { return Ok(()) };
+    let names: Vec<String> =
+        entries.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+    let ours = names.iter().all(|n| n == "metadata.yaml" || n.ends_with(".mcap"));
+    if !ours {
+        return Err(SimError::Invalid(format!(
+            "{} holds files that are not a bag; remove it or pick another --out",
+            bag_dir.display()
+        )));
+    }
+    std::fs::remove_dir_all(bag_dir).map_err(|source| SimError::Io { path: bag_dir.to_path_buf(), source })
+}
+
+/// The building `simulate` would generate for a config, without writing anything.
+pub fn building_for(config: &SimConfig) -> Building {
+    generate(config.style, ChaCha8Rng::seed_from_u64(config.seed))
+}

@@ -1,0 +1,318 @@
+//! Drives through a building: an occupancy grid of free space, random goals reached by grid
+//! search, smoothed, and sampled at the scan rate at walking speed.
+
+use nalgebra::{Isometry3, Point2, Translation3, UnitQuaternion};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use std::collections::VecDeque;
+
+/// Grid resolution, metres.
+const CELL_M: f64 = 0.1;
+
+/// Free space for a robot of some radius: true where its centre may be.
+pub struct FreeSpace {
+    origin: Point2<f64>,
+    nx: usize,
+    ny: usize,
+    free: Vec<bool>,
+}
+
+/// Distance from `p` to a convex polygon (0 inside).
+fn distance_to_convex(polygon: &[Point2<f64>], p: &Point2<f64>) -> f64 {
+    if crate::shapes::inside_convex(polygon, p) {
+        return 0.0;
+    }
+    let n = polygon.len();
+    (0..n)
+        .map(|i| {
+            let (a, b) = (polygon[i], polygon[(i + 1) % n]);
+            let ab = b - a;
+            let t = ((p - a).dot(&ab) / ab.norm_squared().max(1e-12)).clamp(0.0, 1.0);
+            (p - (a + ab * t)).norm()
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+impl FreeSpace {
+    /// Cells inside `[min_xy, max_xy]` farther than `robot_radius_m` from every obstacle, kept to
+    /// the largest connected region (so every goal is reachable).
+    pub fn new(min_xy: [f64; 2], max_xy: [f64; 2], obstacles: &[Vec<Point2<f64>>], robot_radius_m: f64) -> FreeSpace {
+        let origin = Point2::new(min_xy[0], min_xy[1]);
+        let nx = ((max_xy[0] - min_xy[0]) / CELL_M).ceil() as usize;
+        let ny = ((max_xy[1] - min_xy[1]) / CELL_M).ceil() as usize;
+        let mut free = vec![true; nx * ny];
+        for polygon in obstacles {
+            let (mut lo, mut hi) =
+                (Point2::new(f64::INFINITY, f64::INFINITY), Point2::new(f64::NEG_INFINITY, f64::NEG_INFINITY));
+            for p in polygon {
+                lo = Point2::new(lo.x.min(p.x), lo.y.min(p.y));
+                hi = Point2::new(hi.x.max(p.x), hi.y.max(p.y));
+            }
+            let to_cell =
+                |v: f64, o: f64, n: usize| (((v - o) / CELL_M).floor().max(0.0) as usize).min(n.saturating_sub(1));
+            let (i0, i1) = (to_cell(lo.x - robot_radius_m, origin.x, nx), to_cell(hi.x + robot_radius_m, origin.x, nx));
+            let (j0, j1) = (to_cell(lo.y - robot_radius_m, origin.y, ny), to_cell(hi.y + robot_radius_m, origin.y, ny));
+            for j in j0..=j1 {
+                for i in i0..=i1 {
+                    let c = Point2::new(origin.x + (i as f64 + 0.5) * CELL_M, origin.y + (j as f64 + 0.5) * CELL_M);
+                    if distance_to_convex(polygon, &c) < robot_radius_m {
+                        free[j * nx + i] = false;
+                    }
+                }
+            }
+        }
+        let mut space = FreeSpace { origin, nx, ny, free };
+        space.keep_largest_region();
+        space
+    }
+
+    fn neighbours(&self, cell: usize) -> impl Iterator<Item = usize> + '_ {
+        let (i, j) = ((cell % self.nx) as i64, (cell / self.nx) as i64);
+        [(-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (1, -1), (-1, 1), (1, 1)].into_iter().filter_map(
+            move |(di, dj)| {
+                let (ni, nj) = (i + di, j + dj);
+                (ni >= 0 && nj >= 0 && (ni as usize) < self.nx && (nj as usize) < self.ny)
+                    .then(|| nj as usize * self.nx + ni as usize)
+            },
+        )
+    }
+
+    fn keep_largest_region(&mut self) {
+        let mut region = vec![usize::MAX; self.free.len()];
+        let mut sizes = Vec::new();
+        for start in 0..self.free.len() {
+            if !self.free[start] || region[start] != usize::MAX {
+                continue;
+            }
+            let id = sizes.len();
+            let mut size = 0;
+            let mut queue = VecDeque::from([start]);
+            region[start] = id;
+            while let Some(cell) = queue.pop_front() {
+                size += 1;
+                let next: Vec<usize> =
+                    self.neighbours(cell).filter(|&n| self.free[n] && region[n] == usize::MAX).collect();
+                for n in next {
+                    region[n] = id;
+                    queue.push_back(n);
+                }
+            }
+            sizes.push(size);
+        }
+        let largest = (0..sizes.len()).max_by_key(|&id| sizes[id]);
+        for (cell, free) in self.free.iter_mut().enumerate() {
+            *free = *free && Some(region[cell]) == largest;
+        }
+    }
+
+    pub fn free_cells(&self) -> usize {
+        self.free.iter().filter(|f| **f).count()
+    }
+
+    fn center(&self, cell: usize) -> Point2<f64> {
+        Point2::new(
+            self.origin.x + ((cell % self.nx) as f64 + 0.5) * CELL_M,
+            self.origin.y + ((cell / self.nx) as f64 + 0.5) * CELL_M,
+        )
+    }
+
+    fn cell_of(&self, p: &Point2<f64>) -> Option<usize> {
+        let i = ((p.x - self.origin.x) / CELL_M).floor();
+        let j = ((p.y - self.origin.y) / CELL_M).floor();
+        (i >= 0.0 && j >= 0.0 && (i as usize) < self.nx && (j as usize) < self.ny)
+            .then(|| j as usize * self.nx + i as usize)
+    }
+
+    pub fn is_free(&self, p: &Point2<f64>) -> bool {
+        self.cell_of(p).is_some_and(|c| self.free[c])
+    }
+
+    /// Whether the straight segment a-b stays in free space.
+    fn line_of_sight(&self, a: &Point2<f64>, b: &Point2<f64>) -> bool {
+        let steps = ((b - a).norm() / (CELL_M * 0.5)).ceil().max(1.0) as usize;
+        (0..=steps).all(|k| self.is_free(&(a + (b - a) * (k as f64 / steps as f64))))
+    }
+
+    /// Shortest 8-connected grid path from `start` to `goal` (cell centres), if any.
+    fn grid_path(&self, start: usize, goal: usize) -> Option<Vec<Point2<f64>>> {
+        let mut previous = vec![usize::MAX; self.free.len()];
+        previous[start] = start;
+        let mut queue = VecDeque::from([start]);
+        while let Some(cell) = queue.pop_front() {
+            if cell == goal {
+                let mut path = vec![self.center(goal)];
+                let mut c = goal;
+                while c != start {
+                    c = previous[c];
+                    path.push(self.center(c));
+                }
+                path.reverse();
+                return Some(path);
+            }
+            let next: Vec<usize> =
+                self.neighbours(cell).filter(|&n| self.free[n] && previous[n] == usize::MAX).collect();
+            for n in next {
+                previous[n] = cell;
+                queue.push_back(n);
+            }
+        }
+        None
+    }
+
+    /// Removes corners that can be cut in a straight line (string pulling).
+    fn shortcut(&self, path: Vec<Point2<f64>>) -> Vec<Point2<f64>> {
+        if path.len() < 3 {
+            return path;
+        }
+        let mut out = vec![path[0]];
+        let mut anchor = 0;
+        while anchor < path.len() - 1 {
+            let mut far = anchor + 1;
+            while far + 1 < path.len() && self.line_of_sight(&path[anchor], &path[far + 1]) {
+                far += 1;
+            }
+            out.push(path[far]);
+            anchor = far;
+        }
+        out
+    }
+
+    fn random_free_cell(&self, rng: &mut ChaCha8Rng) -> Option<usize> {
+        let cells: Vec<usize> = (0..self.free.len()).filter(|&c| self.free[c]).collect();
+        (!cells.is_empty()).then(|| cells[rng.random_range(0..cells.len())])
+    }
+}
+
+/// Parameters of one drive.
+#[derive(Debug, Clone, Copy)]
+pub struct DriveConfig {
+    pub frames: usize,
+    pub scan_period_secs: f64,
+    pub speed_mps: f64,
+    pub lidar_height_m: f64,
+    /// Goals are at least this far apart.
+    pub min_goal_distance_m: f64,
+}
+
+/// `map_from_lidar` at every scan of one drive through free space.
+pub fn drive(space: &FreeSpace, config: &DriveConfig, rng: &mut ChaCha8Rng) -> Option<Vec<Isometry3<f64>>> {
+    let step_m = config.speed_mps * config.scan_period_secs;
+    let mut current = space.random_free_cell(rng)?;
+    let mut waypoints: Vec<Point2<f64>> = vec![space.center(current)];
+    let mut length_m = 0.0;
+    let needed_m = step_m * config.frames as f64 + 1.0;
+    let mut attempts = 0;
+    while length_m < needed_m {
+        attempts += 1;
+        if attempts > 500 {
+            return None;
+        }
+        let goal = space.random_free_cell(rng)?;
+        if (space.center(goal) - space.center(current)).norm() < config.min_goal_distance_m {
+            continue;
+        }
+        let Some(path) = space.grid_path(current, goal) else { continue };
+        let path = space.shortcut(path);
+        for p in path.iter().skip(1) {
+            length_m += (p - waypoints.last().expect("invariant: starts with one point")).norm();
+            waypoints.push(*p);
+        }
+        current = goal;
+    }
+    // Sample the polyline every step (with a little speed variation).
+    let mut positions = Vec::with_capacity(config.frames);
+    let mut segment = 0;
+    let mut along = 0.0;
+    positions.push(waypoints[0]);
+    while positions.len() < config.frames {
+        let mut advance = step_m * rng.random_range(0.85..1.15);
+        while segment + 1 < waypoints.len() {
+            let len = (waypoints[segment + 1] - waypoints[segment]).norm();
+            if along + advance <= len {
+                along += advance;
+                break;
+            }
+            advance -= len - along;
+            along = 0.0;
+            segment += 1;
+        }
+        if segment + 1 >= waypoints.len() {
+            break;
+        }
+        let (a, b) = (waypoints[segment], waypoints[segment + 1]);
+        positions.push(a + (b - a) * (along / (b - a).norm().max(1e-9)));
+    }
+    // Heading: towards a point a little ahead, turning at most ~25 degrees per scan.
+    let mut poses = Vec::with_capacity(positions.len());
+    let mut yaw: Option<f64> = None;
+    let max_turn = 0.45;
+    for (k, p) in positions.iter().enumerate() {
+        let ahead = positions[(k + 3).min(positions.len() - 1)];
+        let target = if (ahead - p).norm() > 1e-3 { (ahead.y - p.y).atan2(ahead.x - p.x) } else { yaw.unwrap_or(0.0) };
+        let new_yaw = match yaw {
+            None => target,
+            Some(y) => {
+                let diff = (target - y + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+                y + diff.clamp(-max_turn, max_turn)
+            }
+        };
+        yaw = Some(new_yaw);
+        // A wheeled robot rocks a little: about a degree of roll and pitch, a centimetre of bounce.
+        let s = k as f64 * config.scan_period_secs;
+        let roll = 0.015 * (1.7 * s).sin() + 0.004 * rng.random_range(-1.0..1.0);
+        let pitch = 0.015 * (1.3 * s + 0.5).sin() + 0.004 * rng.random_range(-1.0..1.0);
+        let z = config.lidar_height_m + 0.01 * (2.1 * s).sin();
+        poses.push(Isometry3::from_parts(
+            Translation3::new(p.x, p.y, z),
+            UnitQuaternion::from_euler_angles(roll, pitch, new_yaw),
+        ));
+    }
+    (poses.len() == config.frames).then_some(poses)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn square(cx: f64, cy: f64, h: f64) -> Vec<Point2<f64>> {
+        vec![
+            Point2::new(cx - h, cy - h),
+            Point2::new(cx + h, cy - h),
+            Point2::new(cx + h, cy + h),
+            Point2::new(cx - h, cy + h),
+        ]
+    }
+
+    #[test]
+    fn a_drive_stays_in_free_space_at_walking_speed() {
+        let obstacles = vec![square(5.0, 5.0, 1.0), square(2.0, 7.0, 0.5)];
+        let space = FreeSpace::new([0.0, 0.0], [10.0, 10.0], &obstacles, 0.4);
+        let config = DriveConfig {
+            frames: 200,
+            scan_period_secs: 0.2,
+            speed_mps: 1.0,
+            lidar_height_m: 1.0,
+            min_goal_distance_m: 3.0,
+        };
+        let poses = drive(&space, &config, &mut ChaCha8Rng::seed_from_u64(4)).expect("a drive");
+        assert_eq!(poses.len(), 200);
+        for pair in poses.windows(2) {
+            let step = (pair[1].translation.vector - pair[0].translation.vector).xy().norm();
+            assert!(step < 0.3, "step {step} m");
+        }
+        for pose in &poses {
+            let p = Point2::new(pose.translation.x, pose.translation.y);
+            assert!(distance_to_convex(&obstacles[0], &p) > 0.35, "{p:?} too close to an obstacle");
+        }
+    }
+
+    #[test]
+    fn free_space_is_one_connected_region() {
+        // A wall across the room with no gap leaves two regions; only the larger is kept.
+        let wall = vec![Point2::new(3.0, -1.0), Point2::new(3.2, -1.0), Point2::new(3.2, 11.0), Point2::new(3.0, 11.0)];
+        let space = FreeSpace::new([0.0, 0.0], [10.0, 10.0], &[wall], 0.3);
+        assert!(!space.is_free(&Point2::new(1.0, 5.0)));
+        assert!(space.is_free(&Point2::new(7.0, 5.0)));
+    }
+}
