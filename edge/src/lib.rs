@@ -3,3 +3,7 @@
 //! in verified model updates.
 //!
 //! Lands with issues 4, 5 and 8; the algorithms will be plain functions on plain data.
+
+pub mod slic;
+pub mod icp;
+pub mod kdtree;

@@ -56,9 +56,16 @@ fn usage_error(err: clap::Error) -> ExitCode {
             }
         }
         _ => {
+            // clap's message may continue on indented lines (e.g. the missing arguments);
+            // keep those, drop the usage and tips, and print it all on one line.
             let rendered = err.render().to_string();
-            let first = rendered.lines().next().unwrap_or("error: bad arguments");
-            eprintln!("{first} (see `planloc --help`)");
+            let message: Vec<&str> = rendered
+                .lines()
+                .take_while(|line| !line.starts_with("Usage:") && !line.starts_with("For more information"))
+                .map(str::trim)
+                .filter(|line| !line.is_empty() && !line.starts_with("tip:"))
+                .collect();
+            eprintln!("{} (see `planloc --help`)", message.join(" "));
             ExitCode::from(2)
         }
     }

@@ -1,4 +1,4 @@
-//! `planloc sim`: generate a building and record drives through it.
+//! `planloc sim`: generate a building (or furnish the user's own plan) and record drives through it.
 
 use anyhow::{Context, Result};
 use clap::Args;
@@ -7,12 +7,21 @@ use planloc_sim::{SimConfig, Style};
 use std::path::PathBuf;
 
 /// Generate a synthetic building (floorplan + cluttered world) and record ROS 2 bags of a robot
-/// driving through it, with ground-truth poses and labels.
+/// driving through it, with ground-truth poses and labels. With --floorplan, use your own
+/// building's plan instead, to rehearse a deployment in it.
 #[derive(Debug, Args)]
 pub struct SimArgs {
-    /// Building style: garage, construction, office or source (the pretraining set).
+    /// Building style: garage, construction, office or source (the pretraining set). With
+    /// --floorplan it picks the clutter, materials and lighting added to your plan.
     #[arg(long, value_parser = parse_style)]
     style: Style,
+    /// Your building's plan (PLY, OBJ, STL or OFF; metres, z up) instead of a generated one.
+    /// Its floor (the largest upward-facing area with room above it), ceiling and free space
+    /// are found, the style's clutter is added where the plan leaves room, and the robot drives
+    /// at floor + LiDAR height. floorplan.ply is your plan rewritten as binary PLY (its SHA-256
+    /// is the floorplan ID); world.json records the source file and its SHA-256 too.
+    #[arg(long, value_name = "MESH")]
+    floorplan: Option<PathBuf>,
     /// Seed: the same seed and flags give the same bags.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -67,6 +76,7 @@ pub fn run(args: SimArgs) -> Result<()> {
         image_width: args.image_size.1,
         camera_offset_ms: args.camera_offset_ms,
         speed_mps: args.speed_mps,
+        floorplan: args.floorplan.clone(),
         ..SimConfig::default()
     };
     config.lidar.rings = args.lidar.0 as usize;
@@ -81,12 +91,15 @@ pub fn run(args: SimArgs) -> Result<()> {
     );
     bar.set_message(format!("sim {}", config.style));
     let started = std::time::Instant::now();
+    let building = match &config.floorplan {
+        Some(plan) => format!("{} with {} clutter", plan.display(), config.style),
+        None => format!("{} building", config.style),
+    };
     let info = planloc_sim::simulate(&config, &args.out, &|done, _| bar.set_position(done as u64))
-        .with_context(|| format!("simulating a {} building into {}", config.style, args.out.display()))?;
+        .with_context(|| format!("simulating {building} into {}", args.out.display()))?;
     bar.finish_and_clear();
     tracing::info!(
-        "{} building (seed {}): {} drives x {} frames in {:.1} s; floorplan {} ({}); foreground share {:.3}",
-        config.style,
+        "{building} (seed {}): {} drives x {} frames in {:.1} s; floorplan {} ({}); foreground share {:.3}",
         config.seed,
         info.trajectories.len(),
         config.frames,

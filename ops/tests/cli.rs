@@ -83,3 +83,42 @@ fn floorplan_id_is_the_sha256_of_the_file() {
     let out = planloc(&["config", "floorplan-id", "/no/such/mesh.ply"]);
     assert_eq!(out.status.code(), Some(1));
 }
+
+#[test]
+fn sim_refuses_bad_flags_with_exit_code_2() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().to_str().unwrap();
+    for (args, needle) in [
+        (vec!["sim", "--style", "castle", "--out", out], "castle"),
+        (vec!["sim", "--style", "garage", "--frames", "0", "--out", out], "--frames"),
+        (vec!["sim", "--style", "garage", "--image-size", "0x64", "--out", out], "--image-size"),
+        (vec!["sim", "--style", "garage", "--lidar", "16", "--out", out], "--lidar"),
+        (vec!["sim", "--style", "garage"], "--out"),
+    ] {
+        let result = planloc(&args);
+        assert_eq!(result.status.code(), Some(2), "{args:?}");
+        let stderr = String::from_utf8_lossy(&result.stderr);
+        assert_eq!(stderr.trim_end().lines().count(), 1, "{args:?}: {stderr}");
+        assert!(stderr.contains(needle), "{args:?}: {stderr}");
+    }
+}
+
+#[test]
+fn sim_writes_a_floorplan_world_and_bags() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("garage");
+    let args = ["sim", "--style", "garage", "--seed", "3", "--trajectories", "2", "--frames", "2", "--image-size", "24x32", "--lidar", "8x64", "--out", out.to_str().unwrap()];
+    let result = planloc(&args);
+    assert!(result.status.success(), "{}", String::from_utf8_lossy(&result.stderr));
+    let world: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("world.json")).unwrap()).unwrap();
+    assert_eq!(world["config"]["style"], "garage");
+    assert_eq!(world["trajectories"].as_array().unwrap().len(), 2);
+    for drive in ["drive-0", "drive-1"] {
+        assert!(out.join(drive).join(format!("{drive}.mcap")).is_file());
+        assert!(out.join(drive).join("metadata.yaml").is_file());
+    }
+    let id = planloc(&["config", "floorplan-id", out.join("floorplan.ply").to_str().unwrap()]);
+    assert_eq!(String::from_utf8_lossy(&id.stdout).trim(), world["floorplan_id"]);
+    // Running again into the same folder replaces the earlier bags.
+    assert!(planloc(&args).status.success());
+}

@@ -1,8 +1,15 @@
 //! Procedural buildings: a floorplan (structure only) and the world as built (the structure,
-//! a little off the plan, plus an unplanned partition and the clutter the plan lacks).
+//! a little off the plan, plus an unplanned partition and the clutter the plan lacks). A user's
+//! own floorplan is furnished the same way by [`from_floorplan`] (in `building/user_plan.rs`).
+
+mod user_plan;
+
+pub(crate) use user_plan::MIN_FREE_CELLS;
+pub use user_plan::{Levels, PlanError, find_levels, from_floorplan};
 
 use crate::shapes::Shape;
 use crate::style::{Material, Palette, Style, palette};
+use crate::trajectory::FreeSpace;
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
 use planloc_mesh::TriangleMesh;
 use rand::Rng;
@@ -16,6 +23,10 @@ const WALL_T: f64 = 0.15;
 const DOOR_HEIGHT_M: f64 = 2.1;
 /// Objects lower than this (or higher than the robot) do not block the robot's path.
 pub const ROBOT_HEIGHT_M: f64 = 1.3;
+/// Half the robot's width, metres: its centre keeps this far from obstacles.
+pub const ROBOT_RADIUS_M: f64 = 0.3;
+/// Things lower than this above the floor do not block the robot.
+const ROBOT_CLEARANCE_M: f64 = 0.05;
 
 /// Whether the floorplan has a surface (ground-truth label 0) or not (label 1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -38,6 +49,9 @@ pub struct Part {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct BuildingStats {
     pub size_m: [f64; 2],
+    /// Height of the floor (0 for generated buildings) and of the ceiling, map frame.
+    #[serde(default)]
+    pub floor_m: f64,
     pub ceiling_m: f64,
     pub clutter_objects: usize,
     pub shifted_walls: usize,
@@ -45,17 +59,23 @@ pub struct BuildingStats {
     pub unplanned_partitions: usize,
 }
 
-/// A generated building.
+/// A generated building, or a user's floorplan with clutter added.
 #[derive(Debug, Clone)]
 pub struct Building {
     pub style: Style,
-    /// The floorplan as designed: floor, ceiling, walls, pillars.
-    pub plan: Vec<Shape>,
+    /// The floorplan as designed: floor, ceiling, walls, pillars (generated: their shapes'
+    /// meshes in order; a user's plan: its triangles as loaded).
+    pub plan: TriangleMesh,
     /// The world as built.
     pub parts: Vec<Part>,
-    /// Interior extent, metres.
+    /// Interior extent, metres (a user's plan: its bounds).
     pub min_xy: [f64; 2],
     pub max_xy: [f64; 2],
+    /// Height of the floor the robot drives on, map frame (0 for generated buildings).
+    pub floor_m: f64,
+    /// For a user's plan, which cells of [`crate::trajectory::Grid::over`] `[min_xy, max_xy]`
+    /// are inside the building; `None` when everything in the extent is.
+    pub interior: Option<Vec<bool>>,
     pub lamps: Vec<Point3<f64>>,
     pub stats: BuildingStats,
 }
@@ -63,11 +83,7 @@ pub struct Building {
 impl Building {
     /// The floorplan as one mesh.
     pub fn plan_mesh(&self) -> TriangleMesh {
-        let mut mesh = TriangleMesh { vertices_m: Vec::new(), triangles: Vec::new() };
-        for shape in &self.plan {
-            mesh.append(&shape.to_mesh());
-        }
-        mesh
+        self.plan.clone()
     }
 
     /// The built world as one mesh, with the part index of every triangle.
@@ -84,14 +100,14 @@ impl Building {
 
     /// Footprints of everything that blocks a robot (walls, pillars, clutter at robot height).
     pub fn obstacles(&self) -> Vec<Vec<Point2<f64>>> {
-        self.parts
-            .iter()
-            .filter(|part| {
-                let (z0, z1) = part.shape.z_range_m();
-                z0 < ROBOT_HEIGHT_M && z1 > 0.05
-            })
-            .map(|part| part.shape.footprint())
-            .collect()
+        let (lo, hi) = (self.floor_m + ROBOT_CLEARANCE_M, self.floor_m + ROBOT_HEIGHT_M);
+        self.parts.iter().flat_map(|part| part.shape.footprints_in_band(lo, hi)).collect()
+    }
+
+    /// Where a robot of `radius_m` can drive: inside, clear of [`Building::obstacles`], one
+    /// connected region.
+    pub fn free_space(&self, radius_m: f64) -> FreeSpace {
+        FreeSpace::within(self.min_xy, self.max_xy, self.interior.as_deref(), &self.obstacles(), radius_m)
     }
 }
 
@@ -119,28 +135,40 @@ type MakeObject = fn(&mut Builder, [f64; 2], f64) -> Object;
 struct Builder {
     rng: ChaCha8Rng,
     palette: Palette,
+    /// Ceiling height above the floor.
     ceiling_m: f64,
-    plan: Vec<Shape>,
+    /// Height of the floor in the map frame: objects are made standing on 0 and lifted by this.
+    floor_m: f64,
+    plan: TriangleMesh,
     parts: Vec<Part>,
     /// Footprint rectangles of what blocks placement (structure and clutter).
     taken: Vec<Rect>,
     /// Areas kept free so the building stays drivable (doorways, lanes).
     keep_clear: Vec<Rect>,
+    /// A user's plan: where objects may stand and where the robot must still be able to drive.
+    placement: Option<user_plan::Placement>,
     stats: BuildingStats,
 }
 
 impl Builder {
-    fn new(style: Style, rng: ChaCha8Rng, size_m: [f64; 2], ceiling_m: f64) -> Builder {
-        let mut b = Builder {
+    /// No structure yet: a floor at `floor_m`, a ceiling `ceiling_m` above it.
+    fn empty(style: Style, rng: ChaCha8Rng, size_m: [f64; 2], floor_m: f64, ceiling_m: f64) -> Builder {
+        Builder {
             rng,
             palette: palette(style),
             ceiling_m,
-            plan: Vec::new(),
+            floor_m,
+            plan: TriangleMesh::default(),
             parts: Vec::new(),
             taken: Vec::new(),
             keep_clear: Vec::new(),
-            stats: BuildingStats { size_m, ceiling_m, ..Default::default() },
-        };
+            placement: None,
+            stats: BuildingStats { size_m, floor_m, ceiling_m: floor_m + ceiling_m, ..Default::default() },
+        }
+    }
+
+    fn new(style: Style, rng: ChaCha8Rng, size_m: [f64; 2], ceiling_m: f64) -> Builder {
+        let mut b = Builder::empty(style, rng, size_m, 0.0, ceiling_m);
         let [w, d] = size_m;
         let m = 0.5;
         let floor = b.palette.floor;
@@ -164,7 +192,7 @@ impl Builder {
     /// Structure exactly as planned.
     fn structure(&mut self, shape: Shape, material: Material) {
         self.block(&shape);
-        self.plan.push(shape.clone());
+        self.plan.append(&shape.to_mesh());
         self.parts.push(Part { shape, surface: Surface::Planned, material });
     }
 
@@ -228,7 +256,7 @@ impl Builder {
                 Shape::aabb([line - h + shift_m, from, z0], [line + h + shift_m, to, z1])
             };
             self.block(&built);
-            self.plan.push(planned);
+            self.plan.append(&planned.to_mesh());
             self.parts.push(Part { shape: built, surface: Surface::Planned, material: wall });
         }
     }
@@ -255,8 +283,14 @@ impl Builder {
         if blocked || object.is_empty() {
             return false;
         }
+        if let Some(placement) = &mut self.placement
+            && !placement.try_take(&object)
+        {
+            return false;
+        }
         self.taken.extend(rects);
         for (shape, material) in object {
+            let shape = if self.floor_m == 0.0 { shape } else { shape.lifted(self.floor_m) };
             self.parts.push(Part { shape, surface: Surface::Unplanned, material });
         }
         if unplanned_structure {
@@ -269,6 +303,11 @@ impl Builder {
 
     /// Tries up to `attempts` random positions in `area` for objects made by `make`.
     fn scatter(&mut self, area: Rect, count: usize, attempts: usize, make: MakeObject) {
+        self.scatter_with(area, count, attempts, make, false);
+    }
+
+    /// [`Builder::scatter`]; `aligned` turns objects to the nearest axis (cars in a garage).
+    fn scatter_with(&mut self, area: Rect, count: usize, attempts: usize, make: MakeObject, aligned: bool) {
         let mut placed = 0;
         for _ in 0..attempts {
             if placed == count {
@@ -276,7 +315,11 @@ impl Builder {
             }
             let x = self.rng.random_range(area[0]..area[2]);
             let y = self.rng.random_range(area[1]..area[3]);
-            let yaw = self.rng.random_range(0.0..std::f64::consts::TAU);
+            let mut yaw = self.rng.random_range(0.0..std::f64::consts::TAU);
+            if aligned {
+                let quarter = std::f64::consts::FRAC_PI_2;
+                yaw = (yaw / quarter).round() * quarter + self.rng.random_range(-0.05..0.05);
+            }
             let object = make(self, [x, y], yaw);
             if self.try_place(object, false) {
                 placed += 1;
@@ -296,10 +339,20 @@ impl Builder {
             for j in 0..ny {
                 let x = min_xy[0] + (i as f64 + 0.5) * (max_xy[0] - min_xy[0]) / nx as f64;
                 let y = min_xy[1] + (j as f64 + 0.5) * (max_xy[1] - min_xy[1]) / ny as f64;
-                lamps.push(Point3::new(x, y, self.ceiling_m - 0.05));
+                lamps.push(Point3::new(x, y, self.floor_m + self.ceiling_m - 0.05));
             }
         }
-        Building { style, plan: self.plan, parts: self.parts, min_xy, max_xy, lamps, stats: self.stats }
+        Building {
+            style,
+            plan: self.plan,
+            parts: self.parts,
+            min_xy,
+            max_xy,
+            floor_m: self.floor_m,
+            interior: None,
+            lamps,
+            stats: self.stats,
+        }
     }
 }
 
@@ -621,19 +674,21 @@ fn office(mut rng: ChaCha8Rng) -> Building {
     for i in 0..rooms {
         for (y0, y1) in [(0.0, corridor_lo), (corridor_hi, d)] {
             let area = [i as f64 * room_w + 0.6, y0 + 0.6, (i + 1) as f64 * room_w - 0.6, y1 - 0.6];
-            let desks = b.rng.random_range(1..3);
-            b.scatter(area, desks, 60, desk_with_chair);
-            b.scatter(area, 1, 60, shelf);
-            b.scatter(area, 1, 40, cabinet);
+            let desks = b.rng.random_range(2..4);
+            b.scatter(area, desks, 80, desk_with_chair);
+            b.scatter(area, 2, 60, shelf);
+            b.scatter(area, 2, 40, cabinet);
             b.scatter(area, 1, 30, plant);
+            b.scatter(area, 2, 30, crate_stack);
             if b.rng.random_bool(0.4) {
                 b.scatter(area, 1, 30, person);
             }
         }
     }
     let corridor = [0.5, corridor_lo + 0.3, w - 0.5, corridor_hi - 0.3];
-    b.scatter(corridor, 3, 100, plant);
-    b.scatter(corridor, 2, 100, person);
+    b.scatter(corridor, 4, 100, plant);
+    b.scatter(corridor, 4, 100, cabinet);
+    b.scatter(corridor, 3, 100, person);
     add_partition(&mut b, [0.5, 0.5, w - 0.5, corridor_lo - 0.5]);
     let spacing = b.palette.lighting.lamp_spacing_m;
     b.finish(Style::Office, [0.0, 0.0], [w, d], spacing)
@@ -708,11 +763,13 @@ mod tests {
             assert!(building.stats.clutter_objects >= 5, "{style}: {:?}", building.stats);
             let unplanned = building.parts.iter().filter(|p| p.surface == Surface::Unplanned).count();
             assert!(unplanned > building.stats.clutter_objects);
-            assert_eq!(
-                building.plan.len(),
-                building.parts.len() - unplanned,
-                "{style}: the plan is the planned structure"
-            );
+            let planned_triangles: usize = building
+                .parts
+                .iter()
+                .filter(|p| p.surface == Surface::Planned)
+                .map(|p| p.shape.to_mesh().triangles.len())
+                .sum();
+            assert_eq!(building.plan.triangles.len(), planned_triangles, "{style}: the plan is the planned structure");
             if style != Style::Source {
                 assert_eq!(building.stats.unplanned_partitions, 1, "{style}");
             }

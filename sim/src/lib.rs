@@ -6,7 +6,9 @@
 //! [`render::Scene`] ray-casts that world for a spinning LiDAR and three cameras (one BVH, so
 //! images and scans agree) with ground-truth labels; [`trajectory`] drives a robot through free
 //! space. Start at [`record::simulate`], which writes `floorplan.ply`, `world.json` and one ROS 2
-//! bag per drive. Never here: localisation, learning, networking.
+//! bag per drive. With [`SimConfig::floorplan`] the building is the user's own plan, furnished
+//! with the style's clutter by [`building::from_floorplan`]. Never here: localisation, learning,
+//! networking.
 
 pub mod building;
 pub mod record;
@@ -17,5 +19,5 @@ pub mod style;
 pub mod texture;
 pub mod trajectory;
 
-pub use record::{SimConfig, SimError, TrajectoryInfo, WorldInfo, simulate};
+pub use record::{SimConfig, SimError, SourceFloorplan, TrajectoryInfo, WorldInfo, simulate};
 pub use style::Style;

@@ -1,6 +1,6 @@
 //! Writes a simulated building to disk: the floorplan, world.json and one ROS 2 bag per drive.
 
-use crate::building::{Building, ROBOT_HEIGHT_M, generate};
+use crate::building::{Building, PlanError, ROBOT_HEIGHT_M, ROBOT_RADIUS_M, from_floorplan, generate};
 use crate::render::{LidarPoint, Scene};
 use crate::rig::{CameraMount, LidarConfig, default_cameras};
 use crate::style::Style;
@@ -31,7 +31,12 @@ pub struct SimConfig {
     /// Images are stamped this long after their scan, milliseconds (a small sync error).
     pub camera_offset_ms: f64,
     pub speed_mps: f64,
+    /// LiDAR height above the floor, metres.
     pub lidar_height_m: f64,
+    /// A user's floorplan mesh (PLY, OBJ, STL or OFF; metres, z up) to furnish with the
+    /// style's clutter and drive through, instead of generating a building.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub floorplan: Option<PathBuf>,
 }
 
 impl Default for SimConfig {
@@ -47,6 +52,7 @@ impl Default for SimConfig {
             camera_offset_ms: 0.0,
             speed_mps: 1.0,
             lidar_height_m: 1.0,
+            floorplan: None,
         }
     }
 }
@@ -63,6 +69,13 @@ pub enum SimError {
     Bag(#[from] BagError),
     #[error("no drivable free space found in the {style} building (seed {seed})")]
     NoFreeSpace { style: Style, seed: u64 },
+    /// A user's floorplan that cannot be driven through.
+    #[error("floorplan {}: {source}", path.display())]
+    Floorplan {
+        path: PathBuf,
+        #[source]
+        source: PlanError,
+    },
 }
 
 impl SimConfig {
@@ -93,6 +106,9 @@ impl SimConfig {
         if !self.camera_offset_ms.is_finite() || self.camera_offset_ms.abs() >= 1000.0 {
             return bad("camera offset must be under 1 s");
         }
+        if !(self.lidar_height_m > 0.0 && self.lidar_height_m < 5.0) {
+            return bad("LiDAR height must be in (0, 5) m");
+        }
         Ok(())
     }
 
@@ -112,13 +128,31 @@ pub struct TrajectoryInfo {
     pub length_m: f64,
 }
 
+/// The user's plan a `--floorplan` world was built from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SourceFloorplan {
+    /// The file as given.
+    pub path: PathBuf,
+    /// SHA-256 of its bytes. `floorplan.ply` (the same triangles as binary PLY, vertices
+    /// rounded to f32, degenerate triangles dropped) has its own ID, `floorplan_id`: that is
+    /// the task robots and the cloud use. The two are equal when the source is a binary PLY
+    /// written by planloc.
+    pub id: FloorplanId,
+    pub triangles: usize,
+    pub degenerate_dropped: usize,
+}
+
 /// What `world.json` holds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct WorldInfo {
     pub generator: String,
     pub config: SimConfig,
+    /// The plan as written to the output folder, and its ID (SHA-256 of that file).
     pub floorplan: String,
     pub floorplan_id: FloorplanId,
+    /// Where the plan came from, for `--floorplan` worlds.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source_floorplan: Option<SourceFloorplan>,
     pub building: crate::building::BuildingStats,
     pub cameras: Vec<CameraMount>,
     pub topics: Topics,
@@ -149,9 +183,6 @@ impl Default for Topics {
         }
     }
 }
-
-/// Half the robot's width, metres: its centre keeps this far from obstacles.
-const ROBOT_RADIUS_M: f64 = 0.3;
 
 /// First scan stamp: a fixed date, so bags are reproducible.
 const START_NS: u64 = 1_700_000_000_000_000_000;
@@ -248,9 +279,9 @@ fn pose_stamped(stamp_ns: u64, map_from_lidar: &Isometry3<f64>) -> PoseStamped {
     }
 }
 
-/// Generates the building of `config` and writes it to `out_dir`: `floorplan.ply`,
-/// `world.json` and one bag directory per trajectory (`drive-N/`). `progress(done, total)` is
-/// called after every frame.
+/// Generates the building of `config` (or furnishes the user's `config.floorplan`) and writes
+/// it to `out_dir`: `floorplan.ply`, `world.json` and one bag directory per trajectory
+/// (`drive-N/`). `progress(done, total)` is called after every frame.
 pub fn simulate(
     config: &SimConfig,
     out_dir: &Path,
@@ -261,23 +292,30 @@ pub fn simulate(
         let path = path.to_path_buf();
         move |source| SimError::Io { path, source }
     };
+    let (building, source_floorplan) = load_building(config)?;
     std::fs::create_dir_all(out_dir).map_err(io(out_dir))?;
-    let building = generate(config.style, ChaCha8Rng::seed_from_u64(config.seed));
-    let plan_ply = planloc_mesh::ply_binary_bytes(&building.plan_mesh());
+    let plan_ply = planloc_mesh::ply_binary_bytes(&building.plan);
     let floorplan_path = out_dir.join("floorplan.ply");
     std::fs::write(&floorplan_path, &plan_ply).map_err(io(&floorplan_path))?;
     let scene = Scene::new(&building)?;
     let cameras = config.cameras();
-    let space = FreeSpace::new(building.min_xy, building.max_xy, &building.obstacles(), ROBOT_RADIUS_M);
-    if space.free_cells() < 100 {
-        return Err(SimError::NoFreeSpace { style: config.style, seed: config.seed });
+    let no_free_space = || match &config.floorplan {
+        Some(path) => SimError::Floorplan {
+            path: path.clone(),
+            source: PlanError::NoFreeSpace { floor_m: building.floor_m, radius_m: ROBOT_RADIUS_M },
+        },
+        None => SimError::NoFreeSpace { style: config.style, seed: config.seed },
+    };
+    let space: FreeSpace = building.free_space(ROBOT_RADIUS_M);
+    if space.free_cells() < crate::building::MIN_FREE_CELLS {
+        return Err(no_free_space());
     }
     let scan_period_secs = 1.0 / config.lidar.rotation_hz;
     let drive_config = DriveConfig {
         frames: config.frames,
         scan_period_secs,
         speed_mps: config.speed_mps,
-        lidar_height_m: config.lidar_height_m.min(ROBOT_HEIGHT_M),
+        lidar_height_m: building.floor_m + config.lidar_height_m.min(ROBOT_HEIGHT_M),
         min_goal_distance_m: 4.0,
     };
     let total = config.trajectories * config.frames;
@@ -288,8 +326,7 @@ pub fn simulate(
     let mut pixels = 0u64;
     for t in 0..config.trajectories {
         let mut rng = ChaCha8Rng::seed_from_u64(config.seed.wrapping_mul(1000).wrapping_add(t as u64 + 1));
-        let poses = drive(&space, &drive_config, &mut rng)
-            .ok_or(SimError::NoFreeSpace { style: config.style, seed: config.seed })?;
+        let poses = drive(&space, &drive_config, &mut rng).ok_or_else(no_free_space)?;
         let name = format!("drive-{t}");
         let bag_dir = out_dir.join(&name);
         remove_previous_bag(&bag_dir)?;
@@ -351,6 +388,7 @@ pub fn simulate(
         config: config.clone(),
         floorplan: "floorplan.ply".into(),
         floorplan_id: FloorplanId::from_mesh_bytes(&plan_ply),
+        source_floorplan,
         building: building.stats.clone(),
         cameras,
         topics: Topics::default(),
@@ -380,7 +418,33 @@ fn remove_previous_bag(bag_dir: &Path) -> Result<(), SimError> {
     std::fs::remove_dir_all(bag_dir).map_err(|source| SimError::Io { path: bag_dir.to_path_buf(), source })
 }
 
-/// The building `simulate` would generate for a config, without writing anything.
-pub fn building_for(config: &SimConfig) -> Building {
-    generate(config.style, ChaCha8Rng::seed_from_u64(config.seed))
+/// The building `simulate` would generate (or furnish) for a config, without writing anything.
+pub fn building_for(config: &SimConfig) -> Result<Building, SimError> {
+    Ok(load_building(config)?.0)
+}
+
+/// The building of a config, and for `--floorplan` where its plan came from.
+fn load_building(config: &SimConfig) -> Result<(Building, Option<SourceFloorplan>), SimError> {
+    let rng = ChaCha8Rng::seed_from_u64(config.seed);
+    let Some(path) = &config.floorplan else { return Ok((generate(config.style, rng), None)) };
+    let format = planloc_mesh::MeshFormat::from_path(path).ok_or_else(|| planloc_mesh::MeshError::UnknownFormat {
+        path: path.clone(),
+        extension: path.extension().map(|e| e.to_string_lossy().into_owned()).unwrap_or_default(),
+    })?;
+    let bytes = std::fs::read(path).map_err(|source| planloc_mesh::MeshError::Io { path: path.clone(), source })?;
+    let loaded = planloc_mesh::parse_mesh(&bytes, format, &path.display().to_string())?;
+    // The world is built from the plan exactly as floorplan.ply stores it (f32 vertices).
+    let mut plan = loaded.mesh;
+    for p in &mut plan.vertices_m {
+        *p = p.map(|c| f64::from(c as f32));
+    }
+    let source = SourceFloorplan {
+        path: path.clone(),
+        id: FloorplanId::from_mesh_bytes(&bytes),
+        triangles: plan.triangles.len(),
+        degenerate_dropped: loaded.degenerate_dropped,
+    };
+    let building =
+        from_floorplan(config.style, plan, rng).map_err(|source| SimError::Floorplan { path: path.clone(), source })?;
+    Ok((building, Some(source)))
 }

@@ -26,7 +26,7 @@ fn normalised_lighting(building: &Building) -> Lighting {
     let center = Point3::new(
         (building.min_xy[0] + building.max_xy[0]) / 2.0,
         (building.min_xy[1] + building.max_xy[1]) / 2.0,
-        0.0,
+        building.floor_m,
     );
     let unlit = Lighting { ambient: 0.0, lamp_power: 1.0, ..lighting };
     let reference = irradiance(&unlit, &building.lamps, &center, &Vector3::z());

@@ -10,6 +10,8 @@ pub enum Shape {
     Box { map_from_box: Isometry3<f64>, half_extents_m: Vector3<f64> },
     /// A vertical prism with a regular polygon base (a cylinder for many sides).
     Prism { center: Point2<f64>, radius_m: f64, z_min_m: f64, z_max_m: f64, sides: usize },
+    /// Any triangles (a user's floorplan), not necessarily closed.
+    Mesh(TriangleMesh),
 }
 
 impl Shape {
@@ -55,10 +57,11 @@ impl Shape {
                 }
                 corners
             }
+            Shape::Mesh(mesh) => mesh.vertices_m.clone(),
         }
     }
 
-    /// Closed triangle mesh with outward normals.
+    /// Closed triangle mesh with outward normals (a [`Shape::Mesh`] as it is).
     pub fn to_mesh(&self) -> TriangleMesh {
         let vertices_m = self.corners();
         let triangles = match self {
@@ -91,8 +94,50 @@ impl Shape {
                 }
                 t
             }
+            Shape::Mesh(mesh) => mesh.triangles.clone(),
         };
         TriangleMesh { vertices_m, triangles }
+    }
+
+    /// The same shape moved up by `dz_m`.
+    pub fn lifted(&self, dz_m: f64) -> Shape {
+        match self {
+            Shape::Box { map_from_box, half_extents_m } => {
+                let mut map_from_box = *map_from_box;
+                map_from_box.translation.vector.z += dz_m;
+                Shape::Box { map_from_box, half_extents_m: *half_extents_m }
+            }
+            Shape::Prism { center, radius_m, z_min_m, z_max_m, sides } => Shape::Prism {
+                center: *center,
+                radius_m: *radius_m,
+                z_min_m: z_min_m + dz_m,
+                z_max_m: z_max_m + dz_m,
+                sides: *sides,
+            },
+            Shape::Mesh(mesh) => Shape::Mesh(TriangleMesh {
+                vertices_m: mesh.vertices_m.iter().map(|p| Point3::new(p.x, p.y, p.z + dz_m)).collect(),
+                triangles: mesh.triangles.clone(),
+            }),
+        }
+    }
+
+    /// Outlines seen from above of what lies strictly between heights `z_lo` and `z_hi`:
+    /// the whole [`Shape::footprint`] of a box or prism reaching into the band, and for a
+    /// [`Shape::Mesh`] one convex outline per triangle, clipped to the band (a vertical
+    /// triangle gives a 2-point segment).
+    pub fn footprints_in_band(&self, z_lo: f64, z_hi: f64) -> Vec<Vec<Point2<f64>>> {
+        match self {
+            Shape::Mesh(mesh) => (0..mesh.triangles.len())
+                .filter_map(|t| {
+                    let clipped = clip_to_band(&mesh.triangle(t), z_lo, z_hi);
+                    (!clipped.is_empty()).then(|| convex_hull(clipped.iter().map(|p| Point2::new(p.x, p.y)).collect()))
+                })
+                .collect(),
+            _ => {
+                let (z0, z1) = self.z_range_m();
+                if z0 < z_hi && z1 > z_lo { vec![self.footprint()] } else { Vec::new() }
+            }
+        }
     }
 
     /// Height range covered, metres.
@@ -108,6 +153,36 @@ impl Shape {
         let points: Vec<Point2<f64>> = self.corners().iter().map(|p| Point2::new(p.x, p.y)).collect();
         convex_hull(points)
     }
+}
+
+/// The part of a triangle with `z_lo < z < z_hi` as a convex polygon (Sutherland-Hodgman
+/// against the two planes); empty when the triangle does not reach into the band.
+pub fn clip_to_band(triangle: &[Point3<f64>; 3], z_lo: f64, z_hi: f64) -> Vec<Point3<f64>> {
+    let zs = triangle.map(|p| p.z);
+    if zs.iter().all(|&z| z <= z_lo) || zs.iter().all(|&z| z >= z_hi) {
+        return Vec::new();
+    }
+    let mut polygon = triangle.to_vec();
+    // Keep `sign * (z - level) >= 0`: above the floor of the band, then below its top.
+    for (level, sign) in [(z_lo, 1.0), (z_hi, -1.0)] {
+        let keep = |p: &Point3<f64>| sign * (p.z - level) >= 0.0;
+        let mut out = Vec::with_capacity(polygon.len() + 1);
+        for i in 0..polygon.len() {
+            let (a, b) = (polygon[i], polygon[(i + 1) % polygon.len()]);
+            if keep(&a) {
+                out.push(a);
+            }
+            if keep(&a) != keep(&b) {
+                let t = (level - a.z) / (b.z - a.z);
+                out.push(a + (b - a) * t);
+            }
+        }
+        polygon = out;
+        if polygon.is_empty() {
+            break;
+        }
+    }
+    polygon
 }
 
 /// Andrew's monotone chain; counter-clockwise, no repeated end point.
@@ -180,5 +255,36 @@ mod tests {
         let footprint = shape.footprint();
         assert!(inside_convex(&footprint, &Point2::new(0.3, 0.1)));
         assert!(!inside_convex(&footprint, &Point2::new(0.6, 0.0)));
+        let lifted = shape.lifted(2.0);
+        assert_eq!(lifted.z_range_m(), (2.0, 3.8));
+        assert_eq!(lifted.footprints_in_band(2.05, 3.3).len(), 1);
+        assert!(shape.footprints_in_band(2.05, 3.3).is_empty());
+    }
+
+    #[test]
+    fn mesh_footprints_are_triangles_clipped_to_the_band() {
+        // A vertical wall triangle from z 0 to 3 along x, and a floor triangle at z 0.
+        let mesh = TriangleMesh {
+            vertices_m: vec![
+                Point3::new(0.0, 1.0, 0.0),
+                Point3::new(4.0, 1.0, 0.0),
+                Point3::new(0.0, 1.0, 3.0),
+                Point3::new(0.0, 0.0, 0.0),
+                Point3::new(1.0, 0.0, 0.0),
+                Point3::new(0.0, -1.0, 0.0),
+            ],
+            triangles: vec![[0, 1, 2], [3, 4, 5]],
+        };
+        let footprints = Shape::Mesh(mesh.clone()).footprints_in_band(0.05, 1.5);
+        assert_eq!(footprints.len(), 1, "the floor is below the band");
+        // The wall seen from above is a segment from x = 0 to x = 4 * (1 - 0.05 / 3).
+        let wall = &footprints[0];
+        assert_eq!(wall.len(), 2, "{wall:?}");
+        let xs: Vec<f64> = wall.iter().map(|p| p.x).collect();
+        assert!(xs.iter().any(|x| x.abs() < 1e-9) && xs.iter().any(|x| (x - 4.0 * (1.0 - 0.05 / 3.0)).abs() < 1e-9));
+        let clipped = clip_to_band(&mesh.triangle(0), 1.0, 2.0);
+        assert_eq!(clipped.len(), 4);
+        assert!(clipped.iter().all(|p| (1.0 - 1e-12..=2.0 + 1e-12).contains(&p.z)));
+        assert_eq!(Shape::Mesh(mesh).lifted(1.0).z_range_m(), (1.0, 4.0));
     }
 }

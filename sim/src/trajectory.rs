@@ -7,17 +7,58 @@ use rand_chacha::ChaCha8Rng;
 use std::collections::VecDeque;
 
 /// Grid resolution, metres.
-const CELL_M: f64 = 0.1;
+pub const CELL_M: f64 = 0.1;
+
+/// A grid of [`CELL_M`] cells over a rectangle; cells are numbered row by row from `min_xy`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Grid {
+    pub origin: Point2<f64>,
+    pub nx: usize,
+    pub ny: usize,
+}
+
+impl Grid {
+    /// The cells covering `[min_xy, max_xy]`.
+    pub fn over(min_xy: [f64; 2], max_xy: [f64; 2]) -> Grid {
+        let size = |lo: f64, hi: f64| ((hi - lo) / CELL_M).ceil().max(0.0) as usize;
+        Grid {
+            origin: Point2::new(min_xy[0], min_xy[1]),
+            nx: size(min_xy[0], max_xy[0]),
+            ny: size(min_xy[1], max_xy[1]),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.nx * self.ny
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn center(&self, cell: usize) -> Point2<f64> {
+        Point2::new(
+            self.origin.x + ((cell % self.nx) as f64 + 0.5) * CELL_M,
+            self.origin.y + ((cell / self.nx) as f64 + 0.5) * CELL_M,
+        )
+    }
+
+    pub fn cell_of(&self, p: &Point2<f64>) -> Option<usize> {
+        let i = ((p.x - self.origin.x) / CELL_M).floor();
+        let j = ((p.y - self.origin.y) / CELL_M).floor();
+        (i >= 0.0 && j >= 0.0 && (i as usize) < self.nx && (j as usize) < self.ny)
+            .then(|| j as usize * self.nx + i as usize)
+    }
+}
 
 /// Free space for a robot of some radius: true where its centre may be.
+#[derive(Debug, Clone)]
 pub struct FreeSpace {
-    origin: Point2<f64>,
-    nx: usize,
-    ny: usize,
+    grid: Grid,
     free: Vec<bool>,
 }
 
-/// Distance from `p` to a convex polygon (0 inside).
+/// Distance from `p` to a convex polygon (0 inside). Two points are a segment, one a point.
 fn distance_to_convex(polygon: &[Point2<f64>], p: &Point2<f64>) -> f64 {
     if crate::shapes::inside_convex(polygon, p) {
         return 0.0;
@@ -37,68 +78,179 @@ impl FreeSpace {
     /// Cells inside `[min_xy, max_xy]` farther than `robot_radius_m` from every obstacle, kept to
     /// the largest connected region (so every goal is reachable).
     pub fn new(min_xy: [f64; 2], max_xy: [f64; 2], obstacles: &[Vec<Point2<f64>>], robot_radius_m: f64) -> FreeSpace {
-        let origin = Point2::new(min_xy[0], min_xy[1]);
-        let nx = ((max_xy[0] - min_xy[0]) / CELL_M).ceil() as usize;
-        let ny = ((max_xy[1] - min_xy[1]) / CELL_M).ceil() as usize;
-        let mut free = vec![true; nx * ny];
+        FreeSpace::within(min_xy, max_xy, None, obstacles, robot_radius_m)
+    }
+
+    /// [`FreeSpace::new`], but only where `interior` (one flag per cell of [`Grid::over`] the
+    /// same rectangle) is true, and farther than `robot_radius_m` from any cell where it is not.
+    ///
+    /// Panics if `interior` has the wrong length.
+    pub fn within(
+        min_xy: [f64; 2],
+        max_xy: [f64; 2],
+        interior: Option<&[bool]>,
+        obstacles: &[Vec<Point2<f64>>],
+        robot_radius_m: f64,
+    ) -> FreeSpace {
+        let grid = Grid::over(min_xy, max_xy);
+        let mut space = match interior {
+            None => FreeSpace { grid, free: vec![true; grid.len()] },
+            Some(inside) => {
+                assert_eq!(inside.len(), grid.len(), "one interior flag per grid cell");
+                let mut space = FreeSpace { grid, free: inside.to_vec() };
+                space.erode_from_outside(inside, robot_radius_m);
+                space
+            }
+        };
         for polygon in obstacles {
-            let (mut lo, mut hi) =
-                (Point2::new(f64::INFINITY, f64::INFINITY), Point2::new(f64::NEG_INFINITY, f64::NEG_INFINITY));
-            for p in polygon {
-                lo = Point2::new(lo.x.min(p.x), lo.y.min(p.y));
-                hi = Point2::new(hi.x.max(p.x), hi.y.max(p.y));
-            }
-            let to_cell =
-                |v: f64, o: f64, n: usize| (((v - o) / CELL_M).floor().max(0.0) as usize).min(n.saturating_sub(1));
-            let (i0, i1) = (to_cell(lo.x - robot_radius_m, origin.x, nx), to_cell(hi.x + robot_radius_m, origin.x, nx));
-            let (j0, j1) = (to_cell(lo.y - robot_radius_m, origin.y, ny), to_cell(hi.y + robot_radius_m, origin.y, ny));
-            for j in j0..=j1 {
-                for i in i0..=i1 {
-                    let c = Point2::new(origin.x + (i as f64 + 0.5) * CELL_M, origin.y + (j as f64 + 0.5) * CELL_M);
-                    if distance_to_convex(polygon, &c) < robot_radius_m {
-                        free[j * nx + i] = false;
-                    }
-                }
-            }
+            space.block(polygon, robot_radius_m);
         }
-        let mut space = FreeSpace { origin, nx, ny, free };
         space.keep_largest_region();
         space
     }
 
+    /// Every cell centre of [`Grid::over`] a rectangle, in cell order.
+    pub fn cell_centres(min_xy: [f64; 2], max_xy: [f64; 2]) -> Vec<Point2<f64>> {
+        let grid = Grid::over(min_xy, max_xy);
+        (0..grid.len()).map(|c| grid.center(c)).collect()
+    }
+
+    pub fn grid(&self) -> &Grid {
+        &self.grid
+    }
+
+    /// Clears every cell closer than `radius_m` (centre to centre) to a cell outside `inside`.
+    fn erode_from_outside(&mut self, inside: &[bool], radius_m: f64) {
+        let (nx, ny) = (self.grid.nx as i64, self.grid.ny as i64);
+        let reach = (radius_m / CELL_M).ceil() as i64;
+        let offsets: Vec<(i64, i64)> = (-reach..=reach)
+            .flat_map(|dj| (-reach..=reach).map(move |di| (di, dj)))
+            .filter(|&(di, dj)| (((di * di + dj * dj) as f64).sqrt() * CELL_M) < radius_m)
+            .collect();
+        for cell in 0..inside.len() {
+            if inside[cell] {
+                continue;
+            }
+            let (i, j) = ((cell as i64) % nx, (cell as i64) / nx);
+            let borders_inside = [(-1, 0), (1, 0), (0, -1), (0, 1)].iter().any(|&(di, dj): &(i64, i64)| {
+                let (ni, nj) = (i + di, j + dj);
+                ni >= 0 && nj >= 0 && ni < nx && nj < ny && inside[(nj * nx + ni) as usize]
+            });
+            if !borders_inside {
+                continue;
+            }
+            for &(di, dj) in &offsets {
+                let (ni, nj) = (i + di, j + dj);
+                if ni >= 0 && nj >= 0 && ni < nx && nj < ny {
+                    self.free[(nj * nx + ni) as usize] = false;
+                }
+            }
+        }
+    }
+
+    /// Clears the cells within `radius_m` of a convex polygon; returns those that were free.
+    pub fn block(&mut self, polygon: &[Point2<f64>], radius_m: f64) -> Vec<usize> {
+        let (origin, nx, ny) = (self.grid.origin, self.grid.nx, self.grid.ny);
+        let mut blocked = Vec::new();
+        if self.grid.is_empty() || polygon.is_empty() {
+            return blocked;
+        }
+        let (mut lo, mut hi) =
+            (Point2::new(f64::INFINITY, f64::INFINITY), Point2::new(f64::NEG_INFINITY, f64::NEG_INFINITY));
+        for p in polygon {
+            lo = Point2::new(lo.x.min(p.x), lo.y.min(p.y));
+            hi = Point2::new(hi.x.max(p.x), hi.y.max(p.y));
+        }
+        let to_cell =
+            |v: f64, o: f64, n: usize| (((v - o) / CELL_M).floor().max(0.0) as usize).min(n.saturating_sub(1));
+        let (i0, i1) = (to_cell(lo.x - radius_m, origin.x, nx), to_cell(hi.x + radius_m, origin.x, nx));
+        let (j0, j1) = (to_cell(lo.y - radius_m, origin.y, ny), to_cell(hi.y + radius_m, origin.y, ny));
+        for j in j0..=j1 {
+            for i in i0..=i1 {
+                let cell = j * nx + i;
+                if !self.free[cell] {
+                    continue;
+                }
+                let c = Point2::new(origin.x + (i as f64 + 0.5) * CELL_M, origin.y + (j as f64 + 0.5) * CELL_M);
+                if distance_to_convex(polygon, &c) < radius_m {
+                    self.free[cell] = false;
+                    blocked.push(cell);
+                }
+            }
+        }
+        blocked
+    }
+
+    /// Frees cells again (undoes [`FreeSpace::block`]).
+    pub fn unblock(&mut self, cells: &[usize]) {
+        for &cell in cells {
+            self.free[cell] = true;
+        }
+    }
+
+    /// Cells in the largest connected region of free cells.
+    pub fn largest_region_cells(&self) -> usize {
+        let (_, sizes) = self.regions();
+        sizes.into_iter().max().unwrap_or(0)
+    }
+
+    /// Free area, square metres.
+    pub fn area_m2(&self) -> f64 {
+        self.free_cells() as f64 * CELL_M * CELL_M
+    }
+
+    /// `[x0, y0, x1, y1]` around the free cells, if any.
+    pub fn free_bounds(&self) -> Option<[f64; 4]> {
+        let mut bounds: Option<[f64; 4]> = None;
+        for cell in (0..self.free.len()).filter(|&c| self.free[c]) {
+            let c = self.grid.center(cell);
+            let h = CELL_M / 2.0;
+            let b = bounds.get_or_insert([c.x - h, c.y - h, c.x + h, c.y + h]);
+            *b = [b[0].min(c.x - h), b[1].min(c.y - h), b[2].max(c.x + h), b[3].max(c.y + h)];
+        }
+        bounds
+    }
+
     fn neighbours(&self, cell: usize) -> impl Iterator<Item = usize> + '_ {
-        let (i, j) = ((cell % self.nx) as i64, (cell / self.nx) as i64);
+        let (nx, ny) = (self.grid.nx, self.grid.ny);
+        let (i, j) = ((cell % nx) as i64, (cell / nx) as i64);
         [(-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (1, -1), (-1, 1), (1, 1)].into_iter().filter_map(
             move |(di, dj)| {
                 let (ni, nj) = (i + di, j + dj);
-                (ni >= 0 && nj >= 0 && (ni as usize) < self.nx && (nj as usize) < self.ny)
-                    .then(|| nj as usize * self.nx + ni as usize)
+                (ni >= 0 && nj >= 0 && (ni as usize) < nx && (nj as usize) < ny).then(|| nj as usize * nx + ni as usize)
             },
         )
     }
 
-    fn keep_largest_region(&mut self) {
+    /// The connected region of every free cell (`usize::MAX` for blocked ones) and their sizes.
+    fn regions(&self) -> (Vec<usize>, Vec<usize>) {
         let mut region = vec![usize::MAX; self.free.len()];
         let mut sizes = Vec::new();
+        let mut queue = VecDeque::new();
         for start in 0..self.free.len() {
             if !self.free[start] || region[start] != usize::MAX {
                 continue;
             }
             let id = sizes.len();
             let mut size = 0;
-            let mut queue = VecDeque::from([start]);
+            queue.push_back(start);
             region[start] = id;
             while let Some(cell) = queue.pop_front() {
                 size += 1;
-                let next: Vec<usize> =
-                    self.neighbours(cell).filter(|&n| self.free[n] && region[n] == usize::MAX).collect();
-                for n in next {
-                    region[n] = id;
-                    queue.push_back(n);
+                for n in self.neighbours(cell) {
+                    if self.free[n] && region[n] == usize::MAX {
+                        region[n] = id;
+                        queue.push_back(n);
+                    }
                 }
             }
             sizes.push(size);
         }
+        (region, sizes)
+    }
+
+    fn keep_largest_region(&mut self) {
+        let (region, sizes) = self.regions();
         let largest = (0..sizes.len()).max_by_key(|&id| sizes[id]);
         for (cell, free) in self.free.iter_mut().enumerate() {
             *free = *free && Some(region[cell]) == largest;
@@ -110,17 +262,11 @@ impl FreeSpace {
     }
 
     fn center(&self, cell: usize) -> Point2<f64> {
-        Point2::new(
-            self.origin.x + ((cell % self.nx) as f64 + 0.5) * CELL_M,
-            self.origin.y + ((cell / self.nx) as f64 + 0.5) * CELL_M,
-        )
+        self.grid.center(cell)
     }
 
     fn cell_of(&self, p: &Point2<f64>) -> Option<usize> {
-        let i = ((p.x - self.origin.x) / CELL_M).floor();
-        let j = ((p.y - self.origin.y) / CELL_M).floor();
-        (i >= 0.0 && j >= 0.0 && (i as usize) < self.nx && (j as usize) < self.ny)
-            .then(|| j as usize * self.nx + i as usize)
+        self.grid.cell_of(p)
     }
 
     pub fn is_free(&self, p: &Point2<f64>) -> bool {
@@ -314,5 +460,25 @@ mod tests {
         let space = FreeSpace::new([0.0, 0.0], [10.0, 10.0], &[wall], 0.3);
         assert!(!space.is_free(&Point2::new(1.0, 5.0)));
         assert!(space.is_free(&Point2::new(7.0, 5.0)));
+    }
+
+    #[test]
+    fn free_space_within_an_interior_keeps_the_radius_from_its_edge_and_blocking_can_be_undone() {
+        // Inside: x < 5 only.
+        let (min, max) = ([0.0, 0.0], [10.0, 4.0]);
+        let inside: Vec<bool> = FreeSpace::cell_centres(min, max).iter().map(|c| c.x < 5.0).collect();
+        let mut space = FreeSpace::within(min, max, Some(&inside), &[], 0.3);
+        assert!(space.is_free(&Point2::new(4.6, 2.0)));
+        assert!(!space.is_free(&Point2::new(4.86, 2.0)), "within the radius of the outside");
+        assert!(!space.is_free(&Point2::new(6.0, 2.0)));
+        let before = space.largest_region_cells();
+        // A wall across the inside splits it; undoing it restores the region.
+        let wall = vec![Point2::new(2.0, -1.0), Point2::new(2.0, 5.0)];
+        let blocked = space.block(&wall, 0.3);
+        assert!(!blocked.is_empty());
+        assert!(space.largest_region_cells() < before - blocked.len());
+        space.unblock(&blocked);
+        assert_eq!(space.largest_region_cells(), before);
+        assert_eq!(space.free_cells(), before);
     }
 }

@@ -26,3 +26,25 @@ pub fn run_python(script: &str, args: &[&str]) -> String {
     );
     String::from_utf8(output.stdout).expect("python printed UTF-8")
 }
+
+/// A small simulated building for tests: one drive of `frames` scans, 48x64 images, a 16x360
+/// LiDAR, written to `out_dir`.
+pub fn simulate_small(style: planloc_sim::Style, seed: u64, frames: usize, out_dir: &Path) -> planloc_sim::WorldInfo {
+    let mut config = planloc_sim::SimConfig {
+        style,
+        seed,
+        trajectories: 1,
+        frames,
+        image_height: 48,
+        image_width: 64,
+        ..planloc_sim::SimConfig::default()
+    };
+    config.lidar.steps_per_revolution = 360;
+    planloc_sim::simulate(&config, out_dir, &|_, _| {}).expect("simulate a small building")
+}
+
+/// Every message on a topic of a bag, decoded, in time order.
+pub fn read_all<M: planloc_bag::RosMessage>(bag: &Path, topic: &str) -> Vec<M> {
+    let reader = planloc_bag::BagReader::open(bag).expect("open bag");
+    reader.read_topic::<M>(topic).expect("topic").map(|m| m.expect("decode").message).collect()
+}

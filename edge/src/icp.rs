@@ -1,0 +1,360 @@
+//! Point-to-plane ICP of a LiDAR scan against the floorplan's triangles (DESIGN section 5, the
+//! paper's appendix "Localisation Parameters").
+//!
+//! Each scan point is associated with the closest point on the plan (exact, through the mesh
+//! BVH) and that triangle's normal; the farthest 20 % of associations and those whose scan
+//! normal disagrees with the plan's are dropped; a linearised point-to-plane step is solved in
+//! 6 or 4 degrees of freedom; repeat until the step is small.
+
+use crate::kdtree::KdTree;
+use nalgebra::{Isometry3, Matrix4, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector4, Vector6};
+use planloc_config::{Dof, IcpConfig};
+use planloc_mesh::MeshIndex;
+use rayon::prelude::*;
+use std::collections::HashMap;
+
+/// A scan ready for registration: subsampled points with normals, LiDAR frame.
+#[derive(Debug, Clone, Default)]
+pub struct PreparedScan {
+    pub points_lidar: Vec<Point3<f64>>,
+    /// Unit normals, oriented towards the sensor; `None` where the neighbourhood is a line (a
+    /// 16-beam LiDAR sees the floor as rings far apart): such points skip the normal test.
+    pub normals_lidar: Vec<Option<Vector3<f64>>>,
+}
+
+/// Why a scan could not be localised.
+#[derive(Debug, Clone, PartialEq)]
+pub enum IcpFailure {
+    TooFewPoints { points: usize, min_points: usize },
+    TooFewAssociations { associations: usize },
+    NoConvergence { iterations: usize, last_step_m: f64, last_step_rad: f64 },
+    PoseJump { translation_m: f64, rotation_rad: f64 },
+    Degenerate,
+}
+
+impl std::fmt::Display for IcpFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            IcpFailure::TooFewPoints { points, min_points } => write!(f, "too few points ({points} < {min_points})"),
+            IcpFailure::TooFewAssociations { associations } => write!(f, "too few associations with the plan ({associations})"),
+            IcpFailure::NoConvergence { iterations, last_step_m, last_step_rad } => {
+                write!(f, "no convergence after {iterations} iterations (last step {last_step_m:.3} m, {last_step_rad:.4} rad)")
+            }
+            IcpFailure::PoseJump { translation_m, rotation_rad } => {
+                write!(f, "pose jumped {translation_m:.2} m / {rotation_rad:.2} rad from the prediction")
+            }
+            IcpFailure::Degenerate => write!(f, "the associations do not constrain every degree of freedom"),
+        }
+    }
+}
+
+/// The outcome of registering one scan.
+#[derive(Debug, Clone)]
+pub struct IcpResult {
+    pub map_from_lidar: Isometry3<f64>,
+    pub iterations: usize,
+    pub converged: bool,
+    /// Associations used in the last step.
+    pub associations: usize,
+    /// RMS point-to-plane distance of those associations, metres.
+    pub rms_residual_m: f64,
+    pub failure: Option<IcpFailure>,
+}
+
+/// Voxel edge used to enforce the density limit, metres.
+const DENSITY_VOXEL_M: f64 = 0.1;
+
+/// Keeps at most `max_points_per_m3` points per cubic metre, measured in 10 cm voxels (the
+/// first points of each voxel in scan order, so the result is deterministic).
+pub fn subsample_by_density(points: &[Point3<f64>], max_points_per_m3: f64) -> Vec<Point3<f64>> {
+    let per_voxel = (max_points_per_m3 * DENSITY_VOXEL_M.powi(3)).floor().max(1.0) as u32;
+    let mut counts: HashMap<[i32; 3], u32> = HashMap::with_capacity(points.len());
+    points
+        .iter()
+        .filter(|p| {
+            let key = [
+                (p.x / DENSITY_VOXEL_M).floor() as i32,
+                (p.y / DENSITY_VOXEL_M).floor() as i32,
+                (p.z / DENSITY_VOXEL_M).floor() as i32,
+            ];
+            let count = counts.entry(key).or_insert(0);
+            *count += 1;
+            *count <= per_voxel
+        })
+        .copied()
+        .collect()
+}
+
+/// Normal of each point from its `k` nearest neighbours (smallest principal axis), oriented
+/// towards the sensor at the origin; `None` where the neighbourhood is not a surface.
+pub fn estimate_normals(points: &[Point3<f64>], k: usize) -> Vec<Option<Vector3<f64>>> {
+    let tree = KdTree::new(points);
+    points
+        .par_iter()
+        .map_init(Vec::new, |neighbours, p| {
+            tree.nearest(p, k, neighbours);
+            if neighbours.len() < 3 {
+                return None;
+            }
+            let mean = neighbours.iter().fold(Vector3::zeros(), |s, (_, i)| s + points[*i as usize].coords) / neighbours.len() as f64;
+            let mut covariance = nalgebra::Matrix3::zeros();
+            for (_, i) in neighbours.iter() {
+                let d = points[*i as usize].coords - mean;
+                covariance += d * d.transpose();
+            }
+            let eigen = covariance.symmetric_eigen();
+            let (smallest, _) = eigen.eigenvalues.iter().enumerate().min_by(|a, b| a.1.total_cmp(b.1))?;
+            let largest = eigen.eigenvalues.max();
+            // A line or a single point has no normal.
+            let middle = eigen.eigenvalues.sum() - largest - eigen.eigenvalues[smallest];
+            if !(largest > 0.0) || middle < 1e-3 * largest {
+                return None;
+            }
+            let n = eigen.eigenvectors.column(smallest).into_owned();
+            Some(if n.dot(&-p.coords) < 0.0 { -n } else { n })
+        })
+        .collect()
+}
+
+/// Subsamples a scan and estimates its normals.
+pub fn prepare_scan(points_lidar: &[Point3<f64>], config: &IcpConfig) -> PreparedScan {
+    let points_lidar = subsample_by_density(points_lidar, config.max_density_points_per_m3);
+    let normals_lidar = estimate_normals(&points_lidar, config.normal_neighbours);
+    PreparedScan { points_lidar, normals_lidar }
+}
+
+/// One association: scan point and plan point in the map frame, plan normal facing the sensor.
+struct Association {
+    distance_m: f64,
+    p_map: Point3<f64>,
+    q_map: Point3<f64>,
+    n_map: Vector3<f64>,
+}
+
+fn associate(plan: &MeshIndex, scan: &PreparedScan, map_from_lidar: &Isometry3<f64>, config: &IcpConfig) -> Vec<Association> {
+    let sensor = Point3::from(map_from_lidar.translation.vector);
+    let cos_max = config.max_normal_angle_rad.cos();
+    scan.points_lidar
+        .par_iter()
+        .zip(scan.normals_lidar.par_iter())
+        .filter_map(|(p, n)| {
+            let p_map = map_from_lidar * p;
+            let closest = plan.closest_point_within(&p_map, config.max_association_distance_m)?;
+            let facing = if closest.normal.dot(&(sensor - closest.point)) < 0.0 { -closest.normal } else { closest.normal };
+            if let Some(n) = n
+                && (map_from_lidar.rotation * n).dot(&facing) < cos_max
+            {
+                return None;
+            }
+            Some(Association { distance_m: closest.distance_m, p_map, q_map: closest.point, n_map: facing })
+        })
+        .collect()
+}
+
+/// Keeps the `ratio` closest associations.
+fn trim(mut associations: Vec<Association>, ratio: f64) -> Vec<Association> {
+    let keep = ((associations.len() as f64) * ratio).ceil() as usize;
+    if keep < associations.len() && keep > 0 {
+        associations.select_nth_unstable_by(keep - 1, |a, b| a.distance_m.total_cmp(&b.distance_m));
+        associations.truncate(keep);
+    }
+    associations
+}
+
+/// One linearised point-to-plane step about `center`: the rotation vector and translation that
+/// move the scan onto the plan's planes, or `None` if the system is singular.
+fn solve_step(associations: &[Association], center: &Point3<f64>, dof: Dof) -> Option<(Vector3<f64>, Vector3<f64>)> {
+    match dof {
+        Dof::Six => {
+            let mut ata = Matrix6::zeros();
+            let mut atb = Vector6::zeros();
+            for a in associations {
+                let arm = a.p_map - center;
+                let j = Vector6::from_iterator(arm.cross(&a.n_map).iter().chain(a.n_map.iter()).copied());
+                let r = (a.p_map - a.q_map).dot(&a.n_map);
+                ata += j * j.transpose();
+                atb += j * r;
+            }
+            let x = ata.cholesky()?.solve(&(-atb));
+            Some((Vector3::new(x[0], x[1], x[2]), Vector3::new(x[3], x[4], x[5])))
+        }
+        Dof::Four => {
+            let mut ata = Matrix4::zeros();
+            let mut atb = Vector4::zeros();
+            for a in associations {
+                let arm = a.p_map - center;
+                let j = Vector4::new(arm.cross(&a.n_map).z, a.n_map.x, a.n_map.y, a.n_map.z);
+                let r = (a.p_map - a.q_map).dot(&a.n_map);
+                ata += j * j.transpose();
+                atb += j * r;
+            }
+            let x = ata.cholesky()?.solve(&(-atb));
+            Some((Vector3::new(0.0, 0.0, x[0]), Vector3::new(x[1], x[2], x[3])))
+        }
+    }
+}
+
+/// Registers a prepared scan against the plan, starting from `map_from_lidar_prior` (the
+/// previous pose or a prediction from it).
+pub fn register(plan: &MeshIndex, scan: &PreparedScan, map_from_lidar_prior: &Isometry3<f64>, config: &IcpConfig) -> IcpResult {
+    let mut result = IcpResult {
+        map_from_lidar: *map_from_lidar_prior,
+        iterations: 0,
+        converged: false,
+        associations: 0,
+        rms_residual_m: f64::NAN,
+        failure: None,
+    };
+    if scan.points_lidar.len() < config.min_points {
+        result.failure = Some(IcpFailure::TooFewPoints { points: scan.points_lidar.len(), min_points: config.min_points });
+        return result;
+    }
+    let mut pose = *map_from_lidar_prior;
+    let (mut last_step_m, mut last_step_rad) = (f64::INFINITY, f64::INFINITY);
+    // Coarse to fine: trimming drops the farthest associations, which far from the solution are
+    // the ones that say where to go (a wall 20 cm off), so first converge on all associations
+    // within the maximum distance, then refine with the configured trimming.
+    let coarse_iterations = if config.trimmed_ratio < 1.0 { config.max_iterations / 2 } else { 0 };
+    let mut coarse = coarse_iterations > 0;
+    for iteration in 1..=config.max_iterations {
+        result.iterations = iteration;
+        let ratio = if coarse { 1.0 } else { config.trimmed_ratio };
+        let associations = trim(associate(plan, scan, &pose, config), ratio);
+        result.associations = associations.len();
+        let center = Point3::from(pose.translation.vector);
+        let step = if associations.len() < 6 { None } else { solve_step(&associations, &center, config.dof) };
+        let Some((rotation, translation)) = step else {
+            result.map_from_lidar = pose;
+            result.failure = Some(if associations.len() < 6 {
+                IcpFailure::TooFewAssociations { associations: associations.len() }
+            } else {
+                IcpFailure::Degenerate
+            });
+            return result;
+        };
+        // pose <- translate(center) * R * translate(-center) * translate(t) * pose
+        let step_rotation = UnitQuaternion::from_scaled_axis(rotation);
+        let about_center = Translation3::from(center.coords) * step_rotation * Translation3::from(-center.coords);
+        pose = Translation3::from(translation) * about_center * pose;
+        let sum_sq: f64 = associations.iter().map(|a| (a.p_map - a.q_map).dot(&a.n_map).powi(2)).sum();
+        result.rms_residual_m = (sum_sq / associations.len() as f64).sqrt();
+        (last_step_m, last_step_rad) = (translation.norm(), rotation.norm());
+        let small = last_step_rad < config.min_rotation_step_rad && last_step_m < config.min_translation_step_m;
+        if coarse && (small || iteration >= coarse_iterations) {
+            coarse = false;
+        } else if small {
+            result.converged = true;
+            break;
+        }
+    }
+    result.map_from_lidar = pose;
+    let jump = map_from_lidar_prior.inverse() * pose;
+    let (jump_m, jump_rad) = (jump.translation.vector.norm(), jump.rotation.angle());
+    if jump_m > config.max_pose_jump_m || jump_rad > config.max_pose_jump_rad {
+        result.failure = Some(IcpFailure::PoseJump { translation_m: jump_m, rotation_rad: jump_rad });
+    } else if !result.converged {
+        result.failure = Some(IcpFailure::NoConvergence { iterations: result.iterations, last_step_m, last_step_rad });
+    }
+    result
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use planloc_mesh::TriangleMesh;
+    use rand::SeedableRng;
+
+    /// The plan of a generated office, and scans of it by ray casting (no clutter, no noise).
+    fn office_plan() -> MeshIndex {
+        let building = planloc_sim::building::generate(planloc_sim::Style::Office, rand_chacha::ChaCha8Rng::seed_from_u64(2));
+        MeshIndex::new(&building.plan_mesh()).unwrap()
+    }
+
+    fn scan_of(plan: &MeshIndex, map_from_lidar: &Isometry3<f64>) -> Vec<Point3<f64>> {
+        let mut points = Vec::new();
+        for ring in 0..16 {
+            let elevation = (-15.0 + 2.0 * ring as f64).to_radians();
+            for step in 0..1024 {
+                let azimuth = std::f64::consts::TAU * step as f64 / 1024.0;
+                let d = Vector3::new(elevation.cos() * azimuth.cos(), elevation.cos() * azimuth.sin(), elevation.sin());
+                if let Some(hit) = plan.cast_ray(&Point3::from(map_from_lidar.translation.vector), &(map_from_lidar.rotation * d), 100.0) {
+                    points.push(Point3::from(d * hit.distance_m));
+                }
+            }
+        }
+        points
+    }
+
+    fn error(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
+        let d = a.inverse() * b;
+        (d.translation.vector.norm(), d.rotation.angle())
+    }
+
+    #[test]
+    fn icp_recovers_a_known_transform_to_millimetres() {
+        let plan = office_plan();
+        let truth = Isometry3::from_parts(Translation3::new(6.0, 7.0, 1.0), UnitQuaternion::from_euler_angles(0.01, -0.02, 0.4));
+        let config = IcpConfig { min_translation_step_m: 1e-4, min_rotation_step_rad: 1e-5, ..IcpConfig::default() };
+        let scan = prepare_scan(&scan_of(&plan, &truth), &config);
+        let start = Translation3::new(0.2, -0.15, 0.05) * truth * UnitQuaternion::from_euler_angles(0.0, 0.0, 3f64.to_radians());
+        let result = register(&plan, &scan, &start, &config);
+        let (dt, dr) = error(&truth, &result.map_from_lidar);
+        assert!(result.failure.is_none(), "{:?}", result.failure);
+        assert!(dt < 0.005 && dr < 0.1f64.to_radians(), "error {dt} m, {} deg", dr.to_degrees());
+    }
+
+    #[test]
+    fn four_dof_keeps_roll_and_pitch_and_finds_yaw() {
+        let plan = office_plan();
+        let truth = Isometry3::from_parts(Translation3::new(6.0, 7.0, 1.0), UnitQuaternion::from_euler_angles(0.0, 0.0, -0.7));
+        let config = IcpConfig { dof: Dof::Four, min_translation_step_m: 1e-4, min_rotation_step_rad: 1e-5, ..IcpConfig::default() };
+        let scan = prepare_scan(&scan_of(&plan, &truth), &config);
+        let start = Translation3::new(0.15, 0.1, 0.0) * truth * UnitQuaternion::from_euler_angles(0.0, 0.0, 0.05);
+        let result = register(&plan, &scan, &start, &config);
+        let (dt, dr) = error(&truth, &result.map_from_lidar);
+        assert!(dt < 0.005 && dr < 0.1f64.to_radians(), "error {dt} m, {} deg", dr.to_degrees());
+        let (roll, pitch, _) = result.map_from_lidar.rotation.euler_angles();
+        assert!(roll.abs() < 1e-9 && pitch.abs() < 1e-9);
+    }
+
+    #[test]
+    fn too_few_points_and_empty_scans_are_failures_not_panics() {
+        let plan = office_plan();
+        let config = IcpConfig::default();
+        let pose = Isometry3::translation(6.0, 7.0, 1.0);
+        for points in [vec![], vec![Point3::new(1.0, 0.0, 0.0); 10]] {
+            let result = register(&plan, &prepare_scan(&points, &config), &pose, &config);
+            assert!(matches!(result.failure, Some(IcpFailure::TooFewPoints { .. })), "{:?}", result.failure);
+            assert_eq!(result.map_from_lidar, pose);
+        }
+    }
+
+    #[test]
+    fn a_scan_far_from_the_plan_fails_without_moving_the_pose_wildly() {
+        let plan = office_plan();
+        let config = IcpConfig::default();
+        let truth = Isometry3::translation(6.0, 7.0, 1.0);
+        let scan = prepare_scan(&scan_of(&plan, &truth), &config);
+        // Start 50 m away: nothing associates within 2 m.
+        let start = Isometry3::translation(56.0, 7.0, 1.0);
+        let result = register(&plan, &scan, &start, &config);
+        assert!(result.failure.is_some());
+    }
+
+    #[test]
+    fn density_subsampling_caps_points_per_voxel() {
+        let dense: Vec<Point3<f64>> = (0..1000).map(|i| Point3::new(0.05 + i as f64 * 1e-5, 0.05, 0.05)).collect();
+        assert_eq!(subsample_by_density(&dense, 10_000.0).len(), 10);
+        let sparse: Vec<Point3<f64>> = (0..100).map(|i| Point3::new(i as f64, 0.0, 0.0)).collect();
+        assert_eq!(subsample_by_density(&sparse, 10_000.0).len(), 100);
+        let _ = TriangleMesh::default();
+    }
+
+    #[test]
+    fn normals_of_a_plane_point_towards_the_sensor() {
+        let points: Vec<Point3<f64>> = (0..400).map(|i| Point3::new(2.0, (i % 20) as f64 * 0.1 - 1.0, (i / 20) as f64 * 0.1 - 1.0)).collect();
+        for n in estimate_normals(&points, 10).into_iter().flatten() {
+            assert!((n - Vector3::new(-1.0, 0.0, 0.0)).norm() < 1e-6, "{n:?}");
+        }
+    }
+}

@@ -1,0 +1,260 @@
+//! RGB to CIELAB as `skimage.color.rgb2lab` (after `slic`'s min-max stretch), and scipy's
+//! Gaussian filter with `reflect` borders.
+
+use super::isa::Isa;
+use rayon::prelude::*;
+
+/// skimage's `xyz_from_rgb` (sRGB, D65).
+const XYZ_FROM_RGB: [[f64; 3]; 3] =
+    [[0.412453, 0.357580, 0.180423], [0.212671, 0.715160, 0.072169], [0.019334, 0.119193, 0.950227]];
+/// skimage's D65 white for the 2° observer.
+const WHITE_D65: [f64; 3] = [0.95047, 1.0, 1.08883];
+
+/// An image in CIELAB, one plane a channel, each value times a scale (`1 / compactness`).
+#[derive(Debug, Clone)]
+pub(super) struct Lab {
+    pub width: usize,
+    pub height: usize,
+    pub l: Vec<f32>,
+    pub a: Vec<f32>,
+    pub b: Vec<f32>,
+}
+
+/// Linear-light value of each 8-bit level after the min-max stretch to \[0, 1\] that `slic`
+/// applies over the whole image (`(v / 255 - lo / 255) / (hi / 255 - lo / 255)`), then sRGB
+/// decompanding as `rgb2xyz`.
+pub(super) fn linear_levels(lo: u8, hi: u8) -> [f32; 256] {
+    let (lo, hi) = (lo as f64 / 255.0, hi as f64 / 255.0);
+    let mut lut = [0.0f32; 256];
+    for (v, out) in lut.iter_mut().enumerate() {
+        let mut x = v as f64 / 255.0 - lo;
+        if hi != lo {
+            x /= hi - lo;
+        }
+        *out = if x > 0.04045 { ((x + 0.055) / 1.055).powf(2.4) } else { x / 12.92 } as f32;
+    }
+    lut
+}
+
+/// `rgb2lab` of an 8-bit RGB image, stretched by its own min and max first as `slic` does, every
+/// value times `scale`.
+pub(super) fn rgb_to_scaled_lab(isa: Isa, rgb: &[u8], width: usize, height: usize, scale: f64) -> Lab {
+    let (lo, hi) = rgb.iter().fold((u8::MAX, u8::MIN), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+    let levels = linear_levels(lo, hi);
+    let mut m = [[0.0f32; 3]; 3];
+    for (row, (xyz, white)) in m.iter_mut().zip(XYZ_FROM_RGB.iter().zip(WHITE_D65)) {
+        for (out, c) in row.iter_mut().zip(xyz) {
+            *out = (c / white) as f32;
+        }
+    }
+    let n = width * height;
+    let (mut l, mut a, mut b) = (vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n]);
+    let scale = scale as f32;
+    l.par_chunks_mut(width)
+        .zip(a.par_chunks_mut(width))
+        .zip(b.par_chunks_mut(width))
+        .zip(rgb.par_chunks(3 * width))
+        .with_min_len(8)
+        .for_each(|(((l, a), b), px)| convert_row(isa, px, &levels, &m, scale, l, a, b));
+    Lab { width, height, l, a, b }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn convert_row(
+    isa: Isa,
+    px: &[u8],
+    levels: &[f32; 256],
+    m: &[[f32; 3]; 3],
+    scale: f32,
+    l: &mut [f32],
+    a: &mut [f32],
+    b: &mut [f32],
+) {
+    match isa {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `Isa::Avx2` is only detected on CPUs with AVX2.
+        Isa::Avx2 => unsafe { convert_row_avx2(px, levels, m, scale, l, a, b) },
+        Isa::Baseline => convert_row_impl(px, levels, m, scale, l, a, b),
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn convert_row_avx2(px: &[u8], levels: &[f32; 256], m: &[[f32; 3]; 3], scale: f32, l: &mut [f32], a: &mut [f32], b: &mut [f32]) {
+    convert_row_impl(px, levels, m, scale, l, a, b)
+}
+
+/// One row: the linear RGB levels go into the three planes first (a table look-up, scalar), then
+/// one vectorisable pass turns them into Lab in place.
+#[inline(always)]
+fn convert_row_impl(px: &[u8], levels: &[f32; 256], m: &[[f32; 3]; 3], scale: f32, l: &mut [f32], a: &mut [f32], b: &mut [f32]) {
+    for (((p, r), g), bl) in px.chunks_exact(3).zip(l.iter_mut()).zip(a.iter_mut()).zip(b.iter_mut()) {
+        *r = levels[p[0] as usize];
+        *g = levels[p[1] as usize];
+        *bl = levels[p[2] as usize];
+    }
+    for ((l, a), b) in l.iter_mut().zip(a.iter_mut()).zip(b.iter_mut()) {
+        let (r, g, bl) = (*l, *a, *b);
+        let fx = lab_f(m[0][0] * r + m[0][1] * g + m[0][2] * bl);
+        let fy = lab_f(m[1][0] * r + m[1][1] * g + m[1][2] * bl);
+        let fz = lab_f(m[2][0] * r + m[2][1] * g + m[2][2] * bl);
+        *l = (116.0 * fy - 16.0) * scale;
+        *a = (500.0 * (fx - fy)) * scale;
+        *b = (200.0 * (fy - fz)) * scale;
+    }
+}
+
+/// The CIE Lab companding `f(t)` as `xyz2lab` (threshold 0.008856, slope 7.787).
+#[inline(always)]
+pub(super) fn lab_f(t: f32) -> f32 {
+    let linear = 7.787 * t + 16.0 / 116.0;
+    let root = cbrt(t.max(f32::MIN_POSITIVE));
+    if t > 0.008856 { root } else { linear }
+}
+
+/// Cube root of a positive normal `t`, branch-free so it vectorises: an exponent-thirding guess
+/// and two Halley steps (cubic convergence: ~3% error, then ~1e-5, then below f32 precision).
+#[inline(always)]
+fn cbrt(t: f32) -> f32 {
+    let mut y = f32::from_bits(t.to_bits() / 3 + 709_921_077);
+    for _ in 0..2 {
+        let y3 = y * y * y;
+        y *= (y3 + 2.0 * t) / (2.0 * y3 + t);
+    }
+    y
+}
+
+/// scipy's `_gaussian_kernel1d` for order 0 with `truncate = 4`: radius `int(4 sigma + 0.5)`,
+/// weights `exp(-x^2 / (2 sigma^2))` normalised to sum to 1.
+pub(super) fn gaussian_kernel(sigma: f64) -> Vec<f64> {
+    let radius = (4.0 * sigma + 0.5) as i64;
+    let weights: Vec<f64> = (-radius..=radius).map(|x| (-0.5 / (sigma * sigma) * (x * x) as f64).exp()).collect();
+    let sum: f64 = weights.iter().sum();
+    weights.iter().map(|w| w / sum).collect()
+}
+
+/// scipy's `reflect` border (`d c b a | a b c d | d c b a`): the source index of `i` on an axis
+/// of `n` elements.
+fn reflect(i: isize, n: usize) -> usize {
+    let n = n as isize;
+    let m = i.rem_euclid(2 * n);
+    (if m < n { m } else { 2 * n - 1 - m }) as usize
+}
+
+impl Lab {
+    /// Gaussian smoothing of each channel, as `gaussian(lab, sigma, mode='reflect')` in `slic`:
+    /// along y, then along x.
+    pub(super) fn smooth(&mut self, sigma: f64) {
+        let kernel: Vec<f32> = gaussian_kernel(sigma).iter().map(|&w| w as f32).collect();
+        if kernel.len() == 1 {
+            return;
+        }
+        let (w, h) = (self.width, self.height);
+        let mut tmp = vec![0.0f32; w * h];
+        for plane in [&mut self.l, &mut self.a, &mut self.b] {
+            smooth_plane(plane, &mut tmp, w, h, &kernel);
+        }
+    }
+}
+
+fn smooth_plane(plane: &mut [f32], tmp: &mut [f32], w: usize, h: usize, kernel: &[f32]) {
+    let r = kernel.len() / 2;
+    let src: &[f32] = plane;
+    tmp.par_chunks_mut(w).enumerate().with_min_len(8).for_each(|(y, out)| {
+        out.fill(0.0);
+        for (j, &k) in kernel.iter().enumerate() {
+            let row = &src[reflect(y as isize + j as isize - r as isize, h) * w..][..w];
+            for (o, &v) in out.iter_mut().zip(row) {
+                *o += k * v;
+            }
+        }
+    });
+    let src: &[f32] = tmp;
+    plane.par_chunks_mut(w).zip(src.par_chunks(w)).with_min_len(8).for_each_init(
+        || vec![0.0f32; w + 2 * r],
+        |padded, (out, row)| {
+            for (i, p) in padded.iter_mut().enumerate() {
+                *p = row[reflect(i as isize - r as isize, w)];
+            }
+            out.fill(0.0);
+            for (j, &k) in kernel.iter().enumerate() {
+                for (o, &v) in out.iter_mut().zip(&padded[j..j + w]) {
+                    *o += k * v;
+                }
+            }
+        },
+    );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `rgb2lab` in f64 as skimage writes it, for one linear-light pixel.
+    fn lab_f64(rgb: [f64; 3]) -> [f64; 3] {
+        let lin = rgb.map(|x| if x > 0.04045 { ((x + 0.055) / 1.055).powf(2.4) } else { x / 12.92 });
+        let mut f = [0.0; 3];
+        for i in 0..3 {
+            let t = (0..3).map(|j| XYZ_FROM_RGB[i][j] * lin[j]).sum::<f64>() / WHITE_D65[i];
+            f[i] = if t > 0.008856 { t.cbrt() } else { 7.787 * t + 16.0 / 116.0 };
+        }
+        [116.0 * f[1] - 16.0, 500.0 * (f[0] - f[1]), 200.0 * (f[1] - f[2])]
+    }
+
+    #[test]
+    fn lab_matches_skimage_formula_within_a_thousandth() {
+        // Every level of each channel on a ramp, with black and white present so the min-max
+        // stretch is the identity.
+        let mut rgb = Vec::new();
+        for v in 0..=255u8 {
+            rgb.extend_from_slice(&[v, 255 - v, v / 2]);
+            rgb.extend_from_slice(&[v, v, v]);
+            rgb.extend_from_slice(&[v.wrapping_mul(37), v.wrapping_mul(101), v.wrapping_mul(7)]);
+        }
+        let lab = rgb_to_scaled_lab(Isa::detect(), &rgb, 3, 256, 1.0);
+        for (i, p) in rgb.chunks_exact(3).enumerate() {
+            let want = lab_f64([p[0] as f64 / 255.0, p[1] as f64 / 255.0, p[2] as f64 / 255.0]);
+            let got = [lab.l[i], lab.a[i], lab.b[i]];
+            for c in 0..3 {
+                assert!((got[c] as f64 - want[c]).abs() < 1e-3, "pixel {p:?} channel {c}: {got:?} vs {want:?}");
+            }
+        }
+        // White is L 100, a 0, b 0.
+        let white = 3 * 255 + 1;
+        assert!((lab.l[white] - 100.0).abs() < 1e-3 && lab.a[white].abs() < 1e-2 && lab.b[white].abs() < 1e-2);
+    }
+
+    #[test]
+    fn the_stretch_maps_the_darkest_level_to_black_and_the_brightest_to_white() {
+        let levels = linear_levels(50, 150);
+        assert_eq!(levels[50], 0.0);
+        assert!((levels[150] - 1.0).abs() < 1e-6);
+        assert!(levels[100] > 0.2 && levels[100] < 0.22, "{}", levels[100]); // 0.5 decompanded
+        // A flat image is only shifted to 0 (skimage divides by max - min only when it is not 0).
+        assert_eq!(linear_levels(80, 80)[80], 0.0);
+    }
+
+    #[test]
+    fn smoothing_matches_scipy_reflect_on_a_delta() {
+        // skimage docstring: gaussian(delta3x3, sigma=1, mode='reflect').
+        let mut lab = Lab { width: 3, height: 3, l: vec![0.0; 9], a: vec![0.0; 9], b: vec![0.0; 9] };
+        lab.l[4] = 1.0;
+        lab.smooth(1.0);
+        let want = [0.08767308, 0.12075024, 0.08767308, 0.12075024, 0.16630671];
+        for (got, want) in lab.l.iter().zip(want) {
+            assert!((got - want).abs() < 1e-6, "{:?}", lab.l);
+        }
+    }
+
+    #[test]
+    fn the_paper_sigma_uses_a_three_tap_kernel() {
+        let k = gaussian_kernel(0.2);
+        assert_eq!(k.len(), 3);
+        assert!((k[0] - (-12.5f64).exp() / (1.0 + 2.0 * (-12.5f64).exp())).abs() < 1e-15);
+        assert_eq!(reflect(-1, 5), 0);
+        assert_eq!(reflect(5, 5), 4);
+        assert_eq!(reflect(-3, 2), 1);
+        assert_eq!(reflect(0, 1), 0);
+        assert_eq!(reflect(2, 1), 0);
+    }
+}

@@ -1,0 +1,219 @@
+use super::isa::Isa;
+use super::*;
+
+/// A splitmix64 stream, so test images need no random-number crate.
+struct Noise(u64);
+
+impl Noise {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+
+    /// Roughly normal, standard deviation 1 (sum of four uniforms).
+    fn normal(&mut self) -> f64 {
+        let u: f64 = (0..4).map(|_| (self.next() >> 11) as f64 / (1u64 << 53) as f64).sum();
+        (u - 2.0) * 3f64.sqrt()
+    }
+}
+
+/// Four flat rectangles meeting off the seed grid and a disc across three of them, with the
+/// region of each pixel (0..=3 the rectangles, 4 the disc). `noise` is a standard deviation in
+/// 8-bit levels.
+fn shapes(width: usize, height: usize, noise: f64) -> (Vec<u8>, Vec<u32>) {
+    const COLOURS: [[f64; 3]; 5] =
+        [[200.0, 40.0, 40.0], [40.0, 160.0, 60.0], [50.0, 60.0, 200.0], [230.0, 210.0, 60.0], [120.0, 30.0, 140.0]];
+    let (split_x, split_y) = (width * 9 / 20, height * 11 / 25);
+    let (cx, cy, r) = (width as f64 * 0.6, height as f64 * 0.55, height as f64 * 0.22);
+    let mut rng = Noise(7);
+    let mut rgb = Vec::with_capacity(width * height * 3);
+    let mut regions = Vec::with_capacity(width * height);
+    for y in 0..height {
+        for x in 0..width {
+            let in_disc = (x as f64 - cx).powi(2) + (y as f64 - cy).powi(2) <= r * r;
+            let region = if in_disc { 4 } else { u32::from(x >= split_x) + 2 * u32::from(y >= split_y) };
+            regions.push(region);
+            for c in COLOURS[region as usize] {
+                rgb.push((c + noise * rng.normal()).round().clamp(0.0, 255.0) as u8);
+            }
+        }
+    }
+    (rgb, regions)
+}
+
+/// Something like a photograph: smooth shading, a few objects, sensor noise.
+fn photo_like(width: usize, height: usize) -> Vec<u8> {
+    let mut rng = Noise(11);
+    let mut rgb = Vec::with_capacity(width * height * 3);
+    for y in 0..height {
+        for x in 0..width {
+            let (u, v) = (x as f64 / width as f64, y as f64 / height as f64);
+            let mut c = [90.0 + 80.0 * u, 110.0 + 60.0 * v, 130.0 - 50.0 * u * v];
+            if (u - 0.3).powi(2) + (v - 0.4).powi(2) < 0.02 {
+                c = [200.0, 180.0 - 60.0 * v, 90.0];
+            }
+            if (0.55..0.8).contains(&u) && (0.5..0.9).contains(&v) {
+                c = [60.0 + 40.0 * (12.0 * u).sin(), 70.0, 60.0];
+            }
+            for ch in c {
+                rgb.push((ch + 12.0 * rng.normal()).round().clamp(0.0, 255.0) as u8);
+            }
+        }
+    }
+    rgb
+}
+
+/// How many 4-connected pieces each label has.
+fn pieces_per_label(sp: &Superpixels) -> Vec<usize> {
+    let (w, h) = (sp.width, sp.height);
+    let mut seen = vec![false; w * h];
+    let mut pieces = vec![0; sp.count];
+    let mut stack = Vec::new();
+    for start in 0..w * h {
+        if seen[start] {
+            continue;
+        }
+        let label = sp.labels[start];
+        pieces[label as usize] += 1;
+        seen[start] = true;
+        stack.push(start);
+        while let Some(p) = stack.pop() {
+            let (y, x) = (p / w, p % w);
+            let next = [
+                (x + 1 < w).then(|| p + 1),
+                (x > 0).then(|| p - 1),
+                (y + 1 < h).then(|| p + w),
+                (y > 0).then(|| p - w),
+            ];
+            for q in next.into_iter().flatten() {
+                if !seen[q] && sp.labels[q] == label {
+                    seen[q] = true;
+                    stack.push(q);
+                }
+            }
+        }
+    }
+    pieces
+}
+
+fn assert_well_formed(sp: &Superpixels) {
+    assert_eq!(sp.labels.len(), sp.width * sp.height);
+    assert!(sp.count >= 1);
+    assert!(sp.labels.iter().all(|&l| (l as usize) < sp.count), "labels within 0..{}", sp.count);
+    let pieces = pieces_per_label(sp);
+    assert!(pieces.iter().all(|&p| p == 1), "every label used, each one 4-connected region: {pieces:?}");
+}
+
+#[test]
+fn superpixels_recover_the_boundaries_of_flat_colour_regions() {
+    let (w, h) = (160, 120);
+    let (rgb, regions) = shapes(w, h, 0.0);
+    let sp = slic(&rgb, w, h, &SlicParams::default()).unwrap();
+    assert_well_formed(&sp);
+    let recall = boundary_recall(&sp.labels, &regions, w, h, 1);
+    let ue = undersegmentation_error(&sp.labels, &regions, w, h);
+    assert!(recall >= 0.95, "boundary recall {recall}");
+    assert!(ue <= 0.02, "undersegmentation error {ue}");
+    // No superpixel has more than a few percent of its pixels outside its main region.
+    let mut worst = 0.0f64;
+    for label in 0..sp.count as u32 {
+        let mut per_region = [0usize; 5];
+        sp.labels.iter().zip(&regions).filter(|(l, _)| **l == label).for_each(|(_, &r)| per_region[r as usize] += 1);
+        let size: usize = per_region.iter().sum();
+        worst = worst.max(1.0 - *per_region.iter().max().unwrap() as f64 / size as f64);
+    }
+    assert!(worst <= 0.05, "a superpixel has {:.1}% outside its main region", 100.0 * worst);
+}
+
+#[test]
+fn superpixels_recover_noisy_region_boundaries() {
+    let (w, h) = (640, 480);
+    let (rgb, regions) = shapes(w, h, 8.0);
+    let sp = slic(&rgb, w, h, &SlicParams::default()).unwrap();
+    assert_well_formed(&sp);
+    let recall = boundary_recall(&sp.labels, &regions, w, h, 2);
+    let ue = undersegmentation_error(&sp.labels, &regions, w, h);
+    assert!(recall >= 0.95, "boundary recall {recall}");
+    assert!(ue <= 0.03, "undersegmentation error {ue}");
+}
+
+#[test]
+fn every_superpixel_is_one_4_connected_region_labelled_from_0() {
+    let (w, h) = (320, 240);
+    let sp = slic(&photo_like(w, h), w, h, &SlicParams::default()).unwrap();
+    assert_well_formed(&sp);
+    // Without the connectivity step labels are only renumbered, and may be in pieces.
+    let loose = slic(&photo_like(w, h), w, h, &SlicParams { enforce_connectivity: false, ..SlicParams::default() });
+    let loose = loose.unwrap();
+    assert!(loose.labels.iter().all(|&l| (l as usize) < loose.count));
+    assert!(pieces_per_label(&loose).iter().all(|&p| p >= 1));
+}
+
+#[test]
+fn a_480x640_image_gets_about_the_400_superpixels_asked_for() {
+    let (w, h) = (640, 480);
+    let sp = slic(&photo_like(w, h), w, h, &SlicParams::default()).unwrap();
+    assert_well_formed(&sp);
+    assert!((200..=600).contains(&sp.count), "{} superpixels for 400 asked", sp.count);
+    let few = slic(&photo_like(w, h), w, h, &SlicParams { superpixels: 50, ..SlicParams::default() }).unwrap();
+    assert!((25..=75).contains(&few.count), "{} superpixels for 50 asked", few.count);
+}
+
+#[test]
+fn the_same_image_gives_the_same_labels_on_any_number_of_threads() {
+    let (w, h) = (320, 240);
+    let rgb = photo_like(w, h);
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| slic(&rgb, w, h, &SlicParams::default()).unwrap())
+    };
+    let one = run(1);
+    assert_eq!(one, run(1));
+    assert_eq!(one, run(2));
+    assert_eq!(one, run(3));
+}
+
+#[test]
+fn the_avx2_build_and_the_baseline_build_give_identical_labels() {
+    let (w, h) = (200, 150);
+    let rgb = photo_like(w, h);
+    let baseline = slic_with(Isa::Baseline, &rgb, w, h, &SlicParams::default()).unwrap();
+    assert_eq!(baseline, slic_with(Isa::detect(), &rgb, w, h, &SlicParams::default()).unwrap());
+}
+
+#[test]
+fn tiny_images_get_superpixels_too() {
+    for (w, h) in [(1, 1), (4, 4), (7, 1), (1, 7), (3, 2), (16, 9)] {
+        let rgb = photo_like(w, h);
+        for superpixels in [1, 3, 400] {
+            let params = SlicParams { superpixels, ..SlicParams::default() };
+            let sp = slic(&rgb, w, h, &params).unwrap_or_else(|e| panic!("{w}x{h}, {superpixels}: {e}"));
+            assert_well_formed(&sp);
+            assert!(sp.count <= (w * h).min(superpixels.max(1) * 3), "{w}x{h}, {superpixels}: {}", sp.count);
+        }
+    }
+    // A flat image is still labelled.
+    let sp = slic(&[9u8; 3 * 16], 4, 4, &SlicParams::default()).unwrap();
+    assert_well_formed(&sp);
+}
+
+#[test]
+fn bad_input_is_refused_with_a_typed_error() {
+    let p = SlicParams::default();
+    assert_eq!(slic(&[], 0, 5, &p), Err(SlicError::EmptyImage { width: 0, height: 5 }));
+    assert_eq!(
+        slic(&[0; 10], 2, 2, &p),
+        Err(SlicError::BufferLength { len: 10, width: 2, height: 2, expected: 12 })
+    );
+    assert!(matches!(slic(&[0; 12], usize::MAX, 2, &p), Err(SlicError::TooLarge { .. })));
+    let rgb = [0u8; 12];
+    let with = |q: SlicParams| slic(&rgb, 2, 2, &q);
+    assert_eq!(with(SlicParams { superpixels: 0, ..p.clone() }), Err(SlicError::ZeroSuperpixels));
+    assert_eq!(with(SlicParams { max_iterations: 0, ..p.clone() }), Err(SlicError::ZeroIterations));
+    assert_eq!(with(SlicParams { compactness: 0.0, ..p.clone() }), Err(SlicError::Compactness(0.0)));
+    assert!(matches!(with(SlicParams { sigma_px: f64::NAN, ..p.clone() }), Err(SlicError::Sigma(_))));
+    assert!(matches!(with(SlicParams { min_size_factor: -1.0, ..p.clone() }), Err(SlicError::SizeFactors { .. })));
+}
