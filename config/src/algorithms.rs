@@ -42,6 +42,10 @@ pub struct IcpConfig {
     pub max_pose_jump_m: f64,
     /// A pose that turns more than this from the previous scan's is a failure, radians.
     pub max_pose_jump_rad: f64,
+    /// Treat the plan's triangles as seen from both sides in the normal test. Off (default):
+    /// the plan's normals point out of its solids (as `planloc sim` writes them) and a scan
+    /// point may not match the back of a wall; turn on for plans with inconsistent winding.
+    pub two_sided_plan: bool,
 }
 
 impl Default for IcpConfig {
@@ -60,6 +64,7 @@ impl Default for IcpConfig {
             // Walking speed is ~1.5 m/s, so at 5 Hz a real step is ~0.3 m and a few degrees.
             max_pose_jump_m: 1.0,
             max_pose_jump_rad: 0.5,
+            two_sided_plan: false,
         }
     }
 }

@@ -36,9 +36,14 @@ impl std::fmt::Display for IcpFailure {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             IcpFailure::TooFewPoints { points, min_points } => write!(f, "too few points ({points} < {min_points})"),
-            IcpFailure::TooFewAssociations { associations } => write!(f, "too few associations with the plan ({associations})"),
+            IcpFailure::TooFewAssociations { associations } => {
+                write!(f, "too few associations with the plan ({associations})")
+            }
             IcpFailure::NoConvergence { iterations, last_step_m, last_step_rad } => {
-                write!(f, "no convergence after {iterations} iterations (last step {last_step_m:.3} m, {last_step_rad:.4} rad)")
+                write!(
+                    f,
+                    "no convergence after {iterations} iterations (last step {last_step_m:.3} m, {last_step_rad:.4} rad)"
+                )
             }
             IcpFailure::PoseJump { translation_m, rotation_rad } => {
                 write!(f, "pose jumped {translation_m:.2} m / {rotation_rad:.2} rad from the prediction")
@@ -85,32 +90,42 @@ pub fn subsample_by_density(points: &[Point3<f64>], max_points_per_m3: f64) -> V
         .collect()
 }
 
-/// Normal of each point from its `k` nearest neighbours (smallest principal axis), oriented
-/// towards the sensor at the origin; `None` where the neighbourhood is not a surface.
+/// Normal of a neighbourhood: its smallest principal axis, if it spreads in two directions.
+fn plane_normal(points: &[Point3<f64>], neighbours: &[(f64, u32)]) -> Option<Vector3<f64>> {
+    if neighbours.len() < 3 {
+        return None;
+    }
+    let mean =
+        neighbours.iter().fold(Vector3::zeros(), |s, (_, i)| s + points[*i as usize].coords) / neighbours.len() as f64;
+    let mut covariance = nalgebra::Matrix3::zeros();
+    for (_, i) in neighbours {
+        let d = points[*i as usize].coords - mean;
+        covariance += d * d.transpose();
+    }
+    let eigen = covariance.symmetric_eigen();
+    let mut order = [0usize, 1, 2];
+    order.sort_by(|&a, &b| eigen.eigenvalues[a].total_cmp(&eigen.eigenvalues[b]));
+    let (smallest, middle, largest) = (order[0], eigen.eigenvalues[order[1]], eigen.eigenvalues[order[2]]);
+    // Points along one LiDAR ring are a line whose noise would give a random "normal".
+    if !(largest > 0.0) || middle < 0.1 * largest {
+        return None;
+    }
+    Some(eigen.eigenvectors.column(smallest).into_owned())
+}
+
+/// Normal of each point from its `k` nearest neighbours, oriented towards the sensor at the
+/// origin. Where the `k` nearest lie on one ring (a sparse LiDAR close to a wall), `4 k`
+/// neighbours reach the next ring; `None` where even they do not span a plane.
 pub fn estimate_normals(points: &[Point3<f64>], k: usize) -> Vec<Option<Vector3<f64>>> {
     let tree = KdTree::new(points);
     points
         .par_iter()
         .map_init(Vec::new, |neighbours, p| {
             tree.nearest(p, k, neighbours);
-            if neighbours.len() < 3 {
-                return None;
-            }
-            let mean = neighbours.iter().fold(Vector3::zeros(), |s, (_, i)| s + points[*i as usize].coords) / neighbours.len() as f64;
-            let mut covariance = nalgebra::Matrix3::zeros();
-            for (_, i) in neighbours.iter() {
-                let d = points[*i as usize].coords - mean;
-                covariance += d * d.transpose();
-            }
-            let eigen = covariance.symmetric_eigen();
-            let (smallest, _) = eigen.eigenvalues.iter().enumerate().min_by(|a, b| a.1.total_cmp(b.1))?;
-            let largest = eigen.eigenvalues.max();
-            // A line or a single point has no normal.
-            let middle = eigen.eigenvalues.sum() - largest - eigen.eigenvalues[smallest];
-            if !(largest > 0.0) || middle < 1e-3 * largest {
-                return None;
-            }
-            let n = eigen.eigenvectors.column(smallest).into_owned();
+            let n = plane_normal(points, neighbours).or_else(|| {
+                tree.nearest(p, 4 * k, neighbours);
+                plane_normal(points, neighbours)
+            })?;
             Some(if n.dot(&-p.coords) < 0.0 { -n } else { n })
         })
         .collect()
@@ -131,7 +146,12 @@ struct Association {
     n_map: Vector3<f64>,
 }
 
-fn associate(plan: &MeshIndex, scan: &PreparedScan, map_from_lidar: &Isometry3<f64>, config: &IcpConfig) -> Vec<Association> {
+fn associate(
+    plan: &MeshIndex,
+    scan: &PreparedScan,
+    map_from_lidar: &Isometry3<f64>,
+    config: &IcpConfig,
+) -> Vec<Association> {
     let sensor = Point3::from(map_from_lidar.translation.vector);
     let cos_max = config.max_normal_angle_rad.cos();
     scan.points_lidar
@@ -140,11 +160,17 @@ fn associate(plan: &MeshIndex, scan: &PreparedScan, map_from_lidar: &Isometry3<f
         .filter_map(|(p, n)| {
             let p_map = map_from_lidar * p;
             let closest = plan.closest_point_within(&p_map, config.max_association_distance_m)?;
-            let facing = if closest.normal.dot(&(sensor - closest.point)) < 0.0 { -closest.normal } else { closest.normal };
-            if let Some(n) = n
-                && (map_from_lidar.rotation * n).dot(&facing) < cos_max
-            {
-                return None;
+            let towards_sensor = closest.normal.dot(&(sensor - closest.point)) >= 0.0;
+            let facing = if towards_sensor { closest.normal } else { -closest.normal };
+            // The paper's normal test, with the scan normal facing the sensor and the plan's
+            // outward normal as it is: the back of a wall fails it, so a scan cannot slide a
+            // wall's thickness and sit on the wall's far face. Points without a normal (rings
+            // on the floor) skip the test.
+            if let Some(n) = n {
+                let plan_normal = if config.two_sided_plan { facing } else { closest.normal };
+                if (map_from_lidar.rotation * n).dot(&plan_normal) < cos_max {
+                    return None;
+                }
             }
             Some(Association { distance_m: closest.distance_m, p_map, q_map: closest.point, n_map: facing })
         })
@@ -196,7 +222,12 @@ fn solve_step(associations: &[Association], center: &Point3<f64>, dof: Dof) -> O
 
 /// Registers a prepared scan against the plan, starting from `map_from_lidar_prior` (the
 /// previous pose or a prediction from it).
-pub fn register(plan: &MeshIndex, scan: &PreparedScan, map_from_lidar_prior: &Isometry3<f64>, config: &IcpConfig) -> IcpResult {
+pub fn register(
+    plan: &MeshIndex,
+    scan: &PreparedScan,
+    map_from_lidar_prior: &Isometry3<f64>,
+    config: &IcpConfig,
+) -> IcpResult {
     let mut result = IcpResult {
         map_from_lidar: *map_from_lidar_prior,
         iterations: 0,
@@ -206,7 +237,8 @@ pub fn register(plan: &MeshIndex, scan: &PreparedScan, map_from_lidar_prior: &Is
         failure: None,
     };
     if scan.points_lidar.len() < config.min_points {
-        result.failure = Some(IcpFailure::TooFewPoints { points: scan.points_lidar.len(), min_points: config.min_points });
+        result.failure =
+            Some(IcpFailure::TooFewPoints { points: scan.points_lidar.len(), min_points: config.min_points });
         return result;
     }
     let mut pose = *map_from_lidar_prior;
@@ -239,7 +271,11 @@ pub fn register(plan: &MeshIndex, scan: &PreparedScan, map_from_lidar_prior: &Is
         let sum_sq: f64 = associations.iter().map(|a| (a.p_map - a.q_map).dot(&a.n_map).powi(2)).sum();
         result.rms_residual_m = (sum_sq / associations.len() as f64).sqrt();
         (last_step_m, last_step_rad) = (translation.norm(), rotation.norm());
-        let small = last_step_rad < config.min_rotation_step_rad && last_step_m < config.min_translation_step_m;
+        // The coarse phase converges tighter: a slow slide along a weakly constrained direction
+        // takes small steps, and the trimming of the fine phase would freeze it in place.
+        let tighten = if coarse { 0.1 } else { 1.0 };
+        let small = last_step_rad < tighten * config.min_rotation_step_rad
+            && last_step_m < tighten * config.min_translation_step_m;
         if coarse && (small || iteration >= coarse_iterations) {
             coarse = false;
         } else if small {
@@ -266,7 +302,8 @@ mod tests {
 
     /// The plan of a generated office, and scans of it by ray casting (no clutter, no noise).
     fn office_plan() -> MeshIndex {
-        let building = planloc_sim::building::generate(planloc_sim::Style::Office, rand_chacha::ChaCha8Rng::seed_from_u64(2));
+        let building =
+            planloc_sim::building::generate(planloc_sim::Style::Office, rand_chacha::ChaCha8Rng::seed_from_u64(2));
         MeshIndex::new(&building.plan_mesh()).unwrap()
     }
 
@@ -277,7 +314,11 @@ mod tests {
             for step in 0..1024 {
                 let azimuth = std::f64::consts::TAU * step as f64 / 1024.0;
                 let d = Vector3::new(elevation.cos() * azimuth.cos(), elevation.cos() * azimuth.sin(), elevation.sin());
-                if let Some(hit) = plan.cast_ray(&Point3::from(map_from_lidar.translation.vector), &(map_from_lidar.rotation * d), 100.0) {
+                if let Some(hit) = plan.cast_ray(
+                    &Point3::from(map_from_lidar.translation.vector),
+                    &(map_from_lidar.rotation * d),
+                    100.0,
+                ) {
                     points.push(Point3::from(d * hit.distance_m));
                 }
             }
@@ -293,10 +334,15 @@ mod tests {
     #[test]
     fn icp_recovers_a_known_transform_to_millimetres() {
         let plan = office_plan();
-        let truth = Isometry3::from_parts(Translation3::new(6.0, 7.0, 1.0), UnitQuaternion::from_euler_angles(0.01, -0.02, 0.4));
+        let truth = Isometry3::from_parts(
+            Translation3::new(6.0, 7.0, 1.0),
+            UnitQuaternion::from_euler_angles(0.01, -0.02, 0.4),
+        );
         let config = IcpConfig { min_translation_step_m: 1e-4, min_rotation_step_rad: 1e-5, ..IcpConfig::default() };
         let scan = prepare_scan(&scan_of(&plan, &truth), &config);
-        let start = Translation3::new(0.2, -0.15, 0.05) * truth * UnitQuaternion::from_euler_angles(0.0, 0.0, 3f64.to_radians());
+        let start = Translation3::new(0.2, -0.15, 0.05)
+            * truth
+            * UnitQuaternion::from_euler_angles(0.0, 0.0, 3f64.to_radians());
         let result = register(&plan, &scan, &start, &config);
         let (dt, dr) = error(&truth, &result.map_from_lidar);
         assert!(result.failure.is_none(), "{:?}", result.failure);
@@ -306,8 +352,14 @@ mod tests {
     #[test]
     fn four_dof_keeps_roll_and_pitch_and_finds_yaw() {
         let plan = office_plan();
-        let truth = Isometry3::from_parts(Translation3::new(6.0, 7.0, 1.0), UnitQuaternion::from_euler_angles(0.0, 0.0, -0.7));
-        let config = IcpConfig { dof: Dof::Four, min_translation_step_m: 1e-4, min_rotation_step_rad: 1e-5, ..IcpConfig::default() };
+        let truth =
+            Isometry3::from_parts(Translation3::new(6.0, 7.0, 1.0), UnitQuaternion::from_euler_angles(0.0, 0.0, -0.7));
+        let config = IcpConfig {
+            dof: Dof::Four,
+            min_translation_step_m: 1e-4,
+            min_rotation_step_rad: 1e-5,
+            ..IcpConfig::default()
+        };
         let scan = prepare_scan(&scan_of(&plan, &truth), &config);
         let start = Translation3::new(0.15, 0.1, 0.0) * truth * UnitQuaternion::from_euler_angles(0.0, 0.0, 0.05);
         let result = register(&plan, &scan, &start, &config);
@@ -352,7 +404,8 @@ mod tests {
 
     #[test]
     fn normals_of_a_plane_point_towards_the_sensor() {
-        let points: Vec<Point3<f64>> = (0..400).map(|i| Point3::new(2.0, (i % 20) as f64 * 0.1 - 1.0, (i / 20) as f64 * 0.1 - 1.0)).collect();
+        let points: Vec<Point3<f64>> =
+            (0..400).map(|i| Point3::new(2.0, (i % 20) as f64 * 0.1 - 1.0, (i / 20) as f64 * 0.1 - 1.0)).collect();
         for n in estimate_normals(&points, 10).into_iter().flatten() {
             assert!((n - Vector3::new(-1.0, 0.0, 0.0)).norm() < 1e-6, "{n:?}");
         }

@@ -26,7 +26,6 @@ impl<'a> KdTree<'a> {
             return;
         }
         self.search(0, self.order.len(), query, k, out);
-        out.sort_by(|a, b| a.0.total_cmp(&b.0));
     }
 
     fn search(&self, lo: usize, hi: usize, query: &Point3<f64>, k: usize, best: &mut Vec<(f64, u32)>) {
@@ -37,26 +36,22 @@ impl<'a> KdTree<'a> {
         let index = self.order[mid];
         let point = &self.points[index as usize];
         let d2 = (point - query).norm_squared();
-        if best.len() < k {
-            best.push((d2, index));
-        } else if let Some(worst) = worst_slot(best)
-            && d2 < best[worst].0
-        {
-            best[worst] = (d2, index);
+        // `best` stays sorted, nearest first, so the worst is the last.
+        if best.len() < k || d2 < best[best.len() - 1].0 {
+            if best.len() == k {
+                best.pop();
+            }
+            let at = best.partition_point(|(d, _)| *d <= d2);
+            best.insert(at, (d2, index));
         }
         let axis = self.axes[mid] as usize;
         let delta = query[axis] - point[axis];
         let (near, far) = if delta < 0.0 { ((lo, mid), (mid + 1, hi)) } else { ((mid + 1, hi), (lo, mid)) };
         self.search(near.0, near.1, query, k, best);
-        let worst_d2 = if best.len() < k { f64::INFINITY } else { worst_slot(best).map_or(f64::INFINITY, |w| best[w].0) };
-        if delta * delta < worst_d2 {
+        if best.len() < k || delta * delta < best[best.len() - 1].0 {
             self.search(far.0, far.1, query, k, best);
         }
     }
-}
-
-fn worst_slot(best: &[(f64, u32)]) -> Option<usize> {
-    (0..best.len()).max_by(|&a, &b| best[a].0.total_cmp(&best[b].0))
 }
 
 fn build(points: &[Point3<f64>], order: &mut [u32], axes: &mut [u8], depth: usize) {
@@ -92,14 +87,18 @@ mod tests {
     fn nearest_neighbours_match_brute_force() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let points: Vec<Point3<f64>> = (0..2000)
-            .map(|_| Point3::new(rng.random_range(-10.0..10.0), rng.random_range(-10.0..10.0), rng.random_range(-1.0..1.0)))
+            .map(|_| {
+                Point3::new(rng.random_range(-10.0..10.0), rng.random_range(-10.0..10.0), rng.random_range(-1.0..1.0))
+            })
             .collect();
         let tree = KdTree::new(&points);
         let mut found = Vec::new();
         for _ in 0..100 {
-            let q = Point3::new(rng.random_range(-10.0..10.0), rng.random_range(-10.0..10.0), rng.random_range(-1.0..1.0));
+            let q =
+                Point3::new(rng.random_range(-10.0..10.0), rng.random_range(-10.0..10.0), rng.random_range(-1.0..1.0));
             tree.nearest(&q, 10, &mut found);
-            let mut brute: Vec<(f64, u32)> = points.iter().enumerate().map(|(i, p)| ((p - q).norm_squared(), i as u32)).collect();
+            let mut brute: Vec<(f64, u32)> =
+                points.iter().enumerate().map(|(i, p)| ((p - q).norm_squared(), i as u32)).collect();
             brute.sort_by(|a, b| a.0.total_cmp(&b.0));
             let expected: Vec<f64> = brute[..10].iter().map(|b| b.0).collect();
             let got: Vec<f64> = found.iter().map(|f| f.0).collect();

@@ -4,6 +4,10 @@
 //!
 //! Lands with issues 4, 5 and 8; the algorithms will be plain functions on plain data.
 
-pub mod slic;
+pub mod filter;
+pub mod floorplan;
 pub mod icp;
 pub mod kdtree;
+pub mod localise;
+pub mod sensors;
+pub mod slic;

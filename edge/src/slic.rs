@@ -37,6 +37,7 @@ mod assign;
 mod connectivity;
 mod grid;
 mod isa;
+mod kernel;
 mod lab;
 pub mod metrics;
 #[cfg(test)]
@@ -159,7 +160,9 @@ fn slic_with(
         connectivity::compact(&raw)
     };
     let t4 = std::time::Instant::now();
-    if std::env::var_os("SLIC_PROFILE").is_some() { eprintln!("lab {:?} smooth {:?} kmeans {:?} conn {:?}", t1-t0, t2-t1, t3-t2, t4-t3); }
+    if std::env::var_os("SLIC_PROFILE").is_some() {
+        eprintln!("lab {:?} smooth {:?} kmeans {:?} conn {:?}", t1 - t0, t2 - t1, t3 - t2, t4 - t3);
+    }
     Ok(Superpixels { width, height, labels, count })
 }
 

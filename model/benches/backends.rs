@@ -1,5 +1,5 @@
 //! CPU backends side by side on the full network: a forward pass of three camera images and one
-//! training step (forward, backward, Adam) on the same three, at 240x320 and 480x640.
+//! training step (forward, backward, Adam) on the same three, at 256x320 and 480x640.
 //!
 //! ```sh
 //! cargo bench -p planloc-model --bench backends                     # flex
@@ -12,18 +12,19 @@
 use std::time::{Duration, Instant};
 
 use burn::tensor::Device;
-use planloc_model::{FastScnnConfig, Sample, adam, make_batch, no_extra_loss, train_step};
+use planloc_model::{FastScnnConfig, Module, Sample, adam, make_batch, no_extra_loss, train_step};
 
 fn backends() -> Vec<(&'static str, Device)> {
     #[allow(unused_mut)]
     let mut list = vec![("flex", Device::flex())];
     #[cfg(feature = "ndarray")]
+    #[allow(deprecated)] // burn deprecates NdArray in favour of flex; this is the comparison.
     list.push(("ndarray", Device::ndarray()));
     list
 }
 
 fn sizes() -> Vec<(usize, usize)> {
-    let spec = std::env::var("PLANLOC_BENCH_SIZES").unwrap_or_else(|_| "240x320,480x640".into());
+    let spec = std::env::var("PLANLOC_BENCH_SIZES").unwrap_or_else(|_| "256x320,480x640".into());
     spec.split(',')
         .filter_map(|s| {
             let (h, w) = s.trim().split_once('x')?;
@@ -70,14 +71,28 @@ fn main() {
             });
             println!("{name:8} {height}x{width:<4} forward                   {median:>9.3?} {fastest:>9.3?}");
 
-            let mut training = Some(model.clone().train());
-            let mut optimizer = adam();
-            let (median, fastest) = timed(reps, || {
-                let (next, outcome) = train_step(training.take().unwrap(), &mut optimizer, &batch, 1e-4, &no_extra_loss);
-                assert!(outcome.cross_entropy.is_finite());
-                training = Some(next);
-            });
-            println!("{name:8} {height}x{width:<4} train step (fwd+bwd+Adam) {median:>9.3?} {fastest:>9.3?}");
+            // A backend may lack an operation's backward pass (ndarray: bilinear interpolation).
+            let quiet = std::panic::take_hook();
+            std::panic::set_hook(Box::new(|_| {}));
+            let timing = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                let mut training = Some(model.clone().train());
+                let mut optimizer = adam();
+                timed(reps, || {
+                    let (next, outcome) =
+                        train_step(training.take().unwrap(), &mut optimizer, &batch, 1e-4, &no_extra_loss);
+                    assert!(outcome.cross_entropy.is_finite());
+                    training = Some(next);
+                })
+            }));
+            std::panic::set_hook(quiet);
+            match timing {
+                Ok((median, fastest)) => {
+                    println!("{name:8} {height}x{width:<4} train step (fwd+bwd+Adam) {median:>9.3?} {fastest:>9.3?}")
+                }
+                Err(_) => println!(
+                    "{name:8} {height}x{width:<4} train step (fwd+bwd+Adam) unsupported (the backend panicked)"
+                ),
+            }
         }
     }
 }

@@ -86,13 +86,17 @@ pub fn segment_with_probabilities<I: AsRef<[u8]>>(
 ) -> Result<Vec<Segmentation>, ModelError> {
     let logits = logits_for(model, images, height, width)?;
     let [n, classes, h, w] = logits.dims();
-    let probabilities = softmax(logits.clone(), 1).into_data().convert::<f32>().try_into_vec::<f32>().expect("converted to f32");
+    let probabilities =
+        softmax(logits.clone(), 1).into_data().convert::<f32>().try_into_vec::<f32>().expect("converted to f32");
     let per_image = classes * h * w;
     Ok(argmax_masks(logits)
         .into_iter()
         .enumerate()
         .take(n)
-        .map(|(i, labels)| Segmentation { labels, probabilities: probabilities[i * per_image..(i + 1) * per_image].to_vec() })
+        .map(|(i, labels)| Segmentation {
+            labels,
+            probabilities: probabilities[i * per_image..(i + 1) * per_image].to_vec(),
+        })
         .collect())
 }
 
@@ -111,7 +115,8 @@ fn logits_for<I: AsRef<[u8]>>(
 /// Argmax over classes of `[N, C, H, W]` logits: one row-major mask per image.
 pub fn argmax_masks(logits: Tensor<4>) -> Vec<Vec<u8>> {
     let [n, _, h, w] = logits.dims();
-    let labels: Vec<i64> = logits.argmax(1).into_data().convert::<i64>().try_into_vec::<i64>().expect("converted to i64");
+    let labels: Vec<i64> =
+        logits.argmax(1).into_data().convert::<i64>().try_into_vec::<i64>().expect("converted to i64");
     labels.chunks_exact(h * w).take(n).map(|m| m.iter().map(|&c| c as u8).collect()).collect()
 }
 
@@ -124,7 +129,11 @@ pub fn resize_rgb_bilinear(
     out_width: usize,
 ) -> Result<Vec<u8>, ModelError> {
     if rgb.len() != height * width * 3 || height == 0 || width == 0 {
-        return Err(ModelError::input(format!("RGB buffer has {} bytes, {height}x{width} needs {}", rgb.len(), height * width * 3)));
+        return Err(ModelError::input(format!(
+            "RGB buffer has {} bytes, {height}x{width} needs {}",
+            rgb.len(),
+            height * width * 3
+        )));
     }
     let axis = |out: usize, size: usize| -> Vec<(usize, usize, f32)> {
         let scale = size as f32 / out as f32;
@@ -161,9 +170,14 @@ pub fn resize_labels_nearest(
     out_width: usize,
 ) -> Result<Vec<u8>, ModelError> {
     if labels.len() != height * width || height == 0 || width == 0 {
-        return Err(ModelError::input(format!("label mask has {} bytes, {height}x{width} needs {}", labels.len(), height * width)));
+        return Err(ModelError::input(format!(
+            "label mask has {} bytes, {height}x{width} needs {}",
+            labels.len(),
+            height * width
+        )));
     }
-    let nearest = |o: usize, out: usize, size: usize| (((o as f64 + 0.5) * size as f64 / out as f64) as usize).min(size - 1);
+    let nearest =
+        |o: usize, out: usize, size: usize| (((o as f64 + 0.5) * size as f64 / out as f64) as usize).min(size - 1);
     let mut out = Vec::with_capacity(out_height * out_width);
     for oy in 0..out_height {
         let y = nearest(oy, out_height, height);

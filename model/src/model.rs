@@ -135,11 +135,11 @@ impl FastScnnConfig {
         Ok(())
     }
 
-    fn build(&self, device: &Device, mut rng: Option<&mut SplitMix64>) -> FastScnn {
+    fn build(&self, device: &Device, rng: Option<&mut SplitMix64>) -> FastScnn {
         if let Err(problem) = self.check() {
             panic!("invalid FastScnnConfig: {problem}");
         }
-        let mut b = Builder { device, rng: rng.as_deref_mut(), config: self };
+        let mut b = Builder { device, rng, config: self };
         let [c1, c2, c3] = DOWNSAMPLE_CHANNELS;
         let downsample = LearningToDownsample {
             conv: b.conv_gn(self.input_channels, c1, 3, 2, true),

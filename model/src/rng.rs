@@ -38,7 +38,7 @@ impl SplitMix64 {
 
     /// Uniform integer in [0, n), n > 0 (multiply-shift; the bias is below 2^-32 for our sizes).
     pub(crate) fn below(&mut self, n: usize) -> usize {
-        ((self.next_u64() >> 32) * n as u64 >> 32) as usize
+        (((self.next_u64() >> 32) * n as u64) >> 32) as usize
     }
 
     /// Fisher-Yates shuffle.
@@ -56,16 +56,18 @@ mod tests {
 
     #[test]
     fn the_same_seed_and_stream_give_the_same_sequence_and_streams_differ() {
-        let a: Vec<u64> = (0..4).map({
-            let mut r = SplitMix64::new(7, 1);
-            move |_| r.next_u64()
-        })
-        .collect();
-        let b: Vec<u64> = (0..4).map({
-            let mut r = SplitMix64::new(7, 1);
-            move |_| r.next_u64()
-        })
-        .collect();
+        let a: Vec<u64> = (0..4)
+            .map({
+                let mut r = SplitMix64::new(7, 1);
+                move |_| r.next_u64()
+            })
+            .collect();
+        let b: Vec<u64> = (0..4)
+            .map({
+                let mut r = SplitMix64::new(7, 1);
+                move |_| r.next_u64()
+            })
+            .collect();
         let c = SplitMix64::new(7, 2).next_u64();
         assert_eq!(a, b);
         assert_ne!(a[0], c);

@@ -118,7 +118,10 @@ fn split<'a>(bytes: &'a [u8], origin: &str) -> Result<(WeightsManifest, &'a [u8]
     let origin_s = || origin.to_string();
     if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
         if bytes.len() < MAGIC.len() && MAGIC.starts_with(bytes) {
-            return Err(ModelError::Truncated { origin: origin_s(), what: format!("{} bytes, no header", bytes.len()) });
+            return Err(ModelError::Truncated {
+                origin: origin_s(),
+                what: format!("{} bytes, no header", bytes.len()),
+            });
         }
         return Err(ModelError::NotWeights { origin: origin_s(), expected: String::from_utf8_lossy(MAGIC).into() });
     }

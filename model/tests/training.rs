@@ -17,39 +17,38 @@ fn small_model(seed: u64) -> FastScnn {
 #[test]
 fn four_synthetic_frames_are_learned_to_a_miou_above_0_9() {
     let frames = common::synthetic_frames(4, 64, 64);
+    let untrained = evaluate(&small_model(1), &frames, 4).unwrap().iou.miou().unwrap();
     let config = TrainConfig::new()
         .with_batch_size(4)
-        .with_learning_rate(2e-3)
-        .with_max_epochs(120)
-        .with_early_stopping_patience(120)
-        .with_plateau_patience(1000)
+        .with_learning_rate(1e-2)
+        .with_max_epochs(80)
+        .with_early_stopping_patience(80)
+        .with_plateau_patience(80)
         .with_validation_fraction(0.0)
         .with_flip(false)
         .with_brightness_jitter(0.0)
         .with_hue_jitter(0.0);
     let start = Instant::now();
+    // One step per epoch; stop once the fit is good.
     let mut progress = |stats: &EpochStats| {
-        if stats.epoch % 10 == 0 {
-            println!("epoch {:3}: train loss {:.4}", stats.epoch, stats.train_loss);
-        }
-        if stats.train_loss < 0.03 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
+        if stats.train_loss < 0.15 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
     };
     let (model, report) = train(small_model(1), &frames, &config, &no_extra_loss, &mut progress).unwrap();
     let evaluation = evaluate(&model, &frames, 4).unwrap();
     let miou = evaluation.iou.miou().unwrap();
     println!(
-        "{} steps in {:.1} s, best epoch {}, loss {:.4}, mIoU {miou:.4}",
+        "untrained mIoU {untrained:.3}; {} steps in {:.1} s; loss {:.4}, mIoU {miou:.4}",
         report.epochs,
         start.elapsed().as_secs_f64(),
-        report.best_epoch,
         evaluation.loss
     );
+    assert!(untrained < 0.75, "the untrained network must not already know the frames (mIoU {untrained})");
     assert!(miou > 0.9, "mIoU {miou} after {} steps", report.epochs);
 
     // segment() agrees with the evaluation's predictions on the same frames.
-    let masks = segment(&model, &frames.iter().map(|f| f.rgb.as_slice()).collect::<Vec<_>>(), 64, 64).unwrap();
+    let images: Vec<&[u8]> = frames.iter().map(|f| f.rgb.as_slice()).collect();
     let mut iou = planloc_model::IouAccumulator::new(2);
-    for (mask, frame) in masks.iter().zip(&frames) {
+    for (mask, frame) in segment(&model, &images, 64, 64).unwrap().iter().zip(&frames) {
         iou.update(mask, &frame.labels, None);
     }
     assert_eq!(iou, evaluation.iou);
@@ -63,7 +62,8 @@ fn short_run(seed: u64) -> (Vec<EpochStats>, Vec<f32>) {
         .with_max_epochs(3)
         .with_validation_fraction(0.2)
         .with_seed(seed);
-    let (model, report) = train(small_model(2), &frames, &config, &no_extra_loss, &mut |_| ControlFlow::Continue(())).unwrap();
+    let (model, report) =
+        train(small_model(2), &frames, &config, &no_extra_loss, &mut |_| ControlFlow::Continue(())).unwrap();
     assert_eq!((report.train_frames, report.val_frames), (4, 1));
     let batch = planloc_model::make_batch(&frames, None, &cpu_device()).unwrap();
     (report.history, common::values(model.forward(batch.images)))
@@ -100,7 +100,8 @@ fn early_stopping_returns_the_best_epochs_weights_and_the_plateau_rule_lowers_th
             *label = 1 - *label;
         }
     }
-    let (model, report) = train(small_model(3), &frames, &config, &no_extra_loss, &mut |_| ControlFlow::Continue(())).unwrap();
+    let (model, report) =
+        train(small_model(3), &frames, &config, &no_extra_loss, &mut |_| ControlFlow::Continue(())).unwrap();
     assert_eq!(report.stop, StopReason::EarlyStopping, "{report:#?}");
     assert_eq!(report.epochs, report.best_epoch + 2);
     let best = &report.history[report.best_epoch - 1];
@@ -131,12 +132,16 @@ fn an_extra_loss_term_is_added_and_reported() {
     let device = cpu_device();
     let batch = make_batch(&frames, None, &device).unwrap();
     // A feature-magnitude penalty, the shape a distillation term takes.
-    let penalty = |ctx: &StepContext<'_>| -> Option<Tensor<1>> { Some(ctx.features.clone().powf_scalar(2.0).mean() * 0.1) };
+    let penalty =
+        |ctx: &StepContext<'_>| -> Option<Tensor<1>> { Some(ctx.features.clone().powf_scalar(2.0).mean() * 0.1) };
     let mut optimizer = adam();
     let (_, outcome) = train_step(small_model(5), &mut optimizer, &batch, 1e-4, &penalty);
     let extra = outcome.extra.expect("the hook returned a term");
     assert!(extra > 0.0 && outcome.total() > outcome.cross_entropy);
-    assert_eq!(outcome.labelled_pixels as usize, frames.iter().map(|f| f.labels.iter().filter(|&&l| l < 2).count()).sum::<usize>());
+    assert_eq!(
+        outcome.labelled_pixels as usize,
+        frames.iter().map(|f| f.labels.iter().filter(|&&l| l < 2).count()).sum::<usize>()
+    );
 }
 
 #[test]
@@ -147,5 +152,7 @@ fn bad_samples_are_refused_with_a_clear_error() {
         .unwrap_err();
     assert!(err.to_string().contains("training sample 1"), "{err}");
     let none: Vec<planloc_model::Sample> = Vec::new();
-    assert!(train(small_model(6), &none, &TrainConfig::new(), &no_extra_loss, &mut |_| ControlFlow::Continue(())).is_err());
+    assert!(
+        train(small_model(6), &none, &TrainConfig::new(), &no_extra_loss, &mut |_| ControlFlow::Continue(())).is_err()
+    );
 }

@@ -1,6 +1,7 @@
 //! `planloc`: the one binary. Each subcommand is a thin wrapper over a library crate.
 
 mod config_cmd;
+mod localise_cmd;
 mod sim_cmd;
 
 use clap::{Parser, Subcommand};
@@ -21,6 +22,8 @@ enum Command {
     Config(config_cmd::ConfigCommand),
     /// Generate a synthetic building and record robot drives through it (ROS 2 MCAP bags).
     Sim(sim_cmd::SimArgs),
+    /// Localise a recording in a floorplan (point-to-plane ICP) and report the error.
+    Localise(localise_cmd::LocaliseArgs),
 }
 
 fn main() -> ExitCode {
@@ -32,6 +35,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Config(command) => config_cmd::run(command),
         Command::Sim(args) => sim_cmd::run(args),
+        Command::Localise(args) => localise_cmd::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

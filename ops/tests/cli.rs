@@ -107,7 +107,23 @@ fn sim_refuses_bad_flags_with_exit_code_2() {
 fn sim_writes_a_floorplan_world_and_bags() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("garage");
-    let args = ["sim", "--style", "garage", "--seed", "3", "--trajectories", "2", "--frames", "2", "--image-size", "24x32", "--lidar", "8x64", "--out", out.to_str().unwrap()];
+    let args = [
+        "sim",
+        "--style",
+        "garage",
+        "--seed",
+        "3",
+        "--trajectories",
+        "2",
+        "--frames",
+        "2",
+        "--image-size",
+        "24x32",
+        "--lidar",
+        "8x64",
+        "--out",
+        out.to_str().unwrap(),
+    ];
     let result = planloc(&args);
     assert!(result.status.success(), "{}", String::from_utf8_lossy(&result.stderr));
     let world: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("world.json")).unwrap()).unwrap();

@@ -69,13 +69,9 @@ pub enum SimError {
     Bag(#[from] BagError),
     #[error("no drivable free space found in the {style} building (seed {seed})")]
     NoFreeSpace { style: Style, seed: u64 },
-    /// A user's floorplan that cannot be driven through.
-    #[error("floorplan {}: {source}", path.display())]
-    Floorplan {
-        path: PathBuf,
-        #[source]
-        source: PlanError,
-    },
+    /// A user's floorplan that cannot be driven through (the message says why, once).
+    #[error("floorplan {}: {problem}", path.display())]
+    Floorplan { path: PathBuf, problem: PlanError },
 }
 
 impl SimConfig {
@@ -302,7 +298,7 @@ pub fn simulate(
     let no_free_space = || match &config.floorplan {
         Some(path) => SimError::Floorplan {
             path: path.clone(),
-            source: PlanError::NoFreeSpace { floor_m: building.floor_m, radius_m: ROBOT_RADIUS_M },
+            problem: PlanError::NoFreeSpace { floor_m: building.floor_m, radius_m: ROBOT_RADIUS_M },
         },
         None => SimError::NoFreeSpace { style: config.style, seed: config.seed },
     };
@@ -444,7 +440,7 @@ fn load_building(config: &SimConfig) -> Result<(Building, Option<SourceFloorplan
         triangles: plan.triangles.len(),
         degenerate_dropped: loaded.degenerate_dropped,
     };
-    let building =
-        from_floorplan(config.style, plan, rng).map_err(|source| SimError::Floorplan { path: path.clone(), source })?;
+    let building = from_floorplan(config.style, plan, rng)
+        .map_err(|problem| SimError::Floorplan { path: path.clone(), problem })?;
     Ok((building, Some(source)))
 }

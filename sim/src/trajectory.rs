@@ -51,6 +51,15 @@ impl Grid {
     }
 }
 
+/// What blocking some cells did to the free space around them ([`FreeSpace::local_cut`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LocalCut {
+    /// A region is now in several pieces.
+    pub split: bool,
+    /// Free cells now in pockets, cut off from the rest.
+    pub pocket_cells: usize,
+}
+
 /// Free space for a robot of some radius: true where its centre may be.
 #[derive(Debug, Clone)]
 pub struct FreeSpace {
@@ -186,6 +195,82 @@ impl FreeSpace {
         for &cell in cells {
             self.free[cell] = true;
         }
+    }
+
+    /// Whether clearing `blocked` (already done) cut the free cells near them apart, looking
+    /// `margin_m` around them: a region that reached the edge of that window in one piece now
+    /// reaches it in several (a doorway or corridor was closed), or left pockets inside it.
+    /// Conservative: a cut that is joined again farther away still counts.
+    pub fn local_cut(&self, blocked: &[usize], margin_m: f64) -> LocalCut {
+        let Grid { nx, ny, .. } = self.grid;
+        let Some(&first) = blocked.first() else { return LocalCut::default() };
+        let (mut i0, mut i1, mut j0, mut j1) = (first % nx, first % nx, first / nx, first / nx);
+        for &c in blocked {
+            (i0, i1, j0, j1) = (i0.min(c % nx), i1.max(c % nx), j0.min(c / nx), j1.max(c / nx));
+        }
+        let m = (margin_m / CELL_M).ceil() as usize;
+        let (i0, i1, j0, j1) = (i0.saturating_sub(m), (i1 + m).min(nx - 1), j0.saturating_sub(m), (j1 + m).min(ny - 1));
+        let (wn, wm) = (i1 - i0 + 1, j1 - j0 + 1);
+        let local = |c: usize| (c / nx - j0) * wn + (c % nx - i0);
+        let global = |l: usize| (j0 + l / wn) * nx + i0 + l % wn;
+        let mut was_blocked = vec![false; wn * wm];
+        for &c in blocked {
+            was_blocked[local(c)] = true;
+        }
+        // Window cells that continue outside it (not on the grid's own edge).
+        let on_border = |l: usize| {
+            let (i, j) = (i0 + l % wn, j0 + l / wn);
+            (i == i0 && i0 > 0) || (i == i1 && i1 < nx - 1) || (j == j0 && j0 > 0) || (j == j1 && j1 < ny - 1)
+        };
+        let label = |free: &dyn Fn(usize) -> bool| -> (Vec<usize>, Vec<bool>) {
+            let mut id = vec![usize::MAX; wn * wm];
+            let mut touches = Vec::new();
+            let mut queue = VecDeque::new();
+            for start in 0..wn * wm {
+                if !free(start) || id[start] != usize::MAX {
+                    continue;
+                }
+                let k = touches.len();
+                touches.push(false);
+                id[start] = k;
+                queue.push_back(start);
+                while let Some(l) = queue.pop_front() {
+                    touches[k] |= on_border(l);
+                    let (i, j) = ((l % wn) as i64, (l / wn) as i64);
+                    for (di, dj) in [(-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (1, -1), (-1, 1), (1, 1)] {
+                        let (ni, nj) = (i + di, j + dj);
+                        if ni >= 0 && nj >= 0 && (ni as usize) < wn && (nj as usize) < wm {
+                            let n = nj as usize * wn + ni as usize;
+                            if free(n) && id[n] == usize::MAX {
+                                id[n] = k;
+                                queue.push_back(n);
+                            }
+                        }
+                    }
+                }
+            }
+            (id, touches)
+        };
+        let (before, before_touches) = label(&|l| self.free[global(l)] || was_blocked[l]);
+        let (after, after_touches) = label(&|l| self.free[global(l)]);
+        // Border-reaching pieces each earlier border-reaching region is in now.
+        let mut pieces = vec![Vec::new(); before_touches.len()];
+        let mut cut = LocalCut::default();
+        for l in 0..wn * wm {
+            let (b, a) = (before[l], after[l]);
+            if a == usize::MAX || !before_touches[b] {
+                continue;
+            }
+            if after_touches[a] {
+                if !pieces[b].contains(&a) {
+                    pieces[b].push(a);
+                }
+            } else {
+                cut.pocket_cells += 1;
+            }
+        }
+        cut.split = pieces.iter().any(|p| p.len() > 1);
+        cut
     }
 
     /// Cells in the largest connected region of free cells.
@@ -477,8 +562,17 @@ mod tests {
         let blocked = space.block(&wall, 0.3);
         assert!(!blocked.is_empty());
         assert!(space.largest_region_cells() < before - blocked.len());
+        assert!(space.local_cut(&blocked, 1.0).split, "the wall splits the room");
         space.unblock(&blocked);
         assert_eq!(space.largest_region_cells(), before);
+        // A post in the open splits nothing; one in a corner leaves a small pocket.
+        let post = space.block(&[Point2::new(2.0, 2.0)], 0.3);
+        assert_eq!(space.local_cut(&post, 1.0), LocalCut::default());
+        space.unblock(&post);
+        let corner = space.block(&[Point2::new(1.4, -0.2), Point2::new(-0.2, 1.4)], 0.2);
+        let cut = space.local_cut(&corner, 1.0);
+        assert!(!cut.split && cut.pocket_cells > 0, "{cut:?}");
+        space.unblock(&corner);
         assert_eq!(space.free_cells(), before);
     }
 }

@@ -59,7 +59,10 @@ fn python_rosbags_opens_a_generated_bag_with_every_topic_and_count() {
     }
     let cloud = &out["rosbags"]["point_cloud2"];
     assert!(cloud["width"].as_u64().unwrap() > 1000, "{cloud}");
-    assert_eq!(cloud["len_data"].as_u64().unwrap(), cloud["width"].as_u64().unwrap() * cloud["point_step"].as_u64().unwrap());
+    assert_eq!(
+        cloud["len_data"].as_u64().unwrap(),
+        cloud["width"].as_u64().unwrap() * cloud["point_step"].as_u64().unwrap()
+    );
     let image = &out["rosbags"]["image"];
     assert_eq!(image["width"], world.config.image_width);
     assert_eq!(image["height"], world.config.image_height);
@@ -139,8 +142,13 @@ fn styles_differ_in_clutter_and_colour() {
     let (office, office_rgb) = share_and_colour(Style::Office);
     let (_, source_rgb) = share_and_colour(Style::Source);
     eprintln!("foreground share: garage {garage:.3}, construction {construction:.3}, office {office:.3}");
-    eprintln!("mean rgb: garage {garage_rgb:?} construction {construction_rgb:?} office {office_rgb:?} source {source_rgb:?}");
-    assert!(garage < construction && garage < office, "foreground: garage {garage}, construction {construction}, office {office}");
+    eprintln!(
+        "mean rgb: garage {garage_rgb:?} construction {construction_rgb:?} office {office_rgb:?} source {source_rgb:?}"
+    );
+    assert!(
+        garage < construction && garage < office,
+        "foreground: garage {garage}, construction {construction}, office {office}"
+    );
     for (name, rgb) in [("garage", garage_rgb), ("construction", construction_rgb), ("office", office_rgb)] {
         let distance: f64 = rgb.iter().zip(&source_rgb).map(|(a, b)| (a - b).abs()).sum();
         assert!(distance > 15.0, "{name} mean colour {rgb:?} is too close to source {source_rgb:?}");

@@ -4,12 +4,14 @@
 //! skimage loops over centres and, inside, over the pixels of each window. Here the loop is turned
 //! inside out so rows can run in parallel: each row visits, in centre order, the centres whose
 //! window covers it, and a pixel moves to a centre only when strictly nearer. That is the same
-//! sequence of comparisons per pixel, so the same labels, ties included. The row's labels are
-//! final once its centres are done, so its sums for the centre update are taken right away,
-//! into one accumulator per fixed band of rows (fixed, so the sums and hence the result do not
-//! depend on how many threads run the bands).
+//! sequence of comparisons per pixel, so the same labels, ties included.
+//!
+//! A row's labels are final once its centres are done, so its sums for the centre update are taken
+//! right away, while the row is in cache, into one accumulator per fixed band of rows (fixed, so the sums and hence the result do not depend on
+//! how many threads run the bands).
 
 use super::isa::Isa;
+use super::kernel::{self, Probe, Row};
 use super::lab::Lab;
 use rayon::prelude::*;
 
@@ -18,8 +20,7 @@ pub(super) const UNSET: u32 = u32::MAX;
 /// Rows are processed in this many bands (fewer for short images).
 const BANDS: usize = 32;
 
-/// A centre as the assignment kernel needs it: position and scaled colour in f32, and the
-/// columns `[x0, x1)` of its window.
+/// A centre as one assignment pass needs it.
 #[derive(Debug, Clone, Copy, Default)]
 struct Centre {
     y: f32,
@@ -27,12 +28,16 @@ struct Centre {
     l: f32,
     a: f32,
     b: f32,
+    /// Window rows `[y0, y1)` and columns `[x0, x1)` (skimage's truncation and clipping).
+    y0: u32,
+    y1: u32,
     x0: u32,
     x1: u32,
 }
 
 /// What every band reads in one assignment pass.
 struct Pass<'a> {
+    isa: Isa,
     image: &'a Lab,
     xs: &'a [f32],
     centres: &'a [Centre],
@@ -41,6 +46,7 @@ struct Pass<'a> {
     row_offsets: &'a [u32],
     row_seeds: &'a [u32],
     spatial_weight: f32,
+    /// Take the sums for the centre update (not after the last pass).
     accumulate: bool,
 }
 
@@ -50,24 +56,31 @@ type Sums = [f64; 6];
 /// SLIC k-means from `seeds` (`(y, x)`, colour 0 as skimage starts them): `iterations`
 /// assignment passes with `dist = dist_xy^2 / step^2 + dist_lab^2` (the image is already scaled by
 /// `1 / compactness`) within `[c - 2 window, c + 2 window + 1)` per axis. Returns the seed index
-/// of every pixel.
-pub(super) fn kmeans(isa: Isa, image: &Lab, seeds: &[[f64; 2]], step: f64, window: [usize; 2], iterations: usize) -> Vec<u32> {
-    let (w, h) = (image.width, image.height);
+/// of every pixel, row-major with `image.width` columns.
+pub(super) fn kmeans(
+    isa: Isa,
+    image: &Lab,
+    seeds: &[[f64; 2]],
+    step: f64,
+    window: [usize; 2],
+    iterations: usize,
+) -> Vec<u32> {
+    let (w, h, stride) = (image.width, image.height, image.stride);
     let n_seg = seeds.len();
     // f64 centres as skimage keeps them: y, x, L, a, b.
     let mut centres: Vec<[f64; 5]> = seeds.iter().map(|&[y, x]| [y, x, 0.0, 0.0, 0.0]).collect();
     let mut alive = vec![true; n_seg];
     let mut kernel = vec![Centre::default(); n_seg];
-    let mut y_spans = vec![(0usize, 0usize); n_seg];
-    let mut labels = vec![UNSET; w * h];
-    let mut dist = vec![0.0f32; w * h];
+    // Padded to the stride like the image; the padding is never assigned.
+    let mut labels = vec![UNSET; stride * h];
+    let mut dist = vec![0.0f32; stride * h];
     let band_rows = h.div_ceil(BANDS.min(h));
     let bands = h.div_ceil(band_rows);
     let mut sums: Vec<Sums> = vec![[0.0; 6]; bands * n_seg];
     let mut row_offsets = vec![0u32; h + 1];
     let mut cursor = vec![0u32; h];
     let mut row_seeds: Vec<u32> = Vec::new();
-    let xs: Vec<f32> = (0..w).map(|x| x as f32).collect();
+    let xs: Vec<f32> = (0..stride).map(|x| x as f32).collect();
     let spatial_weight = (1.0 / (step * step)) as f32;
     let (wy, wx) = (2.0 * window[0] as f64, 2.0 * window[1] as f64);
 
@@ -90,10 +103,11 @@ pub(super) fn kmeans(isa: Isa, image: &Lab, seeds: &[[f64; 2]], step: f64, windo
                 l: cl as f32,
                 a: ca as f32,
                 b: cb as f32,
+                y0: y0 as u32,
+                y1: y1 as u32,
                 x0: x0 as u32,
                 x1: x1 as u32,
             };
-            y_spans[k] = (y0, y1);
             for count in &mut row_offsets[y0 + 1..y1 + 1] {
                 *count += 1;
             }
@@ -103,18 +117,16 @@ pub(super) fn kmeans(isa: Isa, image: &Lab, seeds: &[[f64; 2]], step: f64, windo
         }
         row_seeds.resize(row_offsets[h] as usize, 0);
         cursor.copy_from_slice(&row_offsets[..h]);
-        for k in 0..n_seg {
-            if !alive[k] {
-                continue;
-            }
-            let (y0, y1) = y_spans[k];
-            for slot in &mut cursor[y0..y1] {
+        for k in (0..n_seg).filter(|&k| alive[k]) {
+            let c = &kernel[k];
+            for slot in &mut cursor[c.y0 as usize..c.y1 as usize] {
                 row_seeds[*slot as usize] = k as u32;
                 *slot += 1;
             }
         }
 
         let pass = Pass {
+            isa,
             image,
             xs: &xs,
             centres: &kernel,
@@ -124,11 +136,11 @@ pub(super) fn kmeans(isa: Isa, image: &Lab, seeds: &[[f64; 2]], step: f64, windo
             accumulate,
         };
         labels
-            .par_chunks_mut(band_rows * w)
-            .zip(dist.par_chunks_mut(band_rows * w))
+            .par_chunks_mut(band_rows * stride)
+            .zip(dist.par_chunks_mut(band_rows * stride))
             .zip(sums.par_chunks_mut(n_seg))
             .enumerate()
-            .for_each(|(band, ((labels, dist), sums))| process_band(isa, &pass, band * band_rows, labels, dist, sums));
+            .for_each(|(band, ((labels, dist), sums))| process_band(&pass, band * band_rows, labels, dist, sums));
         if !accumulate {
             break;
         }
@@ -155,116 +167,97 @@ pub(super) fn kmeans(isa: Isa, image: &Lab, seeds: &[[f64; 2]], step: f64, windo
         }
     }
 
+    let mut out: Vec<u32> = labels.chunks_exact(stride).flat_map(|row| &row[..w]).copied().collect();
     // Reached by no window in any pass (skimage leaves such a pixel unlabelled; with grid seeds
     // the first pass covers every pixel, so this is a guard): the spatially nearest centre.
-    if labels.contains(&UNSET) {
-        for (i, label) in labels.iter_mut().enumerate().filter(|(_, l)| **l == UNSET) {
+    if out.contains(&UNSET) {
+        for (i, label) in out.iter_mut().enumerate().filter(|(_, l)| **l == UNSET) {
             let (y, x) = ((i / w) as f64, (i % w) as f64);
-            let nearest = (0..n_seg)
-                .filter(|&k| alive[k])
-                .min_by(|&p, &q| {
-                    let d = |k: usize| (centres[k][0] - y).powi(2) + (centres[k][1] - x).powi(2);
-                    d(p).total_cmp(&d(q))
-                })
-                .unwrap_or(0);
-            *label = nearest as u32;
+            let d = |k: usize| (centres[k][0] - y).powi(2) + (centres[k][1] - x).powi(2);
+            let nearest = (0..n_seg).filter(|&k| alive[k]).min_by(|&p, &q| d(p).total_cmp(&d(q)));
+            *label = nearest.unwrap_or(0) as u32;
         }
     }
-    labels
+    out
 }
 
-fn process_band(isa: Isa, pass: &Pass, y_start: usize, labels: &mut [u32], dist: &mut [f32], sums: &mut [Sums]) {
-    match isa {
+fn process_band(pass: &Pass, y_start: usize, labels: &mut [u32], dist: &mut [f32], sums: &mut [Sums]) {
+    match pass.isa {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: `Isa::Avx2` is only detected on CPUs with AVX2.
         Isa::Avx2 => unsafe { process_band_avx2(pass, y_start, labels, dist, sums) },
-        Isa::Baseline => process_band_impl(pass, y_start, labels, dist, sums),
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `Isa::Avx512` is only detected on CPUs with AVX-512F.
+        Isa::Avx512 => unsafe { process_band_avx512(pass, y_start, labels, dist, sums) },
+        Isa::Baseline => process_band_impl(pass, y_start, labels, dist, sums, kernel::span_scalar),
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn process_band_avx2(pass: &Pass, y_start: usize, labels: &mut [u32], dist: &mut [f32], sums: &mut [Sums]) {
-    process_band_impl(pass, y_start, labels, dist, sums)
+    // Closures inherit the enclosing function's target features.
+    process_band_impl(pass, y_start, labels, dist, sums, |row, x0, x1, p, dist, labels| {
+        kernel::x86::span_avx2(row, x0, x1, p, dist, labels)
+    })
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn process_band_avx512(pass: &Pass, y_start: usize, labels: &mut [u32], dist: &mut [f32], sums: &mut [Sums]) {
+    process_band_impl(pass, y_start, labels, dist, sums, |row, x0, x1, p, dist, labels| {
+        kernel::x86::span_avx512(row, x0, x1, p, dist, labels)
+    })
 }
 
 #[inline(always)]
-fn process_band_impl(pass: &Pass, y_start: usize, labels: &mut [u32], dist: &mut [f32], sums: &mut [Sums]) {
-    let w = pass.image.width;
+fn process_band_impl<S>(pass: &Pass, y_start: usize, labels: &mut [u32], dist: &mut [f32], sums: &mut [Sums], span: S)
+where
+    S: Fn(Row, usize, usize, &Probe, &mut [f32], &mut [u32]),
+{
+    let (w, stride) = (pass.image.width, pass.image.stride);
+    let image = pass.image;
     if pass.accumulate {
         sums.fill([0.0; 6]);
     }
-    for (r, (labels, dist)) in labels.chunks_exact_mut(w).zip(dist.chunks_exact_mut(w)).enumerate() {
+    for (r, (labels, dist)) in labels.chunks_exact_mut(stride).zip(dist.chunks_exact_mut(stride)).enumerate() {
         let y = y_start + r;
-        let row = y * w..(y + 1) * w;
-        let (l, a, b) = (&pass.image.l[row.clone()], &pass.image.a[row.clone()], &pass.image.b[row]);
-        dist.fill(f32::MAX);
-        let seeds = &pass.row_seeds[pass.row_offsets[y] as usize..pass.row_offsets[y + 1] as usize];
-        for &k in seeds {
+        let pixels = y * stride..(y + 1) * stride;
+        let row = Row { l: &image.l[pixels.clone()], a: &image.a[pixels.clone()], b: &image.b[pixels], xs: pass.xs };
+        for d in dist.iter_mut() {
+            *d = f32::MAX;
+        }
+        for &k in &pass.row_seeds[pass.row_offsets[y] as usize..pass.row_offsets[y + 1] as usize] {
             let c = &pass.centres[k as usize];
-            let span = c.x0 as usize..c.x1 as usize;
             let dy = c.y - y as f32;
-            let window = Window {
-                l: &l[span.clone()],
-                a: &a[span.clone()],
-                b: &b[span.clone()],
-                xs: &pass.xs[span.clone()],
-                dist: &mut dist[span.clone()],
-                labels: &mut labels[span],
-            };
-            assign_span(window, c, dy * dy, pass.spatial_weight, k);
+            let p = Probe { x: c.x, l: c.l, a: c.a, b: c.b, dy2: dy * dy, sw: pass.spatial_weight, k };
+            span(row, c.x0 as usize, c.x1 as usize, &p, dist, labels);
         }
         if pass.accumulate {
-            accumulate_row(y, labels, l, a, b, sums);
+            accumulate_row(y, &labels[..w], row, sums);
         }
     }
 }
 
-/// The pixels of one row inside one centre's window.
-struct Window<'a> {
-    l: &'a [f32],
-    a: &'a [f32],
-    b: &'a [f32],
-    xs: &'a [f32],
-    dist: &'a mut [f32],
-    labels: &'a mut [u32],
-}
-
-/// skimage's inner loop for one centre over one row span, written branch-free so it vectorises:
-/// `(dy^2 + dx^2) * spatial_weight + dist_color`, taken when strictly smaller.
+/// Adds a finished row to the band's per-centre sums, one run of equal labels at a time (the
+/// colours summed in f64 in pixel order).
 #[inline(always)]
-fn assign_span(win: Window, c: &Centre, dy2: f32, spatial_weight: f32, k: u32) {
-    let n = win.dist.len();
-    let (l, a, b, xs, labels) = (&win.l[..n], &win.a[..n], &win.b[..n], &win.xs[..n], &mut win.labels[..n]);
-    for i in 0..n {
-        let dx = c.x - xs[i];
-        let (tl, ta, tb) = (l[i] - c.l, a[i] - c.a, b[i] - c.b);
-        let d = (dy2 + dx * dx) * spatial_weight + (tl * tl + ta * ta + tb * tb);
-        let nearer = d < win.dist[i];
-        win.dist[i] = if nearer { d } else { win.dist[i] };
-        labels[i] = if nearer { k } else { labels[i] };
-    }
-}
-
-/// Adds a finished row to the band's per-centre sums, one run of equal labels at a time.
-#[inline(always)]
-fn accumulate_row(y: usize, labels: &[u32], l: &[f32], a: &[f32], b: &[f32], sums: &mut [Sums]) {
+fn accumulate_row(y: usize, labels: &[u32], row: Row, sums: &mut [Sums]) {
     let w = labels.len();
+    let (l, a, b) = (&row.l[..w], &row.a[..w], &row.b[..w]);
     let mut x = 0;
     while x < w {
         let k = labels[x];
-        let mut end = x + 1;
+        let (mut sl, mut sa, mut sb) = (0.0f64, 0.0f64, 0.0f64);
+        let mut end = x;
         while end < w && labels[end] == k {
+            sl += l[end] as f64;
+            sa += a[end] as f64;
+            sb += b[end] as f64;
             end += 1;
         }
         if k != UNSET {
             let n = (end - x) as f64;
-            let (mut sl, mut sa, mut sb) = (0.0f64, 0.0f64, 0.0f64);
-            for i in x..end {
-                sl += l[i] as f64;
-                sa += a[i] as f64;
-                sb += b[i] as f64;
-            }
             let s = &mut sums[k as usize];
             s[0] += n;
             s[1] += y as f64 * n;

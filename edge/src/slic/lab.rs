@@ -2,6 +2,7 @@
 //! Gaussian filter with `reflect` borders.
 
 use super::isa::Isa;
+use super::kernel;
 use rayon::prelude::*;
 
 /// skimage's `xyz_from_rgb` (sRGB, D65).
@@ -10,11 +11,13 @@ const XYZ_FROM_RGB: [[f64; 3]; 3] =
 /// skimage's D65 white for the 2° observer.
 const WHITE_D65: [f64; 3] = [0.95047, 1.0, 1.08883];
 
-/// An image in CIELAB, one plane a channel, each value times a scale (`1 / compactness`).
+/// An image in CIELAB, one plane a channel, each value times a scale (`1 / compactness`). Rows
+/// are `stride` apart ([`kernel::stride`]); the padding after `width` is 0.
 #[derive(Debug, Clone)]
 pub(super) struct Lab {
     pub width: usize,
     pub height: usize,
+    pub stride: usize,
     pub l: Vec<f32>,
     pub a: Vec<f32>,
     pub b: Vec<f32>,
@@ -47,16 +50,19 @@ pub(super) fn rgb_to_scaled_lab(isa: Isa, rgb: &[u8], width: usize, height: usiz
             *out = (c / white) as f32;
         }
     }
-    let n = width * height;
+    let stride = kernel::stride(width);
+    let n = stride * height;
     let (mut l, mut a, mut b) = (vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n]);
     let scale = scale as f32;
-    l.par_chunks_mut(width)
-        .zip(a.par_chunks_mut(width))
-        .zip(b.par_chunks_mut(width))
+    l.par_chunks_mut(stride)
+        .zip(a.par_chunks_mut(stride))
+        .zip(b.par_chunks_mut(stride))
         .zip(rgb.par_chunks(3 * width))
         .with_min_len(8)
-        .for_each(|(((l, a), b), px)| convert_row(isa, px, &levels, &m, scale, l, a, b));
-    Lab { width, height, l, a, b }
+        .for_each(|(((l, a), b), px)| {
+            convert_row(isa, px, &levels, &m, scale, &mut l[..width], &mut a[..width], &mut b[..width])
+        });
+    Lab { width, height, stride, l, a, b }
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -73,21 +79,37 @@ fn convert_row(
     match isa {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: `Isa::Avx2` is only detected on CPUs with AVX2.
-        Isa::Avx2 => unsafe { convert_row_avx2(px, levels, m, scale, l, a, b) },
+        Isa::Avx2 | Isa::Avx512 => unsafe { convert_row_avx2(px, levels, m, scale, l, a, b) },
         Isa::Baseline => convert_row_impl(px, levels, m, scale, l, a, b),
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn convert_row_avx2(px: &[u8], levels: &[f32; 256], m: &[[f32; 3]; 3], scale: f32, l: &mut [f32], a: &mut [f32], b: &mut [f32]) {
+fn convert_row_avx2(
+    px: &[u8],
+    levels: &[f32; 256],
+    m: &[[f32; 3]; 3],
+    scale: f32,
+    l: &mut [f32],
+    a: &mut [f32],
+    b: &mut [f32],
+) {
     convert_row_impl(px, levels, m, scale, l, a, b)
 }
 
 /// One row: the linear RGB levels go into the three planes first (a table look-up, scalar), then
 /// one vectorisable pass turns them into Lab in place.
 #[inline(always)]
-fn convert_row_impl(px: &[u8], levels: &[f32; 256], m: &[[f32; 3]; 3], scale: f32, l: &mut [f32], a: &mut [f32], b: &mut [f32]) {
+fn convert_row_impl(
+    px: &[u8],
+    levels: &[f32; 256],
+    m: &[[f32; 3]; 3],
+    scale: f32,
+    l: &mut [f32],
+    a: &mut [f32],
+    b: &mut [f32],
+) {
     for (((p, r), g), bl) in px.chunks_exact(3).zip(l.iter_mut()).zip(a.iter_mut()).zip(b.iter_mut()) {
         *r = levels[p[0] as usize];
         *g = levels[p[1] as usize];
@@ -149,41 +171,47 @@ impl Lab {
         if kernel.len() == 1 {
             return;
         }
-        let (w, h) = (self.width, self.height);
-        let mut tmp = vec![0.0f32; w * h];
         for plane in [&mut self.l, &mut self.a, &mut self.b] {
-            smooth_plane(plane, &mut tmp, w, h, &kernel);
+            *plane = smooth_plane(plane, self.width, self.height, self.stride, &kernel);
         }
     }
 }
 
-fn smooth_plane(plane: &mut [f32], tmp: &mut [f32], w: usize, h: usize, kernel: &[f32]) {
+/// One plane through the separable filter, one output row at a time: the column filter into a
+/// padded row buffer, then the row filter. Sums as scipy's symmetric `correlate1d`:
+/// `centre * w0 + (left_j + right_j) * w_j` for j = 1, 2, ...
+fn smooth_plane(src: &[f32], w: usize, h: usize, stride: usize, kernel: &[f32]) -> Vec<f32> {
     let r = kernel.len() / 2;
-    let src: &[f32] = plane;
-    tmp.par_chunks_mut(w).enumerate().with_min_len(8).for_each(|(y, out)| {
-        out.fill(0.0);
-        for (j, &k) in kernel.iter().enumerate() {
-            let row = &src[reflect(y as isize + j as isize - r as isize, h) * w..][..w];
-            for (o, &v) in out.iter_mut().zip(row) {
-                *o += k * v;
-            }
-        }
-    });
-    let src: &[f32] = tmp;
-    plane.par_chunks_mut(w).zip(src.par_chunks(w)).with_min_len(8).for_each_init(
+    let mut out = vec![0.0f32; src.len()];
+    out.par_chunks_mut(stride).enumerate().with_min_len(8).for_each_init(
         || vec![0.0f32; w + 2 * r],
-        |padded, (out, row)| {
-            for (i, p) in padded.iter_mut().enumerate() {
-                *p = row[reflect(i as isize - r as isize, w)];
+        |padded, (y, out)| {
+            let row = |dy: isize| &src[reflect(y as isize + dy, h) * stride..][..w];
+            let mid = &mut padded[r..r + w];
+            for (m, &v) in mid.iter_mut().zip(row(0)) {
+                *m = v * kernel[r];
             }
-            out.fill(0.0);
-            for (j, &k) in kernel.iter().enumerate() {
-                for (o, &v) in out.iter_mut().zip(&padded[j..j + w]) {
-                    *o += k * v;
+            for j in 1..=r {
+                for ((m, &up), &down) in mid.iter_mut().zip(row(-(j as isize))).zip(row(j as isize)) {
+                    *m += (up + down) * kernel[r + j];
+                }
+            }
+            for i in 0..r {
+                padded[i] = padded[r + reflect(i as isize - r as isize, w)];
+                padded[r + w + i] = padded[r + reflect((w + i) as isize, w)];
+            }
+            let out = &mut out[..w];
+            for (o, &v) in out.iter_mut().zip(&padded[r..r + w]) {
+                *o = v * kernel[r];
+            }
+            for j in 1..=r {
+                for ((o, &left), &right) in out.iter_mut().zip(&padded[r - j..]).zip(&padded[r + j..]) {
+                    *o += (left + right) * kernel[r + j];
                 }
             }
         },
     );
+    out
 }
 
 #[cfg(test)]
@@ -212,7 +240,9 @@ mod tests {
             rgb.extend_from_slice(&[v.wrapping_mul(37), v.wrapping_mul(101), v.wrapping_mul(7)]);
         }
         let lab = rgb_to_scaled_lab(Isa::detect(), &rgb, 3, 256, 1.0);
+        assert_eq!(lab.stride, kernel::stride(3));
         for (i, p) in rgb.chunks_exact(3).enumerate() {
+            let i = i / 3 * lab.stride + i % 3;
             let want = lab_f64([p[0] as f64 / 255.0, p[1] as f64 / 255.0, p[2] as f64 / 255.0]);
             let got = [lab.l[i], lab.a[i], lab.b[i]];
             for c in 0..3 {
@@ -220,7 +250,7 @@ mod tests {
             }
         }
         // White is L 100, a 0, b 0.
-        let white = 3 * 255 + 1;
+        let white = 255 * lab.stride + 1;
         assert!((lab.l[white] - 100.0).abs() < 1e-3 && lab.a[white].abs() < 1e-2 && lab.b[white].abs() < 1e-2);
     }
 
@@ -237,12 +267,25 @@ mod tests {
     #[test]
     fn smoothing_matches_scipy_reflect_on_a_delta() {
         // skimage docstring: gaussian(delta3x3, sigma=1, mode='reflect').
-        let mut lab = Lab { width: 3, height: 3, l: vec![0.0; 9], a: vec![0.0; 9], b: vec![0.0; 9] };
-        lab.l[4] = 1.0;
+        let (w, stride) = (3, kernel::stride(3));
+        let mut lab = Lab {
+            width: w,
+            height: 3,
+            stride,
+            l: vec![0.0; 3 * stride],
+            a: vec![0.0; 3 * stride],
+            b: vec![0.0; 3 * stride],
+        };
+        lab.l[stride + 1] = 1.0;
         lab.smooth(1.0);
-        let want = [0.08767308, 0.12075024, 0.08767308, 0.12075024, 0.16630671];
-        for (got, want) in lab.l.iter().zip(want) {
-            assert!((got - want).abs() < 1e-6, "{:?}", lab.l);
+        let (corner, edge, centre) = (0.08767308, 0.12075024, 0.16630671);
+        let want = [[corner, edge, corner], [edge, centre, edge], [corner, edge, corner]];
+        for y in 0..3 {
+            for x in 0..3 {
+                let got = lab.l[y * stride + x];
+                assert!((got - want[y][x]).abs() < 1e-6, "({y}, {x}): {got} vs {}", want[y][x]);
+            }
+            assert!(lab.l[y * stride + w..(y + 1) * stride].iter().all(|&v| v == 0.0), "padding stays 0");
         }
     }
 

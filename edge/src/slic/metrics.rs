@@ -15,7 +15,8 @@ pub fn boundary_pixels(labels: &[u32], width: usize, height: usize) -> Vec<bool>
     for y in 0..height {
         for x in 0..width {
             let i = y * width + x;
-            out[i] = (x + 1 < width && labels[i + 1] != labels[i]) || (y + 1 < height && labels[i + width] != labels[i]);
+            out[i] =
+                (x + 1 < width && labels[i + 1] != labels[i]) || (y + 1 < height && labels[i + width] != labels[i]);
         }
     }
     out

@@ -204,10 +204,7 @@ fn tiny_images_get_superpixels_too() {
 fn bad_input_is_refused_with_a_typed_error() {
     let p = SlicParams::default();
     assert_eq!(slic(&[], 0, 5, &p), Err(SlicError::EmptyImage { width: 0, height: 5 }));
-    assert_eq!(
-        slic(&[0; 10], 2, 2, &p),
-        Err(SlicError::BufferLength { len: 10, width: 2, height: 2, expected: 12 })
-    );
+    assert_eq!(slic(&[0; 10], 2, 2, &p), Err(SlicError::BufferLength { len: 10, width: 2, height: 2, expected: 12 }));
     assert!(matches!(slic(&[0; 12], usize::MAX, 2, &p), Err(SlicError::TooLarge { .. })));
     let rgb = [0u8; 12];
     let with = |q: SlicParams| slic(&rgb, 2, 2, &q);

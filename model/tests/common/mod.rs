@@ -48,7 +48,7 @@ pub fn synthetic_frame(seed: u64, height: usize, width: usize) -> Sample {
     // Boxes on the network's 8-pixel output grid, so that a perfect fit is possible.
     let cells = |n: usize| n / 8;
     for _ in 0..2 + rng.below(2) {
-        let (h, w) = (8 * (1 + rng.below(cells(height) / 3)), 8 * (1 + rng.below(cells(width) / 3)));
+        let (h, w) = (8 * (2 + rng.below(cells(height) / 3)), 8 * (2 + rng.below(cells(width) / 3)));
         let (y0, x0) = (8 * rng.below(cells(height - h) + 1), 8 * rng.below(cells(width - w) + 1));
         for y in y0..y0 + h {
             for x in x0..x0 + w {

@@ -47,6 +47,10 @@ const PROBE_HEIGHT_M: f64 = 1.0;
 const PLACEMENT_TOP_M: f64 = 2.0;
 /// Clutter keeps this far from the plan (cell centre to surface), metres.
 const PLACEMENT_CLEARANCE_M: f64 = 0.1;
+/// Clutter must not cut the drivable space apart within this distance of it, metres...
+const CUT_MARGIN_M: f64 = 1.5;
+/// ...nor leave pockets of more than this many cells (0.5 m^2).
+const MAX_POCKET_CELLS: usize = 50;
 /// Fewer drivable cells than this is no free space (1 m^2).
 pub(crate) const MIN_FREE_CELLS: usize = 100;
 /// Larger grids are refused (500 m x 500 m at 0.1 m).
@@ -305,8 +309,6 @@ pub(super) struct Placement {
     clear: FreeSpace,
     /// Where the robot can drive, less the clutter placed so far.
     drive: FreeSpace,
-    /// Cells of the largest drivable region now.
-    region_cells: usize,
 }
 
 impl Placement {
@@ -327,17 +329,13 @@ impl Placement {
                 blocked.extend(self.drive.block(&polygon, ROBOT_RADIUS_M));
             }
         }
-        if blocked.is_empty() {
-            return true;
-        }
-        let after = self.drive.largest_region_cells();
-        // Pockets behind an object may be lost, up to 1% of the region or half a square metre.
-        let slack = (self.region_cells / 100).max(50);
-        if after + blocked.len() + slack < self.region_cells {
+        // Checked near the object only, so that large plans stay fast; a pocket of up to half a
+        // square metre behind it may be lost.
+        let cut = self.drive.local_cut(&blocked, CUT_MARGIN_M);
+        if cut.split || cut.pocket_cells > MAX_POCKET_CELLS {
             self.drive.unblock(&blocked);
             return false;
         }
-        self.region_cells = after;
         true
     }
 }
@@ -381,7 +379,7 @@ pub fn from_floorplan(style: Style, plan: TriangleMesh, rng: ChaCha8Rng) -> Resu
     let mut b = Builder::empty(style, rng, size_m, floor_m, levels.ceiling_m - floor_m);
     b.parts = split_by_facing(&plan, &b.palette);
     b.plan = plan;
-    b.placement = Some(Placement { region_cells: drive.largest_region_cells(), clear, drive });
+    b.placement = Some(Placement { clear, drive });
     if let Some(area) = area {
         if style != Style::Source {
             add_partition(&mut b, area);

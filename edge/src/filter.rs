@@ -1,0 +1,74 @@
+//! Semantic filtering: only scan points that a camera sees as background go into ICP.
+
+use crate::sensors::CameraCalibration;
+use nalgebra::Point3;
+use planloc_protocol::LabelMask;
+
+/// A background/foreground mask of one camera image, at any resolution.
+pub struct MaskView<'a> {
+    pub width: u32,
+    pub height: u32,
+    pub labels: &'a [u8],
+}
+
+/// Keeps the points whose pixel is background in at least one camera that sees them. Points
+/// that no camera with a mask sees are dropped (as the paper's code does): nothing says they
+/// are background. Masks may be smaller than the camera images (network resolution).
+pub fn keep_background(
+    points_lidar: &[Point3<f64>],
+    cameras: &[CameraCalibration],
+    masks: &[Option<MaskView>],
+) -> Vec<Point3<f64>> {
+    let camera_from_lidar: Vec<_> = cameras.iter().map(|c| c.lidar_from_camera.inverse()).collect();
+    points_lidar
+        .iter()
+        .filter(|p| {
+            cameras.iter().zip(masks).zip(&camera_from_lidar).any(|((calibration, mask), camera_from_lidar)| {
+                let Some(mask) = mask else { return false };
+                let Some((col, row)) = calibration.camera.pixel_of(&(camera_from_lidar * *p).coords) else {
+                    return false;
+                };
+                let c = (col as u64 * mask.width as u64 / calibration.camera.width as u64) as usize;
+                let r = (row as u64 * mask.height as u64 / calibration.camera.height as u64) as usize;
+                mask.labels.get(r * mask.width as usize + c) == Some(&LabelMask::BACKGROUND)
+            })
+        })
+        .copied()
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+    use planloc_protocol::PinholeCamera;
+
+    /// A camera looking along the LiDAR's +x axis.
+    fn forward_camera() -> CameraCalibration {
+        let optical = UnitQuaternion::from_basis_unchecked(&[-Vector3::y(), -Vector3::z(), Vector3::x()]);
+        CameraCalibration {
+            name: "cam0".into(),
+            camera: PinholeCamera::from_horizontal_fov(4, 2, 90f64.to_radians()),
+            lidar_from_camera: Isometry3::from_parts(Default::default(), optical),
+        }
+    }
+
+    #[test]
+    fn background_points_pass_foreground_and_unseen_points_do_not() {
+        let camera = forward_camera();
+        // Left half of the image background, right half foreground.
+        let labels = [0, 0, 1, 1, 0, 0, 1, 1];
+        let mask = MaskView { width: 4, height: 2, labels: &labels };
+        let left = Point3::new(5.0, 1.0, 0.0); // +y is left, so it lands in the left columns
+        let right = Point3::new(5.0, -1.0, 0.0);
+        let behind = Point3::new(-5.0, 0.0, 0.0);
+        let kept = keep_background(&[left, right, behind], &[camera], &[Some(mask)]);
+        assert_eq!(kept, vec![left]);
+    }
+
+    #[test]
+    fn a_camera_without_a_mask_sees_nothing() {
+        let kept = keep_background(&[Point3::new(5.0, 1.0, 0.0)], &[forward_camera()], &[None]);
+        assert!(kept.is_empty());
+    }
+}

@@ -1,0 +1,378 @@
+//! A robot's sensors read from a ROS 2 bag: LiDAR scans with the camera images nearest in time,
+//! the calibration (CameraInfo, tf_static) and, where the bag has it, ground truth.
+//!
+//! Frames stream in time order; images are matched to each scan by nearest stamp within a
+//! tolerance. A malformed message spoils one frame (an `Err` item, counted by the caller), never
+//! the run.
+
+use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion};
+use planloc_bag::messages::{CameraInfo, CompressedImage, Image, PointCloud2, PoseStamped, TFMessage};
+use planloc_bag::{BagError, BagReader, Messages, RosMessage, decode};
+use planloc_config::SensorTopics;
+use planloc_protocol::PinholeCamera;
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+
+/// One camera's model and mounting.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraCalibration {
+    pub name: String,
+    pub camera: PinholeCamera,
+    pub lidar_from_camera: Isometry3<f64>,
+}
+
+/// One camera image (RGB, 8 bits a channel) and its ground-truth labels if the bag has them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraImage {
+    pub stamp_ns: u64,
+    pub width: u32,
+    pub height: u32,
+    pub rgb: Vec<u8>,
+    pub gt_labels: Option<Vec<u8>>,
+}
+
+/// One LiDAR scan and what went with it.
+#[derive(Debug, Clone)]
+pub struct SensorFrame {
+    /// Index of the scan in the bag, from 0.
+    pub index: usize,
+    pub stamp_ns: u64,
+    pub points_lidar: Vec<Point3<f64>>,
+    /// One entry per calibrated camera (same order as [`BagSensors::cameras`]); `None` when no
+    /// image lay within the tolerance.
+    pub images: Vec<Option<CameraImage>>,
+    pub gt_map_from_lidar: Option<Isometry3<f64>>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum SensorError {
+    #[error(transparent)]
+    Bag(#[from] BagError),
+    #[error("bag {path} has no LiDAR topic {topic} (topics present: {present})")]
+    NoLidar { path: PathBuf, topic: String, present: String },
+    #[error("bag {path}: camera {camera}: {reason}")]
+    BadCalibration { path: PathBuf, camera: String, reason: String },
+    #[error("scan {index} at {stamp_ns} ns: {reason}")]
+    BadFrame { index: usize, stamp_ns: u64, reason: String },
+    #[error("image on {topic} at {stamp_ns} ns: {reason}")]
+    BadImage { topic: String, stamp_ns: u64, reason: String },
+}
+
+/// Topic names of one camera.
+#[derive(Debug, Clone)]
+struct CameraTopics {
+    image: String,
+    info: String,
+    gt_labels: String,
+}
+
+fn camera_topics(name: &str) -> CameraTopics {
+    CameraTopics {
+        image: format!("/{name}/image_raw"),
+        info: format!("/{name}/camera_info"),
+        gt_labels: format!("/ground_truth/{name}/labels"),
+    }
+}
+
+/// Ground-truth pose topic written by `planloc sim`.
+pub const GROUND_TRUTH_POSE_TOPIC: &str = "/ground_truth/pose";
+
+/// A bag opened as a sensor source.
+pub struct BagSensors {
+    path: PathBuf,
+    reader: BagReader,
+    lidar_topic: String,
+    tolerance_ns: u64,
+    cameras: Vec<CameraCalibration>,
+    camera_topics: Vec<CameraTopics>,
+    /// Cameras named in the config that the bag lacks, with the reason.
+    pub missing_cameras: Vec<(String, String)>,
+    pub has_ground_truth_pose: bool,
+}
+
+fn isometry(t: [f64; 3], q: [f64; 4]) -> Option<Isometry3<f64>> {
+    let quaternion = Quaternion::new(q[3], q[0], q[1], q[2]);
+    let finite = t.iter().chain(q.iter()).all(|v| v.is_finite());
+    (finite && quaternion.norm() > 1e-9).then(|| {
+        Isometry3::from_parts(Translation3::new(t[0], t[1], t[2]), UnitQuaternion::from_quaternion(quaternion))
+    })
+}
+
+fn first_message<M: RosMessage>(reader: &BagReader, topic: &str) -> Result<Option<M>, BagError> {
+    match reader.read_topic::<M>(topic) {
+        Ok(mut messages) => messages.next().transpose().map(|m| m.map(|m| m.message)),
+        Err(BagError::UnknownTopic { .. }) => Ok(None),
+        Err(e) => Err(e),
+    }
+}
+
+impl BagSensors {
+    /// Opens a bag (folder or .mcap) and reads its calibration. Cameras the bag lacks (no image
+    /// or camera_info topic, no tf_static transform) are left out and listed in
+    /// [`BagSensors::missing_cameras`].
+    pub fn open(path: &Path, topics: &SensorTopics) -> Result<BagSensors, SensorError> {
+        let reader = BagReader::open(path)?;
+        let present = reader.topics();
+        let has = |topic: &str| present.iter().any(|t| t.name == topic);
+        if !has(&topics.lidar_points) {
+            let names: Vec<&str> = present.iter().map(|t| t.name.as_str()).collect();
+            return Err(SensorError::NoLidar {
+                path: path.into(),
+                topic: topics.lidar_points.clone(),
+                present: names.join(", "),
+            });
+        }
+        let transforms =
+            first_message::<TFMessage>(&reader, &topics.tf_static)?.map(|m| m.transforms).unwrap_or_default();
+        let mut cameras = Vec::new();
+        let mut camera_topic_list = Vec::new();
+        let mut missing_cameras = Vec::new();
+        for name in &topics.cameras {
+            let t = camera_topics(name);
+            if !has(&t.image) {
+                missing_cameras.push((name.clone(), format!("no topic {}", t.image)));
+                continue;
+            }
+            let Some(info) = first_message::<CameraInfo>(&reader, &t.info)? else {
+                missing_cameras.push((name.clone(), format!("no topic {} (calibration)", t.info)));
+                continue;
+            };
+            let camera =
+                PinholeCamera::from_camera_info(info.width, info.height, &info.k, &info.distortion_model, &info.d)
+                    .map_err(|e| SensorError::BadCalibration {
+                        path: path.into(),
+                        camera: name.clone(),
+                        reason: e.to_string(),
+                    })?;
+            // The transform from the LiDAR to the camera's frame (as named in its CameraInfo).
+            let frame = &info.header.frame_id;
+            let Some(mount) = transforms.iter().find(|tf| &tf.child_frame_id == frame) else {
+                missing_cameras.push((name.clone(), format!("no {} transform to frame {frame:?}", topics.tf_static)));
+                continue;
+            };
+            let (tr, ro) = (mount.transform.translation, mount.transform.rotation);
+            let lidar_from_camera =
+                isometry([tr.x, tr.y, tr.z], [ro.x, ro.y, ro.z, ro.w]).ok_or_else(|| SensorError::BadCalibration {
+                    path: path.into(),
+                    camera: name.clone(),
+                    reason: "tf_static transform is not rigid".into(),
+                })?;
+            cameras.push(CameraCalibration { name: name.clone(), camera, lidar_from_camera });
+            camera_topic_list.push(t);
+        }
+        Ok(BagSensors {
+            path: path.into(),
+            has_ground_truth_pose: has(GROUND_TRUTH_POSE_TOPIC),
+            reader,
+            lidar_topic: topics.lidar_points.clone(),
+            tolerance_ns: (topics.image_tolerance_ms * 1e6) as u64,
+            cameras,
+            camera_topics: camera_topic_list,
+            missing_cameras,
+        })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    pub fn cameras(&self) -> &[CameraCalibration] {
+        &self.cameras
+    }
+
+    /// Number of scans in the bag.
+    pub fn scan_count(&self) -> u64 {
+        self.reader.topics().iter().find(|t| t.name == self.lidar_topic).map_or(0, |t| t.message_count)
+    }
+
+    /// The frames, in time order.
+    pub fn frames(&self) -> Frames<'_> {
+        Frames {
+            sensors: self,
+            messages: self.reader.messages(),
+            pending: VecDeque::new(),
+            images: vec![VecDeque::new(); self.cameras.len()],
+            labels: vec![VecDeque::new(); self.cameras.len()],
+            poses: VecDeque::new(),
+            next_index: 0,
+            finished: false,
+            errors: VecDeque::new(),
+        }
+    }
+}
+
+/// A scan waiting for the images that may still come after it.
+struct PendingScan {
+    index: usize,
+    stamp_ns: u64,
+    points: Result<Vec<Point3<f64>>, String>,
+}
+
+/// Streaming iterator over [`SensorFrame`]s.
+pub struct Frames<'a> {
+    sensors: &'a BagSensors,
+    messages: Messages<'a>,
+    pending: VecDeque<PendingScan>,
+    images: Vec<VecDeque<(u64, Result<(u32, u32, Vec<u8>), String>)>>,
+    labels: Vec<VecDeque<(u64, Vec<u8>)>>,
+    poses: VecDeque<(u64, Isometry3<f64>)>,
+    next_index: usize,
+    finished: bool,
+    errors: VecDeque<SensorError>,
+}
+
+fn read_points(cloud: &PointCloud2) -> Result<Vec<Point3<f64>>, String> {
+    let xyz = cloud.read_xyz().map_err(|e| e.to_string())?;
+    Ok(xyz.into_iter().map(|[x, y, z]| Point3::new(x as f64, y as f64, z as f64)).collect())
+}
+
+fn decode_image(message_type: &str, data: &[u8]) -> Result<(u64, (u32, u32, Vec<u8>)), String> {
+    if message_type == CompressedImage::TYPE {
+        let image: CompressedImage = decode(data).map_err(|e| e.to_string())?;
+        let rgb = image::load_from_memory(&image.data).map_err(|e| format!("{} image: {e}", image.format))?.into_rgb8();
+        let (w, h) = rgb.dimensions();
+        return Ok((image.header.stamp.to_ns(), (w, h, rgb.into_raw())));
+    }
+    let image: Image = decode(data).map_err(|e| e.to_string())?;
+    let rgb = image.to_rgb8().map_err(|e| e.to_string())?;
+    Ok((image.header.stamp.to_ns(), rgb))
+}
+
+fn nearest<T>(buffer: &VecDeque<(u64, T)>, stamp_ns: u64, tolerance_ns: u64) -> Option<usize> {
+    buffer
+        .iter()
+        .enumerate()
+        .map(|(i, (t, _))| (i, t.abs_diff(stamp_ns)))
+        .filter(|(_, d)| *d <= tolerance_ns)
+        .min_by_key(|(_, d)| *d)
+        .map(|(i, _)| i)
+}
+
+impl Frames<'_> {
+    /// Handles one bag message; malformed ones become errors of the frame they belong to.
+    fn take(&mut self, topic: &str, message_type: &str, log_time_ns: u64, data: &[u8]) {
+        let s = self.sensors;
+        if topic == s.lidar_topic {
+            let decoded: Result<PointCloud2, _> = decode(data);
+            let (stamp_ns, points) = match decoded {
+                Ok(cloud) => (cloud.header.stamp.to_ns(), read_points(&cloud)),
+                Err(e) => (log_time_ns, Err(e.to_string())),
+            };
+            self.pending.push_back(PendingScan { index: self.next_index, stamp_ns, points });
+            self.next_index += 1;
+        } else if topic == GROUND_TRUTH_POSE_TOPIC {
+            if let Ok(pose) = decode::<PoseStamped>(data) {
+                let (p, q) = (pose.pose.position, pose.pose.orientation);
+                if let Some(iso) = isometry([p.x, p.y, p.z], [q.x, q.y, q.z, q.w]) {
+                    self.poses.push_back((pose.header.stamp.to_ns(), iso));
+                }
+            }
+        } else if let Some(c) = s.camera_topics.iter().position(|t| t.image == topic) {
+            match decode_image(message_type, data) {
+                Ok((stamp_ns, rgb)) => self.images[c].push_back((stamp_ns, Ok(rgb))),
+                Err(reason) => self.images[c].push_back((log_time_ns, Err(reason))),
+            }
+        } else if let Some(c) = s.camera_topics.iter().position(|t| t.gt_labels == topic)
+            && let Ok(image) = decode::<Image>(data)
+            && image.encoding == "mono8"
+            && image.step == image.width
+            && image.data.len() == (image.width * image.height) as usize
+        {
+            self.labels[c].push_back((image.header.stamp.to_ns(), image.data));
+        }
+    }
+
+    /// Builds the oldest pending scan's frame if no later image can still match it.
+    fn ready(&mut self, now_ns: Option<u64>) -> Option<Result<SensorFrame, SensorError>> {
+        let s = self.sensors;
+        let scan = self.pending.front()?;
+        if let Some(now) = now_ns
+            && now <= scan.stamp_ns.saturating_add(s.tolerance_ns)
+        {
+            return None;
+        }
+        let scan = self.pending.pop_front()?;
+        let mut images = Vec::with_capacity(s.cameras.len());
+        for c in 0..s.cameras.len() {
+            let image = match nearest(&self.images[c], scan.stamp_ns, s.tolerance_ns) {
+                Some(i) => match &self.images[c][i] {
+                    (stamp_ns, Ok((width, height, rgb))) => {
+                        let gt_labels = nearest(&self.labels[c], *stamp_ns, 1_000_000)
+                            .map(|j| self.labels[c][j].1.clone())
+                            .filter(|l| l.len() == (*width * *height) as usize);
+                        Some(CameraImage {
+                            stamp_ns: *stamp_ns,
+                            width: *width,
+                            height: *height,
+                            rgb: rgb.clone(),
+                            gt_labels,
+                        })
+                    }
+                    (stamp_ns, Err(reason)) => {
+                        self.errors.push_back(SensorError::BadImage {
+                            topic: s.camera_topics[c].image.clone(),
+                            stamp_ns: *stamp_ns,
+                            reason: reason.clone(),
+                        });
+                        None
+                    }
+                },
+                None => None,
+            };
+            images.push(image);
+        }
+        let gt_map_from_lidar = nearest(&self.poses, scan.stamp_ns, 1_000_000).map(|i| self.poses[i].1);
+        // Forget what no later scan can match.
+        let horizon = scan.stamp_ns.saturating_sub(s.tolerance_ns);
+        for buffer in &mut self.images {
+            while buffer.front().is_some_and(|(t, _)| *t < horizon) {
+                buffer.pop_front();
+            }
+        }
+        for buffer in &mut self.labels {
+            while buffer.front().is_some_and(|(t, _)| *t < horizon) {
+                buffer.pop_front();
+            }
+        }
+        while self.poses.front().is_some_and(|(t, _)| *t < horizon) {
+            self.poses.pop_front();
+        }
+        Some(match scan.points {
+            Ok(points_lidar) => {
+                Ok(SensorFrame { index: scan.index, stamp_ns: scan.stamp_ns, points_lidar, images, gt_map_from_lidar })
+            }
+            Err(reason) => Err(SensorError::BadFrame { index: scan.index, stamp_ns: scan.stamp_ns, reason }),
+        })
+    }
+}
+
+impl Iterator for Frames<'_> {
+    type Item = Result<SensorFrame, SensorError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        loop {
+            if let Some(error) = self.errors.pop_front() {
+                return Some(Err(error));
+            }
+            if self.finished {
+                return self.ready(None);
+            }
+            match self.messages.next() {
+                None => self.finished = true,
+                Some(Err(e)) => {
+                    // A broken file ends the stream: what came before is still delivered.
+                    self.finished = true;
+                    self.errors.push_back(SensorError::Bag(e));
+                }
+                Some(Ok(message)) => {
+                    let now = message.log_time_ns;
+                    let (topic, message_type) = (message.topic.to_owned(), message.message_type.to_owned());
+                    self.take(&topic, &message_type, now, &message.data);
+                    if let Some(frame) = self.ready(Some(now)) {
+                        return Some(frame);
+                    }
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,68 @@
+//! Localisation in the floorplan on simulated recordings: the accuracy the paper's pipeline
+//! reaches with oracle segmentation, why segmenting matters, and bad bags.
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use planloc_config::{IcpConfig, SensorTopics};
+use planloc_edge::floorplan::Floorplan;
+use planloc_edge::localise::{LocaliseOptions, LocaliseReport, Segmentation, localise_bag};
+use planloc_edge::sensors::BagSensors;
+use planloc_sim::{SimConfig, Style};
+use std::path::Path;
+
+/// A recording at test size: 16x1024 LiDAR as the real sensor, small images.
+fn record(style: Style, seed: u64, frames: usize, dir: &Path) {
+    let config =
+        SimConfig { style, seed, trajectories: 1, frames, image_height: 72, image_width: 96, ..SimConfig::default() };
+    planloc_sim::simulate(&config, dir, &|_, _| {}).expect("simulate");
+}
+
+fn localise(dir: &Path, segmentation: Segmentation, initial: Option<Isometry3<f64>>) -> LocaliseReport {
+    let plan = Floorplan::load(&dir.join("floorplan.ply")).unwrap();
+    let sensors = BagSensors::open(&dir.join("drive-0"), &SensorTopics::default()).unwrap();
+    let options = LocaliseOptions { icp: IcpConfig::default(), segmentation, initial_map_from_lidar: initial };
+    let (_, report) = localise_bag(&plan, &sensors, &options, |_| {}).unwrap();
+    eprintln!("{}: {report:?}", dir.display());
+    report
+}
+
+#[test]
+fn with_oracle_segmentation_the_median_xy_error_is_under_30_mm_in_every_target_style() {
+    for (style, seed) in [(Style::Garage, 11), (Style::Construction, 12), (Style::Office, 13)] {
+        let dir = tempfile::tempdir().unwrap();
+        record(style, seed, 30, dir.path());
+        let report = localise(dir.path(), Segmentation::GroundTruth, None);
+        assert_eq!(report.frames, 30, "{style}");
+        assert_eq!(report.failures, 0, "{style}: {report:?}");
+        let error = report.xy_error_mm.unwrap();
+        assert!(error.median < 30.0, "{style}: median x-y error {} mm", error.median);
+    }
+}
+
+#[test]
+fn localisation_converges_from_a_start_0_3_m_and_5_degrees_off() {
+    let dir = tempfile::tempdir().unwrap();
+    record(Style::Office, 21, 15, dir.path());
+    let sensors = BagSensors::open(&dir.path().join("drive-0"), &SensorTopics::default()).unwrap();
+    let first_truth = sensors.frames().next().unwrap().unwrap().gt_map_from_lidar.unwrap();
+    let start = Translation3::new(0.21, -0.21, 0.0)
+        * first_truth
+        * UnitQuaternion::from_euler_angles(0.0, 0.0, 5f64.to_radians());
+    let report = localise(dir.path(), Segmentation::GroundTruth, Some(start));
+    let error = report.xy_error_mm.unwrap();
+    assert!(error.median < 30.0, "median x-y error {} mm after a 0.3 m / 5 degree start offset", error.median);
+}
+
+#[test]
+fn in_a_cluttered_building_no_segmentation_is_worse_than_oracle_segmentation() {
+    let dir = tempfile::tempdir().unwrap();
+    record(Style::Office, 31, 40, dir.path());
+    let gt = localise(dir.path(), Segmentation::GroundTruth, None);
+    let none = localise(dir.path(), Segmentation::None, None);
+    let (gt_error, none_error) = (gt.xy_error_mm.unwrap(), none.xy_error_mm.unwrap());
+    assert!(
+        none_error.mean > 1.5 * gt_error.mean || none.failures > gt.failures,
+        "none {none_error:?} ({} failures) vs gt {gt_error:?} ({} failures)",
+        none.failures,
+        gt.failures
+    );
+}
