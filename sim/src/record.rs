@@ -295,6 +295,8 @@ pub fn simulate(
     std::fs::write(&floorplan_path, &plan_ply).map_err(io(&floorplan_path))?;
     let scene = Scene::new(&building)?;
     let cameras = config.cameras();
+    let rays: Vec<Vec<nalgebra::Vector3<f64>>> =
+        cameras.iter().map(|m| crate::render::camera_rays(&m.camera)).collect();
     let no_free_space = || match &config.floorplan {
         Some(path) => SimError::Floorplan {
             path: path.clone(),
@@ -337,7 +339,8 @@ pub fn simulate(
             bag.write("/lidar/points", stamp_ns, &point_cloud(stamp_ns, &points))?;
             for (c, mount) in cameras.iter().enumerate() {
                 let map_from_camera = map_from_lidar * mount.lidar_from_camera();
-                let image = scene.render(&mount.camera, &map_from_camera, frame_seed.wrapping_add(c as u64 + 1));
+                let image =
+                    scene.render_rays(&mount.camera, &rays[c], &map_from_camera, frame_seed.wrapping_add(c as u64 + 1));
                 for label in image.labels.labels() {
                     if *label != planloc_protocol::LabelMask::IGNORE {
                         labelled += 1;

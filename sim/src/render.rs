@@ -36,6 +36,12 @@ fn normalised_lighting(building: &Building) -> Lighting {
     lighting
 }
 
+/// The unit ray of every pixel in the camera frame, row-major.
+pub fn camera_rays(camera: &PinholeCamera) -> Vec<Vector3<f64>> {
+    let (width, height) = (camera.width as usize, camera.height as usize);
+    (0..width * height).map(|i| camera.ray((i % width) as f64, (i / width) as f64)).collect()
+}
+
 /// One rendered camera image.
 pub struct CameraImage {
     pub width: u32,
@@ -71,7 +77,20 @@ impl Scene {
 
     /// Renders one camera at `map_from_camera`; `noise_seed` makes the sensor noise repeatable.
     pub fn render(&self, camera: &PinholeCamera, map_from_camera: &Isometry3<f64>, noise_seed: u64) -> CameraImage {
+        self.render_rays(camera, &camera_rays(camera), map_from_camera, noise_seed)
+    }
+
+    /// [`Scene::render`] with the camera's pixel rays computed once ([`camera_rays`]): undistorting
+    /// every pixel is a good part of the cost of a frame.
+    pub fn render_rays(
+        &self,
+        camera: &PinholeCamera,
+        rays_camera: &[Vector3<f64>],
+        map_from_camera: &Isometry3<f64>,
+        noise_seed: u64,
+    ) -> CameraImage {
         let (width, height) = (camera.width as usize, camera.height as usize);
+        assert_eq!(rays_camera.len(), width * height, "invariant: one ray per pixel");
         let origin = Point3::from(map_from_camera.translation.vector);
         let lighting = &self.lighting;
         let mut rgb = vec![0u8; width * height * 3];
@@ -79,7 +98,7 @@ impl Scene {
         rgb.par_chunks_mut(width * 3).zip(labels.par_chunks_mut(width)).enumerate().for_each(
             |(row, (rgb_row, label_row))| {
                 for col in 0..width {
-                    let direction = map_from_camera.rotation * camera.ray(col as f64, row as f64);
+                    let direction = map_from_camera.rotation * rays_camera[row * width + col];
                     let pixel_seed =
                         hash64(noise_seed ^ ((row * width + col) as u64).wrapping_mul(0x2545_F491_4F6C_DD1D));
                     let mut colour = [0.0; 3];
