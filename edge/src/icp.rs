@@ -107,7 +107,7 @@ fn plane_normal(points: &[Point3<f64>], neighbours: &[(f64, u32)]) -> Option<Vec
     order.sort_by(|&a, &b| eigen.eigenvalues[a].total_cmp(&eigen.eigenvalues[b]));
     let (smallest, middle, largest) = (order[0], eigen.eigenvalues[order[1]], eigen.eigenvalues[order[2]]);
     // Points along one LiDAR ring are a line whose noise would give a random "normal".
-    if !(largest > 0.0) || middle < 0.1 * largest {
+    if largest.is_nan() || largest <= 0.0 || middle < 0.1 * largest {
         return None;
     }
     Some(eigen.eigenvectors.column(smallest).into_owned())

@@ -201,6 +201,9 @@ impl BagSensors {
     }
 }
 
+/// A decoded image: width, height, RGB bytes.
+type Rgb = (u32, u32, Vec<u8>);
+
 /// A scan waiting for the images that may still come after it.
 struct PendingScan {
     index: usize,
@@ -213,7 +216,7 @@ pub struct Frames<'a> {
     sensors: &'a BagSensors,
     messages: Messages<'a>,
     pending: VecDeque<PendingScan>,
-    images: Vec<VecDeque<(u64, Result<(u32, u32, Vec<u8>), String>)>>,
+    images: Vec<VecDeque<(u64, Result<Rgb, String>)>>,
     labels: Vec<VecDeque<(u64, Vec<u8>)>>,
     poses: VecDeque<(u64, Isometry3<f64>)>,
     next_index: usize,
@@ -226,7 +229,7 @@ fn read_points(cloud: &PointCloud2) -> Result<Vec<Point3<f64>>, String> {
     Ok(xyz.into_iter().map(|[x, y, z]| Point3::new(x as f64, y as f64, z as f64)).collect())
 }
 
-fn decode_image(message_type: &str, data: &[u8]) -> Result<(u64, (u32, u32, Vec<u8>)), String> {
+fn decode_image(message_type: &str, data: &[u8]) -> Result<(u64, Rgb), String> {
     if message_type == CompressedImage::TYPE {
         let image: CompressedImage = decode(data).map_err(|e| e.to_string())?;
         let rgb = image::load_from_memory(&image.data).map_err(|e| format!("{} image: {e}", image.format))?.into_rgb8();

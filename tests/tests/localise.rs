@@ -66,3 +66,47 @@ fn in_a_cluttered_building_no_segmentation_is_worse_than_oracle_segmentation() {
         gt.failures
     );
 }
+
+#[test]
+fn malformed_and_empty_scans_are_counted_not_fatal_and_missing_cameras_are_named() {
+    use planloc_bag::BagWriter;
+    use planloc_bag::messages::{PointCloud2, PoseStamped};
+    let dir = tempfile::tempdir().unwrap();
+    record(Style::Garage, 41, 6, dir.path());
+    let good = dir.path().join("drive-0");
+    let clouds: Vec<PointCloud2> = planloc_tests::read_all(&good, "/lidar/points");
+    let poses: Vec<PoseStamped> = planloc_tests::read_all(&good, "/ground_truth/pose");
+    let broken = dir.path().join("broken");
+    let mut bag = BagWriter::create(&broken).unwrap();
+    for (i, (cloud, pose)) in clouds.iter().zip(&poses).enumerate() {
+        let stamp_ns = cloud.header.stamp.to_ns();
+        bag.write("/ground_truth/pose", stamp_ns, pose).unwrap();
+        let mut cloud = cloud.clone();
+        match i {
+            2 => cloud.point_step = 8, // smaller than x, y, z need
+            3 => cloud.data.truncate(cloud.data.len() / 2),
+            4 => {
+                cloud.width = 0;
+                cloud.row_step = 0;
+                cloud.data.clear();
+            }
+            _ => {}
+        }
+        bag.write("/lidar/points", stamp_ns, &cloud).unwrap();
+    }
+    bag.finish().unwrap();
+
+    let plan = Floorplan::load(&dir.path().join("floorplan.ply")).unwrap();
+    let sensors = BagSensors::open(&broken, &SensorTopics::default()).unwrap();
+    assert_eq!(sensors.missing_cameras.len(), 3, "the bag has no camera topics: {:?}", sensors.missing_cameras);
+    assert!(sensors.missing_cameras[0].1.contains("/cam0/image_raw"));
+    let options = LocaliseOptions { icp: IcpConfig::default(), segmentation: Segmentation::None, initial_map_from_lidar: None };
+    let (poses, report) = localise_bag(&plan, &sensors, &options, |_| {}).unwrap();
+    assert_eq!(report.skipped_frames, 2, "wrong point_step and truncated data are skipped: {report:?}");
+    assert_eq!(report.frames, 4);
+    let empty = poses.iter().find(|p| p.index == 4).unwrap();
+    assert!(empty.failure.as_deref().unwrap_or("").contains("too few points"), "{:?}", empty.failure);
+    // Oracle segmentation needs cameras: a clear error, not a panic.
+    let options = LocaliseOptions { segmentation: Segmentation::GroundTruth, ..options };
+    assert!(localise_bag(&plan, &sensors, &options, |_| {}).is_err());
+}

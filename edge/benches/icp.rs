@@ -1,0 +1,87 @@
+//! Point-to-plane ICP of one simulated 16x1024 scan (about 16k points) against an office plan,
+//! from a start 0.2 m and 3 degrees off. `ops/bench/icp_open3d.py` runs Open3D's point-to-plane
+//! ICP on the same scan and plan (written to `PLANLOC_ICP_CASE`, default
+//! `target/icp-case/`).
+//!
+//! `cargo bench -p planloc-edge --bench icp`, then `python3 ops/bench/icp_open3d.py DIR`.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use planloc_config::IcpConfig;
+use planloc_edge::icp::{prepare_scan, register};
+use planloc_mesh::MeshIndex;
+use rand::SeedableRng;
+use std::hint::black_box;
+use std::io::Write;
+use std::path::PathBuf;
+
+fn case() -> (MeshIndex, Vec<Point3<f64>>, Isometry3<f64>, Isometry3<f64>) {
+    let building = planloc_sim::building::generate(planloc_sim::Style::Office, rand_chacha::ChaCha8Rng::seed_from_u64(2));
+    let plan = MeshIndex::new(&building.plan_mesh()).expect("plan");
+    let truth = Isometry3::from_parts(Translation3::new(6.0, 7.0, 1.0), UnitQuaternion::from_euler_angles(0.01, -0.02, 0.4));
+    let mut points = Vec::new();
+    let mut noise = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    for ring in 0..16 {
+        let elevation = (-15.0 + 2.0 * ring as f64).to_radians();
+        for step in 0..1024 {
+            let azimuth = std::f64::consts::TAU * step as f64 / 1024.0;
+            let d = Vector3::new(elevation.cos() * azimuth.cos(), elevation.cos() * azimuth.sin(), elevation.sin());
+            if let Some(hit) = plan.cast_ray(&Point3::from(truth.translation.vector), &(truth.rotation * d), 100.0) {
+                let gaussian: f64 = rand_distr::Distribution::sample(&rand_distr::StandardNormal, &mut noise);
+                let range = hit.distance_m + 0.01 * gaussian;
+                points.push(Point3::from(d * range));
+            }
+        }
+    }
+    let start = Translation3::new(0.15, -0.1, 0.02) * truth * UnitQuaternion::from_euler_angles(0.0, 0.0, 3f64.to_radians());
+    (plan, points, truth, start)
+}
+
+/// Writes the case for the Open3D peer: plan.ply (mesh), scan.xyz (LiDAR frame) and poses.json.
+fn write_case(plan: &MeshIndex, points: &[Point3<f64>], truth: &Isometry3<f64>, start: &Isometry3<f64>) {
+    let dir = std::env::var_os("PLANLOC_ICP_CASE")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/icp-case"));
+    std::fs::create_dir_all(&dir).expect("case dir");
+    planloc_mesh::write_ply_binary(plan.mesh(), &dir.join("plan.ply")).expect("plan.ply");
+    let mut xyz = std::io::BufWriter::new(std::fs::File::create(dir.join("scan.xyz")).expect("scan.xyz"));
+    for p in points {
+        writeln!(xyz, "{} {} {}", p.x, p.y, p.z).expect("write");
+    }
+    let matrix = |m: &Isometry3<f64>| {
+        let h = m.to_homogeneous();
+        (0..4).map(|r| (0..4).map(|c| h[(r, c)]).collect::<Vec<f64>>()).collect::<Vec<_>>()
+    };
+    let json = format!("{{\"truth\": {:?}, \"start\": {:?}}}", matrix(truth), matrix(start));
+    std::fs::write(dir.join("poses.json"), json).expect("poses.json");
+    eprintln!("ICP case written to {}", dir.display());
+}
+
+fn bench_icp(c: &mut Criterion) {
+    let (plan, points, truth, start) = case();
+    write_case(&plan, &points, &truth, &start);
+    let config = IcpConfig::default();
+    let scan = prepare_scan(&points, &config);
+    let result = register(&plan, &scan, &start, &config);
+    let error = truth.inverse() * result.map_from_lidar;
+    eprintln!(
+        "{} points ({} after subsampling): {} iterations, error {:.1} mm / {:.3} deg, failure {:?}",
+        points.len(),
+        scan.points_lidar.len(),
+        result.iterations,
+        error.translation.vector.norm() * 1e3,
+        error.rotation.angle().to_degrees(),
+        result.failure
+    );
+    let mut group = c.benchmark_group("icp_16x1024");
+    group.sample_size(20);
+    group.bench_function("prepare_scan", |b| b.iter(|| prepare_scan(black_box(&points), &config)));
+    group.bench_function("register", |b| b.iter(|| register(&plan, black_box(&scan), &start, &config)));
+    group.bench_function("prepare_and_register", |b| {
+        b.iter(|| register(&plan, &prepare_scan(black_box(&points), &config), &start, &config))
+    });
+    group.finish();
+}
+
+criterion_group!(benches, bench_icp);
+criterion_main!(benches);
