@@ -16,9 +16,11 @@ use std::io::Write;
 use std::path::PathBuf;
 
 fn case() -> (MeshIndex, Vec<Point3<f64>>, Isometry3<f64>, Isometry3<f64>) {
-    let building = planloc_sim::building::generate(planloc_sim::Style::Office, rand_chacha::ChaCha8Rng::seed_from_u64(2));
+    let building =
+        planloc_sim::building::generate(planloc_sim::Style::Office, rand_chacha::ChaCha8Rng::seed_from_u64(2));
     let plan = MeshIndex::new(&building.plan_mesh()).expect("plan");
-    let truth = Isometry3::from_parts(Translation3::new(6.0, 7.0, 1.0), UnitQuaternion::from_euler_angles(0.01, -0.02, 0.4));
+    let truth =
+        Isometry3::from_parts(Translation3::new(6.0, 7.0, 1.0), UnitQuaternion::from_euler_angles(0.01, -0.02, 0.4));
     let mut points = Vec::new();
     let mut noise = rand_chacha::ChaCha8Rng::seed_from_u64(5);
     for ring in 0..16 {
@@ -33,7 +35,8 @@ fn case() -> (MeshIndex, Vec<Point3<f64>>, Isometry3<f64>, Isometry3<f64>) {
             }
         }
     }
-    let start = Translation3::new(0.15, -0.1, 0.02) * truth * UnitQuaternion::from_euler_angles(0.0, 0.0, 3f64.to_radians());
+    let start =
+        Translation3::new(0.15, -0.1, 0.02) * truth * UnitQuaternion::from_euler_angles(0.0, 0.0, 3f64.to_radians());
     (plan, points, truth, start)
 }
 

@@ -133,13 +133,10 @@ fn slic_with(
     check(rgb, width, height, params)?;
     let n = width * height;
 
-    let t0 = std::time::Instant::now();
     let mut image = lab::rgb_to_scaled_lab(isa, rgb, width, height, 1.0 / params.compactness);
-    let t1 = std::time::Instant::now();
     if params.sigma_px > 0.0 {
         image.smooth(params.sigma_px);
     }
-    let t2 = std::time::Instant::now();
 
     let shape = [1, height, width];
     let seeds_grid = grid::regular_grid(&shape, params.superpixels);
@@ -150,19 +147,14 @@ fn slic_with(
 
     let raw = assign::kmeans(isa, &image, &seeds, step, window, params.max_iterations);
 
-    let t3 = std::time::Instant::now();
     let (labels, count) = if params.enforce_connectivity {
         let segment_size = n as f64 / seeds.len() as f64;
         let min_size = (params.min_size_factor * segment_size) as usize;
         let max_size = (params.max_size_factor * segment_size) as usize;
-        connectivity::enforce(&raw, width, height, min_size, max_size)
+        connectivity::enforce(raw, width, height, min_size, max_size)
     } else {
         connectivity::compact(&raw)
     };
-    let t4 = std::time::Instant::now();
-    if std::env::var_os("SLIC_PROFILE").is_some() {
-        eprintln!("lab {:?} smooth {:?} kmeans {:?} conn {:?}", t1 - t0, t2 - t1, t3 - t2, t4 - t3);
-    }
     Ok(Superpixels { width, height, labels, count })
 }
 

@@ -100,7 +100,8 @@ fn malformed_and_empty_scans_are_counted_not_fatal_and_missing_cameras_are_named
     let sensors = BagSensors::open(&broken, &SensorTopics::default()).unwrap();
     assert_eq!(sensors.missing_cameras.len(), 3, "the bag has no camera topics: {:?}", sensors.missing_cameras);
     assert!(sensors.missing_cameras[0].1.contains("/cam0/image_raw"));
-    let options = LocaliseOptions { icp: IcpConfig::default(), segmentation: Segmentation::None, initial_map_from_lidar: None };
+    let options =
+        LocaliseOptions { icp: IcpConfig::default(), segmentation: Segmentation::None, initial_map_from_lidar: None };
     let (poses, report) = localise_bag(&plan, &sensors, &options, |_| {}).unwrap();
     assert_eq!(report.skipped_frames, 2, "wrong point_step and truncated data are skipped: {report:?}");
     assert_eq!(report.frames, 4);

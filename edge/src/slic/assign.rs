@@ -7,18 +7,18 @@
 //! sequence of comparisons per pixel, so the same labels, ties included.
 //!
 //! A row's labels are final once its centres are done, so its sums for the centre update are taken
-//! right away, while the row is in cache, into one accumulator per fixed band of rows (fixed, so the sums and hence the result do not depend on
+//! right away, while the row is in cache, into one [`Tally`] per fixed band of rows (fixed, so the sums and hence the result do not depend on
 //! how many threads run the bands).
 
 use super::isa::Isa;
-use super::kernel::{self, Probe, Row};
+use super::kernel::{self, LANES, Probe, Row, Tally};
 use super::lab::Lab;
 use rayon::prelude::*;
 
 /// A pixel no window has reached yet.
 pub(super) const UNSET: u32 = u32::MAX;
 /// Rows are processed in this many bands (fewer for short images).
-const BANDS: usize = 32;
+const BANDS: usize = 16;
 
 /// A centre as one assignment pass needs it.
 #[derive(Debug, Clone, Copy, Default)]
@@ -45,13 +45,11 @@ struct Pass<'a> {
     /// in index order.
     row_offsets: &'a [u32],
     row_seeds: &'a [u32],
+    /// `1 / step^2`.
     spatial_weight: f32,
     /// Take the sums for the centre update (not after the last pass).
     accumulate: bool,
 }
-
-/// Per-centre sums of one band: pixel count, y, x, L, a, b.
-type Sums = [f64; 6];
 
 /// SLIC k-means from `seeds` (`(y, x)`, colour 0 as skimage starts them): `iterations`
 /// assignment passes with `dist = dist_xy^2 / step^2 + dist_lab^2` (the image is already scaled by
@@ -73,10 +71,11 @@ pub(super) fn kmeans(
     let mut kernel = vec![Centre::default(); n_seg];
     // Padded to the stride like the image; the padding is never assigned.
     let mut labels = vec![UNSET; stride * h];
-    let mut dist = vec![0.0f32; stride * h];
     let band_rows = h.div_ceil(BANDS.min(h));
     let bands = h.div_ceil(band_rows);
-    let mut sums: Vec<Sums> = vec![[0.0; 6]; bands * n_seg];
+    // One row of distances per band: a row's distances are only needed while it is processed.
+    let mut dist = vec![0.0f32; stride * bands];
+    let mut tallies: Vec<Tally> = (0..bands).map(|_| Tally::new(n_seg)).collect();
     let mut row_offsets = vec![0u32; h + 1];
     let mut cursor = vec![0u32; h];
     let mut row_seeds: Vec<u32> = Vec::new();
@@ -137,25 +136,29 @@ pub(super) fn kmeans(
         };
         labels
             .par_chunks_mut(band_rows * stride)
-            .zip(dist.par_chunks_mut(band_rows * stride))
-            .zip(sums.par_chunks_mut(n_seg))
+            .zip(dist.par_chunks_mut(stride))
+            .zip(tallies.par_iter_mut())
             .enumerate()
-            .for_each(|(band, ((labels, dist), sums))| process_band(&pass, band * band_rows, labels, dist, sums));
+            .for_each(|(band, ((labels, dist), tally))| process_band(&pass, band * band_rows, labels, dist, tally));
         if !accumulate {
             break;
         }
 
         // Centre update: the mean of each centre's pixels, summed band by band in band order.
+        let mut totals = vec![[0.0f64; 6]; n_seg];
+        for tally in &tallies {
+            for &k in &tally.list {
+                let lanes = &tally.lanes[k as usize];
+                for (t, channel) in totals[k as usize].iter_mut().zip(lanes) {
+                    *t += Tally::total(channel) as f64;
+                }
+            }
+        }
         for k in 0..n_seg {
             if !alive[k] {
                 continue;
             }
-            let mut total = [0.0f64; 6];
-            for band in 0..bands {
-                for (t, s) in total.iter_mut().zip(&sums[band * n_seg + k]) {
-                    *t += s;
-                }
-            }
+            let total = totals[k];
             if total[0] == 0.0 {
                 // skimage divides by zero here; the NaN centre never wins a pixel again.
                 alive[k] = false;
@@ -167,7 +170,12 @@ pub(super) fn kmeans(
         }
     }
 
-    let mut out: Vec<u32> = labels.chunks_exact(stride).flat_map(|row| &row[..w]).copied().collect();
+    // Drop the row padding in place.
+    for y in 1..h {
+        labels.copy_within(y * stride..y * stride + w, y * w);
+    }
+    labels.truncate(w * h);
+    let mut out = labels;
     // Reached by no window in any pass (skimage leaves such a pixel unlabelled; with grid seeds
     // the first pass covers every pixel, so this is a guard): the spatially nearest centre.
     if out.contains(&UNSET) {
@@ -181,46 +189,66 @@ pub(super) fn kmeans(
     out
 }
 
-fn process_band(pass: &Pass, y_start: usize, labels: &mut [u32], dist: &mut [f32], sums: &mut [Sums]) {
+fn process_band(pass: &Pass, y_start: usize, labels: &mut [u32], dist: &mut [f32], tally: &mut Tally) {
     match pass.isa {
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: `Isa::Avx2` is only detected on CPUs with AVX2.
-        Isa::Avx2 => unsafe { process_band_avx2(pass, y_start, labels, dist, sums) },
+        // SAFETY: `Isa::Avx2` is only detected on CPUs with AVX2 and FMA.
+        Isa::Avx2 => unsafe { process_band_avx2(pass, y_start, labels, dist, tally) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: `Isa::Avx512` is only detected on CPUs with AVX-512F.
-        Isa::Avx512 => unsafe { process_band_avx512(pass, y_start, labels, dist, sums) },
-        Isa::Baseline => process_band_impl(pass, y_start, labels, dist, sums, kernel::span_scalar),
+        Isa::Avx512 => unsafe { process_band_avx512(pass, y_start, labels, dist, tally) },
+        Isa::Baseline => {
+            process_band_impl(pass, y_start, labels, dist, tally, kernel::span_scalar, kernel::tally_scalar)
+        }
     }
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn process_band_avx2(pass: &Pass, y_start: usize, labels: &mut [u32], dist: &mut [f32], sums: &mut [Sums]) {
+#[target_feature(enable = "avx2,fma")]
+fn process_band_avx2(pass: &Pass, y_start: usize, labels: &mut [u32], dist: &mut [f32], tally: &mut Tally) {
     // Closures inherit the enclosing function's target features.
-    process_band_impl(pass, y_start, labels, dist, sums, |row, x0, x1, p, dist, labels| {
-        kernel::x86::span_avx2(row, x0, x1, p, dist, labels)
-    })
+    process_band_impl(
+        pass,
+        y_start,
+        labels,
+        dist,
+        tally,
+        |row, x0, x1, p, dist, labels| kernel::x86::span_avx2(row, x0, x1, p, dist, labels),
+        |y, labels, row, tally| kernel::x86::tally_avx2(y, labels, row, tally),
+    )
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-fn process_band_avx512(pass: &Pass, y_start: usize, labels: &mut [u32], dist: &mut [f32], sums: &mut [Sums]) {
-    process_band_impl(pass, y_start, labels, dist, sums, |row, x0, x1, p, dist, labels| {
-        kernel::x86::span_avx512(row, x0, x1, p, dist, labels)
-    })
+fn process_band_avx512(pass: &Pass, y_start: usize, labels: &mut [u32], dist: &mut [f32], tally: &mut Tally) {
+    process_band_impl(
+        pass,
+        y_start,
+        labels,
+        dist,
+        tally,
+        |row, x0, x1, p, dist, labels| kernel::x86::span_avx512(row, x0, x1, p, dist, labels),
+        |y, labels, row, tally| kernel::x86::tally_avx512(y, labels, row, tally),
+    )
 }
 
 #[inline(always)]
-fn process_band_impl<S>(pass: &Pass, y_start: usize, labels: &mut [u32], dist: &mut [f32], sums: &mut [Sums], span: S)
-where
+fn process_band_impl<S, T>(
+    pass: &Pass,
+    y_start: usize,
+    labels: &mut [u32],
+    dist: &mut [f32],
+    tally: &mut Tally,
+    span: S,
+    add_row: T,
+) where
     S: Fn(Row, usize, usize, &Probe, &mut [f32], &mut [u32]),
+    T: Fn(usize, &[u32], Row, &mut Tally),
 {
     let (w, stride) = (pass.image.width, pass.image.stride);
     let image = pass.image;
-    if pass.accumulate {
-        sums.fill([0.0; 6]);
-    }
-    for (r, (labels, dist)) in labels.chunks_exact_mut(stride).zip(dist.chunks_exact_mut(stride)).enumerate() {
+    tally.clear();
+    for (r, labels) in labels.chunks_exact_mut(stride).enumerate() {
         let y = y_start + r;
         let pixels = y * stride..(y + 1) * stride;
         let row = Row { l: &image.l[pixels.clone()], a: &image.a[pixels.clone()], b: &image.b[pixels], xs: pass.xs };
@@ -234,38 +262,7 @@ where
             span(row, c.x0 as usize, c.x1 as usize, &p, dist, labels);
         }
         if pass.accumulate {
-            accumulate_row(y, &labels[..w], row, sums);
+            add_row(y, &labels[..w.div_ceil(LANES) * LANES], row, tally);
         }
-    }
-}
-
-/// Adds a finished row to the band's per-centre sums, one run of equal labels at a time (the
-/// colours summed in f64 in pixel order).
-#[inline(always)]
-fn accumulate_row(y: usize, labels: &[u32], row: Row, sums: &mut [Sums]) {
-    let w = labels.len();
-    let (l, a, b) = (&row.l[..w], &row.a[..w], &row.b[..w]);
-    let mut x = 0;
-    while x < w {
-        let k = labels[x];
-        let (mut sl, mut sa, mut sb) = (0.0f64, 0.0f64, 0.0f64);
-        let mut end = x;
-        while end < w && labels[end] == k {
-            sl += l[end] as f64;
-            sa += a[end] as f64;
-            sb += b[end] as f64;
-            end += 1;
-        }
-        if k != UNSET {
-            let n = (end - x) as f64;
-            let s = &mut sums[k as usize];
-            s[0] += n;
-            s[1] += y as f64 * n;
-            s[2] += (x + end - 1) as f64 * n / 2.0;
-            s[3] += sl;
-            s[4] += sa;
-            s[5] += sb;
-        }
-        x = end;
     }
 }

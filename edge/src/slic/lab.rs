@@ -171,18 +171,19 @@ impl Lab {
         if kernel.len() == 1 {
             return;
         }
+        let mut out = vec![0.0f32; self.l.len()];
         for plane in [&mut self.l, &mut self.a, &mut self.b] {
-            *plane = smooth_plane(plane, self.width, self.height, self.stride, &kernel);
+            smooth_plane(plane, &mut out, self.width, self.height, self.stride, &kernel);
+            std::mem::swap(plane, &mut out);
         }
     }
 }
 
-/// One plane through the separable filter, one output row at a time: the column filter into a
-/// padded row buffer, then the row filter. Sums as scipy's symmetric `correlate1d`:
+/// One plane through the separable filter into `out` (same layout; the padding stays 0), one
+/// output row at a time: the column filter into a padded row buffer, then the row filter. Sums as scipy's symmetric `correlate1d`:
 /// `centre * w0 + (left_j + right_j) * w_j` for j = 1, 2, ...
-fn smooth_plane(src: &[f32], w: usize, h: usize, stride: usize, kernel: &[f32]) -> Vec<f32> {
+fn smooth_plane(src: &[f32], out: &mut [f32], w: usize, h: usize, stride: usize, kernel: &[f32]) {
     let r = kernel.len() / 2;
-    let mut out = vec![0.0f32; src.len()];
     out.par_chunks_mut(stride).enumerate().with_min_len(8).for_each_init(
         || vec![0.0f32; w + 2 * r],
         |padded, (y, out)| {
@@ -211,7 +212,6 @@ fn smooth_plane(src: &[f32], w: usize, h: usize, stride: usize, kernel: &[f32]) 
             }
         },
     );
-    out
 }
 
 #[cfg(test)]
@@ -278,12 +278,12 @@ mod tests {
         };
         lab.l[stride + 1] = 1.0;
         lab.smooth(1.0);
-        let (corner, edge, centre) = (0.08767308, 0.12075024, 0.16630671);
+        let (corner, edge, centre) = (0.087_673_08, 0.120_750_24, 0.166_306_7);
         let want = [[corner, edge, corner], [edge, centre, edge], [corner, edge, corner]];
-        for y in 0..3 {
-            for x in 0..3 {
+        for (y, want) in want.iter().enumerate() {
+            for (x, want) in want.iter().enumerate() {
                 let got = lab.l[y * stride + x];
-                assert!((got - want[y][x]).abs() < 1e-6, "({y}, {x}): {got} vs {}", want[y][x]);
+                assert!((got - want).abs() < 1e-6, "({y}, {x}): {got} vs {want}");
             }
             assert!(lab.l[y * stride + w..(y + 1) * stride].iter().all(|&v| v == 0.0), "padding stays 0");
         }
