@@ -2,7 +2,11 @@
 //! ICP, makes pseudolabels, keeps them in a durable outbox until the cloud acks them, and swaps
 //! in verified model updates.
 //!
-//! Lands with issues 4, 5 and 8; the algorithms will be plain functions on plain data.
+//! The algorithms are plain functions on plain data, testable without Zenoh or files:
+//! [`icp`] (registration against the plan), [`filter`] (semantic filtering), [`slic`]
+//! (superpixels). [`sensors`] reads a ROS 2 bag as a stream of frames and [`localise`] runs the
+//! pipeline over it; start reading at [`localise::localise_bag`]. Pseudolabels, the outbox and
+//! model updates land with issues 5 and 8.
 
 pub mod filter;
 pub mod floorplan;
