@@ -5,7 +5,7 @@
 //! ```
 //!
 //! Writes one little-endian u32 a pixel, row-major, and prints one JSON line:
-//! `{"width":640,"height":480,"count":381,"median_ms":9.8,"runs":20}`; `median_ms` is the median
+//! `{"width":640,"height":480,"count":288,"median_ms":21.6,"runs":20}`; `median_ms` is the median
 //! of `N` (default 20) timed runs in this process after one untimed warm-up, paper parameters.
 
 use planloc_edge::slic::{SlicParams, slic};

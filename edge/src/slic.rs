@@ -29,9 +29,20 @@
 //!    and gives a segment under `min_size_factor` x the mean size the label of the last
 //!    neighbouring segment it touched, labels numbered from 0 in raster order.
 //!
-//! Differences: distances are computed in `f32` (skimage: `f64`), so near-ties may break the
-//! other way; a seed that loses all its pixels is dropped (skimage divides by zero and the NaN
-//! centre never wins again, which is the same outcome).
+//! Differences: colours and distances are `f32` (skimage: `f64`) and the distance uses fused
+//! multiply-adds, so near-ties may break the other way (exact geometric ties, as in the first pass,
+//! still go to the lower seed); centre sums are `f32` partial sums added up in `f64`; a seed that
+//! loses all its pixels is dropped (skimage divides by zero and the NaN centre never wins again,
+//! which is the same outcome). On a small test card the labels equal skimage's exactly; on the
+//! five real frames 99.9% or more of the pixels fall in corresponding superpixels and the counts
+//! agree within one (`ops/bench/README.md`). Applied to skimage's own k-means labels, the
+//! connectivity step here reproduces skimage's output exactly.
+//!
+//! Speed (about 20x skimage on two cores): the assignment runs rows in parallel with AVX-512 or
+//! AVX2 + FMA kernels picked at run time (a scalar build otherwise, bit-identical, see `isa.rs`),
+//! the centre sums are taken per row while it is in cache, and the connectivity step finds pieces
+//! from runs in parallel and searches pixel by pixel only where skimage's search order matters.
+//! The result does not depend on the number of threads.
 
 mod assign;
 mod connectivity;

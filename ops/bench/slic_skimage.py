@@ -189,6 +189,7 @@ def main():
         imsave(synth_png, img, check_contrast=False)
         cases.append(("synthetic", img, synth_png, boundaries(region), region, np.ones(region.shape, bool)))
 
+        print(f"load average before: {os.getloadavg()[0]:.2f}, {os.cpu_count()} CPUs")
         header = "| image | ours ms | skimage ms | speed-up | BR ours | BR skimage | UE ours | UE skimage | count ours | count skimage | agree |"
         print(header)
         print("|" + "---|" * (header.count("|") - 1))
@@ -213,12 +214,13 @@ def main():
             print_row(name, row)
         if totals:
             print_row(f"real, median of {len(totals)}", [float(np.median(column)) for column in zip(*totals)])
+        print(f"load average after: {os.getloadavg()[0]:.2f}")
 
 
 def print_row(name, row):
     print(
         f"| {name} | {row[0]:.1f} | {row[1]:.0f} | {row[2]:.0f}x | {row[3]:.3f} | {row[4]:.3f} | "
-        f"{row[5]:.3f} | {row[6]:.3f} | {row[7]:.0f} | {row[8]:.0f} | {100 * row[9]:.1f}% |"
+        f"{row[5]:.3f} | {row[6]:.3f} | {row[7]:.0f} | {row[8]:.0f} | {100 * row[9]:.2f}% |"
     )
 
 

@@ -7,8 +7,9 @@
 //! sequence of comparisons per pixel, so the same labels, ties included.
 //!
 //! A row's labels are final once its centres are done, so its sums for the centre update are taken
-//! right away, while the row is in cache, into one [`Tally`] per fixed band of rows (fixed, so the sums and hence the result do not depend on
-//! how many threads run the bands).
+//! right away, while the row is in cache, into one [`Tally`] per fixed band of rows (fixed, so the
+//! sums and hence the result do not depend on how many threads run the bands). The centre update
+//! then runs in parallel over centres, adding the bands up in band order.
 
 use super::isa::Isa;
 use super::kernel::{self, LANES, Probe, Row, Tally};
@@ -35,16 +36,21 @@ struct Centre {
     x1: u32,
 }
 
+/// One band's working memory, kept across passes.
+struct Band {
+    /// The distances of the row being processed.
+    dist: Vec<f32>,
+    /// The centres whose window reaches into the band, in index order.
+    seeds: Vec<u32>,
+    tally: Tally,
+}
+
 /// What every band reads in one assignment pass.
 struct Pass<'a> {
     isa: Isa,
     image: &'a Lab,
     xs: &'a [f32],
     centres: &'a [Centre],
-    /// `row_seeds[row_offsets[y]..row_offsets[y + 1]]`: the centres whose window covers row `y`,
-    /// in index order.
-    row_offsets: &'a [u32],
-    row_seeds: &'a [u32],
     /// `1 / step^2`.
     spatial_weight: f32,
     /// Take the sums for the centre update (not after the last pass).
@@ -73,22 +79,19 @@ pub(super) fn kmeans(
     let mut labels = vec![UNSET; stride * h];
     let band_rows = h.div_ceil(BANDS.min(h));
     let bands = h.div_ceil(band_rows);
-    // One row of distances per band: a row's distances are only needed while it is processed.
-    let mut dist = vec![0.0f32; stride * bands];
-    let mut tallies: Vec<Tally> = (0..bands).map(|_| Tally::new(n_seg)).collect();
-    let mut row_offsets = vec![0u32; h + 1];
-    let mut cursor = vec![0u32; h];
-    let mut row_seeds: Vec<u32> = Vec::new();
+    let mut scratch: Vec<Band> = (0..bands)
+        .map(|_| Band { dist: vec![0.0; stride], seeds: Vec::with_capacity(n_seg), tally: Tally::new(n_seg) })
+        .collect();
     let xs: Vec<f32> = (0..stride).map(|x| x as f32).collect();
     let spatial_weight = (1.0 / (step * step)) as f32;
     let (wy, wx) = (2.0 * window[0] as f64, 2.0 * window[1] as f64);
 
     for iteration in 0..iterations {
         let accumulate = iteration + 1 < iterations;
-        // Windows, and which rows each covers (as skimage: truncated to integers, clipped).
-        row_offsets.fill(0);
-        for k in 0..n_seg {
+        // Windows (as skimage: truncated to integers, clipped); a dropped centre gets none.
+        for (k, c) in kernel.iter_mut().enumerate() {
             if !alive[k] {
+                *c = Centre::default();
                 continue;
             }
             let [cy, cx, cl, ca, cb] = centres[k];
@@ -96,7 +99,7 @@ pub(super) fn kmeans(
             let y1 = ((cy + wy + 1.0).min(h as f64) as usize).max(y0);
             let x0 = (cx - wx).max(0.0) as usize;
             let x1 = ((cx + wx + 1.0).min(w as f64) as usize).max(x0);
-            kernel[k] = Centre {
+            *c = Centre {
                 y: cy as f32,
                 x: cx as f32,
                 l: cl as f32,
@@ -107,67 +110,38 @@ pub(super) fn kmeans(
                 x0: x0 as u32,
                 x1: x1 as u32,
             };
-            for count in &mut row_offsets[y0 + 1..y1 + 1] {
-                *count += 1;
-            }
-        }
-        for y in 0..h {
-            row_offsets[y + 1] += row_offsets[y];
-        }
-        row_seeds.resize(row_offsets[h] as usize, 0);
-        cursor.copy_from_slice(&row_offsets[..h]);
-        for k in (0..n_seg).filter(|&k| alive[k]) {
-            let c = &kernel[k];
-            for slot in &mut cursor[c.y0 as usize..c.y1 as usize] {
-                row_seeds[*slot as usize] = k as u32;
-                *slot += 1;
-            }
         }
 
-        let pass = Pass {
-            isa,
-            image,
-            xs: &xs,
-            centres: &kernel,
-            row_offsets: &row_offsets,
-            row_seeds: &row_seeds,
-            spatial_weight,
-            accumulate,
-        };
+        let pass = Pass { isa, image, xs: &xs, centres: &kernel, spatial_weight, accumulate };
         labels
             .par_chunks_mut(band_rows * stride)
-            .zip(dist.par_chunks_mut(stride))
-            .zip(tallies.par_iter_mut())
+            .zip(scratch.par_iter_mut())
             .enumerate()
-            .for_each(|(band, ((labels, dist), tally))| process_band(&pass, band * band_rows, labels, dist, tally));
+            .for_each(|(band, (labels, scratch))| process_band(&pass, band * band_rows, labels, scratch));
         if !accumulate {
             break;
         }
 
         // Centre update: the mean of each centre's pixels, summed band by band in band order.
-        let mut totals = vec![[0.0f64; 6]; n_seg];
-        for tally in &tallies {
-            for &k in &tally.list {
-                let lanes = &tally.lanes[k as usize];
-                for (t, channel) in totals[k as usize].iter_mut().zip(lanes) {
-                    *t += Tally::total(channel) as f64;
+        centres.par_iter_mut().zip(alive.par_iter_mut()).enumerate().for_each(|(k, (centre, alive))| {
+            if !*alive {
+                return;
+            }
+            let mut total = [0.0f64; 6];
+            for tally in scratch.iter().map(|band| &band.tally).filter(|t| t.touched(k as u32)) {
+                for (t, lanes) in total.iter_mut().zip(&tally.lanes[k]) {
+                    *t += Tally::total(lanes.map(|v| v as f64));
                 }
             }
-        }
-        for k in 0..n_seg {
-            if !alive[k] {
-                continue;
-            }
-            let total = totals[k];
             if total[0] == 0.0 {
                 // skimage divides by zero here; the NaN centre never wins a pixel again.
-                alive[k] = false;
-                continue;
+                *alive = false;
+                return;
             }
-            for (c, t) in centres[k].iter_mut().zip(&total[1..]) {
+            for (c, t) in centre.iter_mut().zip(&total[1..]) {
                 *c = t / total[0];
             }
-        }
+        });
     }
 
     // Drop the row padding in place.
@@ -189,30 +163,27 @@ pub(super) fn kmeans(
     out
 }
 
-fn process_band(pass: &Pass, y_start: usize, labels: &mut [u32], dist: &mut [f32], tally: &mut Tally) {
+fn process_band(pass: &Pass, y_start: usize, labels: &mut [u32], band: &mut Band) {
     match pass.isa {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: `Isa::Avx2` is only detected on CPUs with AVX2 and FMA.
-        Isa::Avx2 => unsafe { process_band_avx2(pass, y_start, labels, dist, tally) },
+        Isa::Avx2 => unsafe { process_band_avx2(pass, y_start, labels, band) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: `Isa::Avx512` is only detected on CPUs with AVX-512F.
-        Isa::Avx512 => unsafe { process_band_avx512(pass, y_start, labels, dist, tally) },
-        Isa::Baseline => {
-            process_band_impl(pass, y_start, labels, dist, tally, kernel::span_scalar, kernel::tally_scalar)
-        }
+        Isa::Avx512 => unsafe { process_band_avx512(pass, y_start, labels, band) },
+        Isa::Baseline => process_band_impl(pass, y_start, labels, band, kernel::span_scalar, kernel::tally_scalar),
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn process_band_avx2(pass: &Pass, y_start: usize, labels: &mut [u32], dist: &mut [f32], tally: &mut Tally) {
+fn process_band_avx2(pass: &Pass, y_start: usize, labels: &mut [u32], band: &mut Band) {
     // Closures inherit the enclosing function's target features.
     process_band_impl(
         pass,
         y_start,
         labels,
-        dist,
-        tally,
+        band,
         |row, x0, x1, p, dist, labels| kernel::x86::span_avx2(row, x0, x1, p, dist, labels),
         |y, labels, row, tally| kernel::x86::tally_avx2(y, labels, row, tally),
     )
@@ -220,34 +191,33 @@ fn process_band_avx2(pass: &Pass, y_start: usize, labels: &mut [u32], dist: &mut
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-fn process_band_avx512(pass: &Pass, y_start: usize, labels: &mut [u32], dist: &mut [f32], tally: &mut Tally) {
+fn process_band_avx512(pass: &Pass, y_start: usize, labels: &mut [u32], band: &mut Band) {
     process_band_impl(
         pass,
         y_start,
         labels,
-        dist,
-        tally,
+        band,
         |row, x0, x1, p, dist, labels| kernel::x86::span_avx512(row, x0, x1, p, dist, labels),
         |y, labels, row, tally| kernel::x86::tally_avx512(y, labels, row, tally),
     )
 }
 
 #[inline(always)]
-fn process_band_impl<S, T>(
-    pass: &Pass,
-    y_start: usize,
-    labels: &mut [u32],
-    dist: &mut [f32],
-    tally: &mut Tally,
-    span: S,
-    add_row: T,
-) where
+fn process_band_impl<S, T>(pass: &Pass, y_start: usize, labels: &mut [u32], band: &mut Band, span: S, add_row: T)
+where
     S: Fn(Row, usize, usize, &Probe, &mut [f32], &mut [u32]),
     T: Fn(usize, &[u32], Row, &mut Tally),
 {
     let (w, stride) = (pass.image.width, pass.image.stride);
     let image = pass.image;
+    let Band { dist, seeds, tally } = band;
     tally.clear();
+    let y_end = y_start + labels.len() / stride;
+    seeds.clear();
+    seeds.extend((0..pass.centres.len() as u32).filter(|&k| {
+        let c = &pass.centres[k as usize];
+        (c.y0 as usize) < y_end && c.y1 as usize > y_start && c.x1 > c.x0
+    }));
     for (r, labels) in labels.chunks_exact_mut(stride).enumerate() {
         let y = y_start + r;
         let pixels = y * stride..(y + 1) * stride;
@@ -255,8 +225,11 @@ fn process_band_impl<S, T>(
         for d in dist.iter_mut() {
             *d = f32::MAX;
         }
-        for &k in &pass.row_seeds[pass.row_offsets[y] as usize..pass.row_offsets[y + 1] as usize] {
+        for &k in seeds.iter() {
             let c = &pass.centres[k as usize];
+            if !(c.y0 as usize..c.y1 as usize).contains(&y) {
+                continue;
+            }
             let dy = c.y - y as f32;
             let p = Probe { x: c.x, l: c.l, a: c.a, b: c.b, dy2: dy * dy, sw: pass.spatial_weight, k };
             span(row, c.x0 as usize, c.x1 as usize, &p, dist, labels);

@@ -20,7 +20,7 @@ const LAST_CHECKS: usize = 8;
 /// keeping the last few neighbours it checks; when its turn comes, the last of those that is
 /// labelled by then gives its label (a piece whose kept checks find none is searched again, in
 /// turn). Pieces of `max_size` or more are searched pixel by pixel, in turn, exactly as skimage
-/// does. [`enforce_by_search`] is skimage's loop as it is, the reference this is tested against.
+/// does. The tests check it against skimage's loop as it is (`enforce_by_search`).
 pub(super) fn enforce(
     labels: Vec<u32>,
     width: usize,
@@ -30,26 +30,26 @@ pub(super) fn enforce(
 ) -> (Vec<u32>, usize) {
     let n = width * height;
     let max_size = max_size.max(1);
-    if labels.contains(&UNSET) {
-        return enforce_by_search(&labels, width, height, min_size, max_size);
-    }
+    // Every pixel has a label (the k-means sees to it); only skimage's loop skips unlabelled ones.
+    debug_assert!(!labels.contains(&UNSET), "every pixel labelled");
     // The label buffer becomes the piece of each pixel, and then the output.
     let pieces = Pieces::of(labels, width, height);
     let big = |piece: usize| pieces.size[piece] as usize >= max_size;
     let small = |piece: usize| (pieces.size[piece] as usize) < min_size && !big(piece);
 
-    // The small pieces' searches, in parallel: the pixels they check outside the piece, last first.
+    // The small pieces' searches, in parallel: the neighbours they check outside the piece (pixel
+    // and piece), last first.
     let small_roots: Vec<u32> =
         (0..pieces.start.len() as u32).filter(|&r| pieces.root[r as usize] == r && small(r as usize)).collect();
     let chunk = small_roots.len().div_ceil(rayon::current_num_threads() * 4).max(64);
-    let last_checks: Vec<[u32; LAST_CHECKS]> = small_roots
+    let last_checks: Vec<[(u32, u32); LAST_CHECKS]> = small_roots
         .par_chunks(chunk)
         .flat_map_iter(|roots| {
             let (mut queue, mut seen) = (Vec::new(), vec![false; n]);
             roots
                 .iter()
                 .map(|&root| {
-                    let mut last = [UNSET; LAST_CHECKS];
+                    let mut last = [(UNSET, UNSET); LAST_CHECKS];
                     let mut kept = 0;
                     search_piece(
                         &pieces,
@@ -58,16 +58,16 @@ pub(super) fn enforce(
                         pieces.start[root as usize] as usize,
                         &mut queue,
                         &mut seen,
-                        |q| {
-                            last[kept % LAST_CHECKS] = q as u32;
+                        |q, other| {
+                            last[kept % LAST_CHECKS] = (q as u32, other);
                             kept += 1;
                         },
                     );
-                    for &p in &queue {
+                    for &(p, _) in &queue {
                         seen[p as usize] = false;
                     }
                     // Newest first.
-                    let mut ordered = [UNSET; LAST_CHECKS];
+                    let mut ordered = [(UNSET, UNSET); LAST_CHECKS];
                     for (i, slot) in ordered.iter_mut().enumerate().take(kept.min(LAST_CHECKS)) {
                         *slot = last[(kept - 1 - i) % LAST_CHECKS];
                     }
@@ -81,8 +81,8 @@ pub(super) fn enforce(
     // none yet: zeroed memory is only mapped where a big piece is).
     let mut piece_label = vec![UNSET; pieces.start.len()];
     let mut out = vec![0u32; if pieces.size.iter().any(|&s| s as usize >= max_size) { n } else { 0 }];
-    let label_of = |q: usize, piece_label: &[u32], out: &[u32]| {
-        let piece = pieces.piece_of[q] as usize;
+    // The label so far of pixel `q` of piece `piece`.
+    let label_of = |q: usize, piece: usize, piece_label: &[u32], out: &[u32]| {
         if big(piece) { out[q].wrapping_sub(1) } else { piece_label[piece] }
     };
     let mut queue: Vec<(u32, u32)> = Vec::with_capacity(max_size.min(n));
@@ -105,10 +105,10 @@ pub(super) fn enforce(
             next_small += 1;
             let found = checks
                 .iter()
-                .take_while(|&&q| q != UNSET)
-                .map(|&q| label_of(q as usize, &piece_label, &out))
+                .take_while(|&&(q, _)| q != UNSET)
+                .map(|&(q, other)| label_of(q as usize, other as usize, &piece_label, &out))
                 .find(|&l| l != UNSET && l != current);
-            let kept_all = checks.iter().filter(|&&q| q != UNSET).count() < LAST_CHECKS;
+            let kept_all = checks[LAST_CHECKS - 1].0 == UNSET;
             let adjacent = match found {
                 Some(label) => label,
                 None if kept_all => current,
@@ -116,13 +116,21 @@ pub(super) fn enforce(
                     // More checks than kept and none of the last ones labelled: search in turn.
                     let mut adjacent = current;
                     marks.resize(n, false);
-                    search_piece(&pieces, width, height, pieces.start[piece] as usize, &mut pixels, &mut marks, |q| {
-                        let l = label_of(q, &piece_label, &out);
-                        if l != UNSET && l != current {
-                            adjacent = l;
-                        }
-                    });
-                    for &p in &pixels {
+                    search_piece(
+                        &pieces,
+                        width,
+                        height,
+                        pieces.start[piece] as usize,
+                        &mut pixels,
+                        &mut marks,
+                        |q, other| {
+                            let l = label_of(q, other as usize, &piece_label, &out);
+                            if l != UNSET && l != current {
+                                adjacent = l;
+                            }
+                        },
+                    );
+                    for &(p, _) in &pixels {
                         marks[p as usize] = false;
                     }
                     adjacent
@@ -149,8 +157,9 @@ pub(super) fn enforce(
                     if !inside {
                         continue;
                     }
-                    let same = pieces.piece_of[q] as usize == piece;
-                    let seen = label_of(q, &piece_label, &out);
+                    let other = pieces.piece_of[q] as usize;
+                    let same = other == piece;
+                    let seen = label_of(q, other, &piece_label, &out);
                     if same && seen == UNSET {
                         out[q] = current + 1;
                         queue.push((yy as u32, xx as u32));
@@ -197,36 +206,46 @@ fn neighbours(p: usize, y: usize, x: usize, width: usize, height: usize) -> [(bo
 }
 
 /// skimage's breadth-first search of a whole piece from `start` (its first pixel): `check` gets,
-/// in the search's order, every neighbour outside the piece it looks at. `queue` ends holding the
-/// piece's pixels, each marked in `seen` (the caller clears them).
+/// in the search's order, every neighbour outside the piece it looks at, and that neighbour's
+/// piece. `queue` ends holding the piece's pixels (and their columns), each marked in `seen` (the
+/// caller clears them).
 fn search_piece(
     pieces: &Pieces,
     width: usize,
     height: usize,
     start: usize,
-    queue: &mut Vec<u32>,
+    queue: &mut Vec<(u32, u32)>,
     seen: &mut [bool],
-    mut check: impl FnMut(usize),
+    mut check: impl FnMut(usize, u32),
 ) {
+    let n = width * height;
     let piece = pieces.piece_of[start];
     queue.clear();
-    queue.push(start as u32);
+    queue.push((start as u32, (start % width) as u32));
     seen[start] = true;
     let mut visited = 0;
     while visited < queue.len() {
-        let p = queue[visited] as usize;
-        let (y, x) = (p / width, p % width);
-        for (inside, q, _, _) in neighbours(p, y, x, width, height) {
+        let (p, x) = queue[visited];
+        let (p, x) = (p as usize, x as usize);
+        // Right, left, down, up.
+        let around = [
+            (x + 1 < width, p + 1, x + 1),
+            (x > 0, p.wrapping_sub(1), x.wrapping_sub(1)),
+            (p + width < n, p + width, x),
+            (p >= width, p.wrapping_sub(width), x),
+        ];
+        for (inside, q, qx) in around {
             if !inside {
                 continue;
             }
-            if pieces.piece_of[q] == piece {
+            let other = pieces.piece_of[q];
+            if other == piece {
                 if !seen[q] {
                     seen[q] = true;
-                    queue.push(q as u32);
+                    queue.push((q as u32, qx as u32));
                 }
             } else {
-                check(q);
+                check(q, other);
             }
         }
         visited += 1;
@@ -369,8 +388,9 @@ fn union_rows(
     }
 }
 
-/// skimage's search over the whole image (the reference for [`enforce`]).
-pub(super) fn enforce_by_search(
+/// skimage's search over the whole image as it is: the reference [`enforce`] is tested against.
+#[cfg(test)]
+fn enforce_by_search(
     labels: &[u32],
     width: usize,
     height: usize,

@@ -90,6 +90,11 @@ impl Tally {
         self.list.clear();
     }
 
+    /// Whether centre `k` has pixels in the band.
+    pub(super) fn touched(&self, k: u32) -> bool {
+        self.touched[k as usize]
+    }
+
     /// The partial sums of centre `k`, zeroed on first touch.
     #[inline(always)]
     pub(super) fn slot(&mut self, k: u32) -> &mut [[f32; LANES]; 6] {
@@ -102,8 +107,8 @@ impl Tally {
     }
 
     /// The lanes added pairwise, halves first: `j + (j + 8)`, then `+ 4`, `+ 2`, `+ 1`.
-    pub(super) fn total(lanes: &[f32; LANES]) -> f32 {
-        let mut v = *lanes;
+    pub(super) fn total(lanes: [f64; LANES]) -> f64 {
+        let mut v = lanes;
         let mut half = LANES / 2;
         while half > 0 {
             for j in 0..half {
@@ -271,7 +276,6 @@ pub(super) mod x86 {
                 let d = _mm512_fmadd_ps(tb, tb, _mm512_fmadd_ps(ta, ta, _mm512_fmadd_ps(tl, tl, d)));
                 let old = _mm512_loadu_ps(dist.as_ptr().add(s));
                 let nearer = _mm512_mask_cmp_ps_mask::<_CMP_LT_OQ>(valid, d, old);
-                // Blend and store whole vectors, so the next centre's loads can be forwarded.
                 _mm512_storeu_ps(dist.as_mut_ptr().add(s), _mm512_mask_blend_ps(nearer, old, d));
                 let label_ptr = labels.as_mut_ptr().add(s) as *mut i32;
                 let new = _mm512_mask_blend_epi32(nearer, _mm512_loadu_epi32(label_ptr), k);
