@@ -106,11 +106,11 @@ impl BagReader {
                 }
             }
             None => {
-                for message in mcap::MessageStream::new(&mmap).map_err(|e| mcap_error("scanning", e))? {
-                    let message = message.map_err(|e| mcap_error("scanning messages", e))?;
+                scan_messages(&mmap, |message| {
                     channels.entry(message.channel.id).or_insert_with(|| channel_info(&message.channel));
                     *counts.entry(message.channel.id).or_default() += 1;
-                }
+                })
+                .map_err(|e| mcap_error("scanning messages", e))?;
             }
         }
         let topics = topic_list(&channels, &counts);
@@ -174,6 +174,29 @@ impl BagReader {
 /// `pkg/msg/Type` and the older `pkg/Type` name the same type.
 fn same_type(a: &str, b: &str) -> bool {
     a.replacen("/msg/", "/", 1) == b.replacen("/msg/", "/", 1)
+}
+
+/// Reads every message of a file without a usable summary, in file order. mcap's
+/// `MessageStream` trusts record lengths, so a corrupt length inside a chunk would make it
+/// allocate exabytes; this bounds every record by what the file could plausibly hold.
+fn scan_messages(file: &[u8], mut on_message: impl FnMut(mcap::Message<'static>)) -> Result<(), mcap::McapError> {
+    use mcap::sans_io::{LinearReaderOptions, MessageReadEvent, MessageReader};
+    let plausible = (file.len() as u64).saturating_mul(64).max(64 << 20).min(MAX_CHUNK_BYTES);
+    let options = LinearReaderOptions::default().with_record_length_limit(plausible as usize);
+    let mut reader = MessageReader::new_with_options(options);
+    let mut offset = 0;
+    while let Some(event) = reader.next_event() {
+        match event? {
+            MessageReadEvent::ReadRequest(need) => {
+                let n = need.min(file.len() - offset);
+                reader.insert(n).copy_from_slice(&file[offset..offset + n]);
+                reader.notify_read(n);
+                offset += n;
+            }
+            MessageReadEvent::Message(message) => on_message(message),
+        }
+    }
+    Ok(())
 }
 
 fn channel_info(ch: &mcap::Channel<'_>) -> ChannelInfo {
@@ -367,13 +390,12 @@ impl<'a> Messages<'a> {
             None => {
                 let scan = || -> Result<Vec<_>, BagError> {
                     let mut all = Vec::new();
-                    let stream = mcap::MessageStream::new(&bag.mmap).map_err(|e| mcap_error("scanning", e))?;
-                    for m in stream {
-                        let m = m.map_err(|e| mcap_error("scanning messages", e))?;
+                    scan_messages(&bag.mmap, |m| {
                         if topic.is_none_or(|t| t == m.channel.topic) {
                             all.push((m.log_time, m.publish_time, m.channel.id, m.data.into_owned()));
                         }
-                    }
+                    })
+                    .map_err(|e| mcap_error("scanning messages", e))?;
                     // Stable, so equal log times keep their file order.
                     all.sort_by_key(|m| m.0);
                     Ok(all)
