@@ -181,7 +181,7 @@ fn same_type(a: &str, b: &str) -> bool {
 /// allocate exabytes; this bounds every record by what the file could plausibly hold.
 fn scan_messages(file: &[u8], mut on_message: impl FnMut(mcap::Message<'static>)) -> Result<(), mcap::McapError> {
     use mcap::sans_io::{LinearReaderOptions, MessageReadEvent, MessageReader};
-    let plausible = (file.len() as u64).saturating_mul(64).max(64 << 20).min(MAX_CHUNK_BYTES);
+    let plausible = (file.len() as u64).saturating_mul(64).clamp(64 << 20, MAX_CHUNK_BYTES);
     let options = LinearReaderOptions::default().with_record_length_limit(plausible as usize);
     let mut reader = MessageReader::new_with_options(options);
     let mut offset = 0;
