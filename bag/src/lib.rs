@@ -16,11 +16,13 @@
 //! - [`messages`]: the message structs and their helpers ([`PointCloud2::read_xyz`],
 //!   [`Image::to_rgb8`]).
 //! - [`cdr`]: the wire format and the [`RosMessage`] trait a new message type implements.
+//! - `geometry.rs`: `Pose`, `PoseStamped` and `Transform` to and from nalgebra isometries.
 //! - [`BagError`] (`error.rs`): every failure, naming the file, topic or field.
 #![deny(unsafe_code)]
 
 pub mod cdr;
 mod error;
+mod geometry;
 pub mod messages;
 mod reader;
 mod writer;

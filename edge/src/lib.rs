@@ -13,5 +13,6 @@ pub mod floorplan;
 pub mod icp;
 pub mod kdtree;
 pub mod localise;
+pub mod segmenter;
 pub mod sensors;
 pub mod slic;

@@ -4,26 +4,31 @@
 use crate::filter::{MaskView, keep_background};
 use crate::floorplan::Floorplan;
 use crate::icp::{IcpFailure, prepare_scan, register};
+use crate::segmenter::ModelSegmenter;
 use crate::sensors::{BagSensors, SensorFrame};
 use nalgebra::Isometry3;
 use planloc_config::IcpConfig;
 use serde::Serialize;
+use std::sync::Arc;
 use std::time::Instant;
 
 /// Which scan points go into ICP.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone)]
 pub enum Segmentation {
     /// Every point (the paper's "no segmentation" baseline).
     None,
     /// Points the bag's ground-truth labels call background: the oracle upper bound.
     GroundTruth,
+    /// Points the network calls background: what a robot does.
+    Model(Arc<ModelSegmenter>),
 }
 
 impl Segmentation {
-    pub fn name(self) -> &'static str {
+    pub fn name(&self) -> &'static str {
         match self {
             Segmentation::None => "none",
             Segmentation::GroundTruth => "gt",
+            Segmentation::Model(_) => "model",
         }
     }
 }
@@ -85,6 +90,12 @@ pub struct Timing {
     pub p95: f64,
 }
 
+impl Timing {
+    pub fn of(values_ms: &[f64]) -> Option<Timing> {
+        (!values_ms.is_empty()).then(|| Timing { median: percentile(values_ms, 0.5), p95: percentile(values_ms, 0.95) })
+    }
+}
+
 /// What `planloc localise --json` writes.
 #[derive(Debug, Clone, Serialize)]
 pub struct LocaliseReport {
@@ -97,6 +108,8 @@ pub struct LocaliseReport {
     pub skipped_frames: usize,
     pub xy_error_mm: Option<Stats>,
     pub icp_ms: Option<Timing>,
+    /// Time the network took for all cameras of a scan (model segmentation only).
+    pub segmentation_ms: Option<Timing>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -105,6 +118,8 @@ pub enum LocaliseError {
     NoInitialPose,
     #[error("--segmentation {0} needs camera images, but the bag has no usable camera")]
     NoCameras(&'static str),
+    #[error("segmentation network failed: {0}")]
+    Model(#[from] planloc_model::ModelError),
 }
 
 /// Where to start and how to localise.
@@ -116,27 +131,30 @@ pub struct LocaliseOptions {
     pub initial_map_from_lidar: Option<Isometry3<f64>>,
 }
 
-/// The points ICP uses for one frame.
+/// The points ICP uses for one frame. A network that fails on the frame's images (they do not
+/// fit its input) is an error for the whole run: every frame would fail the same way.
 pub fn segment_points(
     frame: &SensorFrame,
     sensors: &BagSensors,
-    segmentation: Segmentation,
-) -> Vec<nalgebra::Point3<f64>> {
-    match segmentation {
-        Segmentation::None => frame.points_lidar.clone(),
+    segmentation: &Segmentation,
+) -> Result<Vec<nalgebra::Point3<f64>>, planloc_model::ModelError> {
+    let masks: Vec<Option<Vec<u8>>> = match segmentation {
+        Segmentation::None => return Ok(frame.points_lidar.clone()),
         Segmentation::GroundTruth => {
-            let masks: Vec<Option<MaskView>> = frame
-                .images
-                .iter()
-                .map(|image| {
-                    let image = image.as_ref()?;
-                    let labels = image.gt_labels.as_deref()?;
-                    Some(MaskView { width: image.width, height: image.height, labels })
-                })
-                .collect();
-            keep_background(&frame.points_lidar, sensors.cameras(), &masks)
+            frame.images.iter().map(|image| image.as_ref().and_then(|image| image.gt_labels.clone())).collect()
         }
-    }
+        Segmentation::Model(segmenter) => segmenter.segment(&frame.images)?,
+    };
+    let views: Vec<Option<MaskView>> = frame
+        .images
+        .iter()
+        .zip(&masks)
+        .map(|(image, mask)| {
+            let (image, labels) = (image.as_ref()?, mask.as_deref()?);
+            Some(MaskView { width: image.width, height: image.height, labels })
+        })
+        .collect();
+    Ok(keep_background(&frame.points_lidar, sensors.cameras(), &views))
 }
 
 /// Localises every scan of a bag in the plan. `on_frame` sees each result as it is made (for
@@ -149,11 +167,12 @@ pub fn localise_bag(
     options: &LocaliseOptions,
     mut on_frame: impl FnMut(&FramePose),
 ) -> Result<(Vec<FramePose>, LocaliseReport), LocaliseError> {
-    if options.segmentation != Segmentation::None && sensors.cameras().is_empty() {
+    if !matches!(options.segmentation, Segmentation::None) && sensors.cameras().is_empty() {
         return Err(LocaliseError::NoCameras(options.segmentation.name()));
     }
     let mut poses: Vec<FramePose> = Vec::new();
     let mut skipped = 0;
+    let mut segment_ms: Vec<f64> = Vec::new();
     let mut previous: Option<Isometry3<f64>> = None;
     let mut velocity = Isometry3::identity(); // previous_from_current of the last step
     for frame in sensors.frames() {
@@ -172,7 +191,11 @@ pub fn localise_bag(
                 None => return Err(LocaliseError::NoInitialPose),
             },
         };
-        let points = segment_points(&frame, sensors, options.segmentation);
+        let segment_started = Instant::now();
+        let points = segment_points(&frame, sensors, &options.segmentation)?;
+        if matches!(options.segmentation, Segmentation::Model(_)) {
+            segment_ms.push(segment_started.elapsed().as_secs_f64() * 1e3);
+        }
         let started = Instant::now();
         let scan = prepare_scan(&points, &options.icp);
         let prepare_ms = started.elapsed().as_secs_f64() * 1e3;
@@ -218,7 +241,8 @@ pub fn localise_bag(
         failures: poses.iter().filter(|p| p.failure.is_some()).count(),
         skipped_frames: skipped,
         xy_error_mm: Stats::of(&errors),
-        icp_ms: (!times.is_empty()).then(|| Timing { median: percentile(&times, 0.5), p95: percentile(&times, 0.95) }),
+        icp_ms: Timing::of(&times),
+        segmentation_ms: Timing::of(&segment_ms),
     };
     Ok((poses, report))
 }

@@ -5,7 +5,7 @@
 //! tolerance. A malformed message spoils one frame (an `Err` item, counted by the caller), never
 //! the run.
 
-use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Point3};
 use planloc_bag::messages::{CameraInfo, CompressedImage, Image, PointCloud2, PoseStamped, TFMessage};
 use planloc_bag::{BagError, BagReader, Messages, RosMessage, decode};
 use planloc_config::SensorTopics;
@@ -90,14 +90,6 @@ pub struct BagSensors {
     pub has_ground_truth_pose: bool,
 }
 
-fn isometry(t: [f64; 3], q: [f64; 4]) -> Option<Isometry3<f64>> {
-    let quaternion = Quaternion::new(q[3], q[0], q[1], q[2]);
-    let finite = t.iter().chain(q.iter()).all(|v| v.is_finite());
-    (finite && quaternion.norm() > 1e-9).then(|| {
-        Isometry3::from_parts(Translation3::new(t[0], t[1], t[2]), UnitQuaternion::from_quaternion(quaternion))
-    })
-}
-
 fn first_message<M: RosMessage>(reader: &BagReader, topic: &str) -> Result<Option<M>, BagError> {
     match reader.read_topic::<M>(topic) {
         Ok(mut messages) => messages.next().transpose().map(|m| m.map(|m| m.message)),
@@ -150,13 +142,11 @@ impl BagSensors {
                 missing_cameras.push((name.clone(), format!("no {} transform to frame {frame:?}", topics.tf_static)));
                 continue;
             };
-            let (tr, ro) = (mount.transform.translation, mount.transform.rotation);
-            let lidar_from_camera =
-                isometry([tr.x, tr.y, tr.z], [ro.x, ro.y, ro.z, ro.w]).ok_or_else(|| SensorError::BadCalibration {
-                    path: path.into(),
-                    camera: name.clone(),
-                    reason: "tf_static transform is not rigid".into(),
-                })?;
+            let lidar_from_camera = mount.transform.to_isometry().ok_or_else(|| SensorError::BadCalibration {
+                path: path.into(),
+                camera: name.clone(),
+                reason: "tf_static transform is not rigid".into(),
+            })?;
             cameras.push(CameraCalibration { name: name.clone(), camera, lidar_from_camera });
             camera_topic_list.push(t);
         }
@@ -265,8 +255,7 @@ impl Frames<'_> {
             self.next_index += 1;
         } else if topic == GROUND_TRUTH_POSE_TOPIC {
             if let Ok(pose) = decode::<PoseStamped>(data) {
-                let (p, q) = (pose.pose.position, pose.pose.orientation);
-                if let Some(iso) = isometry([p.x, p.y, p.z], [q.x, q.y, q.z, q.w]) {
+                if let Some(iso) = pose.pose.to_isometry() {
                     self.poses.push_back((pose.header.stamp.to_ns(), iso));
                 }
             }

@@ -1,24 +1,38 @@
 //! `planloc localise`: run the robot's localisation offline over a recording.
 
 use anyhow::{Context, Result, bail};
-use clap::{Args, ValueEnum};
+use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use planloc_bag::BagWriter;
-use planloc_bag::messages::{Header, Point, Pose, PoseStamped, Quaternion, Time};
+use planloc_bag::messages::PoseStamped;
 use planloc_config::{Dof, EdgeConfig, SensorTopics};
 use planloc_edge::floorplan::Floorplan;
-use planloc_edge::localise::{FramePose, LocaliseOptions, Segmentation, localise_bag};
+use planloc_edge::localise::{LocaliseOptions, Segmentation, localise_bag};
+use planloc_edge::segmenter::ModelSegmenter;
 use planloc_edge::sensors::BagSensors;
 use std::io::Write;
 use std::path::PathBuf;
+use std::sync::Arc;
 
-#[derive(Debug, Clone, Copy, ValueEnum)]
+/// `none` (every point), `gt` (the bag's ground-truth labels: the oracle upper bound) or
+/// `model:PATH` (a weight file written by `planloc train`).
+#[derive(Debug, Clone)]
 enum SegmentationArg {
-    /// Every LiDAR point goes into ICP.
     None,
-    /// Only points the bag's ground-truth labels call background (the oracle upper bound).
     Gt,
+    Model(PathBuf),
+}
+
+fn parse_segmentation(s: &str) -> Result<SegmentationArg, String> {
+    match s {
+        "none" => Ok(SegmentationArg::None),
+        "gt" => Ok(SegmentationArg::Gt),
+        _ => match s.strip_prefix("model:") {
+            Some(path) if !path.is_empty() => Ok(SegmentationArg::Model(path.into())),
+            _ => Err(format!("{s:?} is not none, gt or model:PATH")),
+        },
+    }
 }
 
 /// Localise every scan of a ROS 2 bag in a floorplan by point-to-plane ICP, and report the error
@@ -31,8 +45,9 @@ pub struct LocaliseArgs {
     /// The recording: a rosbag2 folder or an .mcap file.
     #[arg(long)]
     bag: PathBuf,
-    /// Which points go into ICP.
-    #[arg(long, value_enum, default_value = "none")]
+    /// Which points go into ICP: none (all), gt (the bag's ground-truth labels: the oracle
+    /// upper bound) or model:PATH (the network in weight file PATH, as a robot runs it).
+    #[arg(long, value_parser = parse_segmentation, default_value = "none")]
     segmentation: SegmentationArg,
     /// Robot config for the ICP parameters and topic names (default: the paper's values).
     #[arg(long)]
@@ -70,18 +85,6 @@ fn parse_initial_pose(s: &str) -> Result<Isometry3<f64>, String> {
     }
 }
 
-fn pose_message(pose: &FramePose) -> PoseStamped {
-    let t = pose.map_from_lidar.translation.vector;
-    let q = pose.map_from_lidar.rotation;
-    PoseStamped {
-        header: Header { stamp: Time::from_ns(pose.stamp_ns), frame_id: "map".into() },
-        pose: Pose {
-            position: Point { x: t.x, y: t.y, z: t.z },
-            orientation: Quaternion { x: q.i, y: q.j, z: q.k, w: q.w },
-        },
-    }
-}
-
 pub fn run(args: LocaliseArgs) -> Result<()> {
     let config = match &args.config {
         Some(path) => planloc_config::load_edge(path)?,
@@ -99,9 +102,12 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
     for (camera, reason) in &sensors.missing_cameras {
         tracing::warn!("camera {camera} left out: {reason}");
     }
-    let segmentation = match args.segmentation {
+    let segmentation = match &args.segmentation {
         SegmentationArg::None => Segmentation::None,
         SegmentationArg::Gt => Segmentation::GroundTruth,
+        SegmentationArg::Model(path) => Segmentation::Model(Arc::new(
+            ModelSegmenter::load(path).with_context(|| format!("loading the segmentation model {}", path.display()))?,
+        )),
     };
     if args.initial_pose.is_none() && !sensors.has_ground_truth_pose {
         bail!(
@@ -140,7 +146,7 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
     if let Some(dir) = &args.out_bag {
         let mut bag = BagWriter::create(dir).with_context(|| format!("creating bag {}", dir.display()))?;
         for p in &poses {
-            bag.write("/planloc/pose", p.stamp_ns, &pose_message(p))?;
+            bag.write("/planloc/pose", p.stamp_ns, &PoseStamped::new(p.stamp_ns, "map", &p.map_from_lidar))?;
         }
         bag.finish()?;
     }

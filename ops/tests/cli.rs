@@ -138,3 +138,81 @@ fn sim_writes_a_floorplan_world_and_bags() {
     // Running again into the same folder replaces the earlier bags.
     assert!(planloc(&args).status.success());
 }
+
+/// A small garage recording in `dir` (sim through the CLI), returning its floorplan and bag.
+fn small_recording(dir: &std::path::Path, frames: &str) -> (String, String) {
+    let out = dir.join("garage");
+    let args =
+        ["sim", "--style", "garage", "--seed", "5", "--frames", frames, "--image-size", "48x64", "--lidar", "16x360"];
+    let result = planloc(&[&args[..], &["--out", out.to_str().unwrap()]].concat());
+    assert!(result.status.success(), "{}", String::from_utf8_lossy(&result.stderr));
+    let floorplan = out.join("floorplan.ply").to_str().unwrap().to_string();
+    (floorplan, out.join("drive-0").to_str().unwrap().to_string())
+}
+
+#[test]
+fn localise_with_a_model_writes_csv_bag_and_report_that_agree() {
+    let dir = tempfile::tempdir().unwrap();
+    let (floorplan, bag) = small_recording(dir.path(), "4");
+    // An untrained network stands in for a trained one: the pipeline, not its accuracy.
+    let weights = dir.path().join("w.bin");
+    let config = planloc_model::FastScnnConfig::new().with_input_height(64).with_input_width(96);
+    planloc_model::save(&config.init(&planloc_model::cpu_device()), &weights).unwrap();
+    let (csv, out_bag, json) = (dir.path().join("poses.csv"), dir.path().join("poses-bag"), dir.path().join("r.json"));
+    let segmentation = format!("model:{}", weights.display());
+    let result = planloc(&[
+        "localise",
+        "--floorplan",
+        &floorplan,
+        "--bag",
+        &bag,
+        "--segmentation",
+        &segmentation,
+        "--poses",
+        csv.to_str().unwrap(),
+        "--out-bag",
+        out_bag.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert!(result.status.success(), "{}", String::from_utf8_lossy(&result.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert_eq!(report["segmentation"], "model");
+    assert_eq!(report["frames"], 4);
+    assert!(report["segmentation_ms"]["median"].as_f64().unwrap() > 0.0, "{report}");
+
+    // The CSV: a header and one row per scan, poses finite.
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some("index,stamp_ns,x_m,y_m,z_m,qx,qy,qz,qw,failure"));
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 4);
+    // The bag: the same poses on /planloc/pose, in order.
+    let reader = planloc_bag::BagReader::open(&out_bag).unwrap();
+    let poses: Vec<planloc_bag::PoseStamped> =
+        reader.read_topic("/planloc/pose").unwrap().map(|m| m.unwrap().message).collect();
+    assert_eq!(poses.len(), rows.len());
+    for (row, pose) in rows.iter().zip(&poses) {
+        assert_eq!(row[1].parse::<u64>().unwrap(), pose.header.stamp.to_ns());
+        let x: f64 = row[2].parse().unwrap();
+        let qw: f64 = row[8].parse().unwrap();
+        assert!(x.is_finite() && (x - pose.pose.position.x).abs() < 1e-9);
+        assert!((qw - pose.pose.orientation.w).abs() < 1e-9);
+        assert_eq!(pose.header.frame_id, "map");
+    }
+}
+
+#[test]
+fn localise_refuses_a_broken_model_with_one_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let (floorplan, bag) = small_recording(dir.path(), "2");
+    let weights = dir.path().join("broken.bin");
+    std::fs::write(&weights, b"not weights").unwrap();
+    let segmentation = format!("model:{}", weights.display());
+    let result = planloc(&["localise", "--floorplan", &floorplan, "--bag", &bag, "--segmentation", &segmentation]);
+    assert_eq!(result.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert!(stderr.contains("segmentation model") && stderr.contains("broken.bin"), "{stderr}");
+    let result = planloc(&["localise", "--floorplan", &floorplan, "--bag", &bag, "--segmentation", "model:"]);
+    assert_eq!(result.status.code(), Some(2));
+}

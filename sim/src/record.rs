@@ -5,10 +5,8 @@ use crate::render::{LidarPoint, Scene};
 use crate::rig::{CameraMount, LidarConfig, default_cameras};
 use crate::style::Style;
 use crate::trajectory::{DriveConfig, FreeSpace, drive};
-use nalgebra::Isometry3;
 use planloc_bag::messages::{
-    CameraInfo, Header, Image, Point, PointCloud2, PointField, Pose as RosPose, PoseStamped, Quaternion, TFMessage,
-    Time, Transform, TransformStamped, Vector3 as RosVector3,
+    CameraInfo, Header, Image, PointCloud2, PointField, PoseStamped, TFMessage, Time, Transform, TransformStamped,
 };
 use planloc_bag::{BagError, BagWriter};
 use planloc_protocol::{FloorplanId, Pose};
@@ -187,10 +185,6 @@ fn header(stamp_ns: u64, frame_id: &str) -> Header {
     Header { stamp: Time::from_ns(stamp_ns), frame_id: frame_id.to_owned() }
 }
 
-fn ros_quaternion(q: &nalgebra::UnitQuaternion<f64>) -> Quaternion {
-    Quaternion { x: q.i, y: q.j, z: q.k, w: q.w }
-}
-
 /// x, y, z, intensity (float32), ring (uint16) and the ground-truth label (uint8) per point:
 /// an extra field real bags lack, which readers that do not know it skip.
 fn point_cloud(stamp_ns: u64, points: &[LidarPoint]) -> PointCloud2 {
@@ -248,30 +242,12 @@ fn tf_static(stamp_ns: u64, cameras: &[CameraMount]) -> TFMessage {
     TFMessage {
         transforms: cameras
             .iter()
-            .map(|mount| {
-                let lidar_from_camera = mount.lidar_from_camera();
-                let t = lidar_from_camera.translation.vector;
-                TransformStamped {
-                    header: header(stamp_ns, "lidar"),
-                    child_frame_id: format!("{}_optical", mount.name),
-                    transform: Transform {
-                        translation: RosVector3 { x: t.x, y: t.y, z: t.z },
-                        rotation: ros_quaternion(&lidar_from_camera.rotation),
-                    },
-                }
+            .map(|mount| TransformStamped {
+                header: header(stamp_ns, "lidar"),
+                child_frame_id: format!("{}_optical", mount.name),
+                transform: Transform::from_isometry(&mount.lidar_from_camera()),
             })
             .collect(),
-    }
-}
-
-fn pose_stamped(stamp_ns: u64, map_from_lidar: &Isometry3<f64>) -> PoseStamped {
-    let t = map_from_lidar.translation.vector;
-    PoseStamped {
-        header: header(stamp_ns, "map"),
-        pose: RosPose {
-            position: Point { x: t.x, y: t.y, z: t.z },
-            orientation: ros_quaternion(&map_from_lidar.rotation),
-        },
     }
 }
 
@@ -334,7 +310,7 @@ pub fn simulate(
             let stamp_ns = START_NS + (k as f64 * scan_period_secs * 1e9) as u64;
             let image_stamp_ns = (stamp_ns as i64 + (config.camera_offset_ms * 1e6) as i64) as u64;
             let frame_seed = crate::texture::hash64(config.seed ^ ((t as u64) << 32) ^ k as u64);
-            bag.write("/ground_truth/pose", stamp_ns, &pose_stamped(stamp_ns, map_from_lidar))?;
+            bag.write("/ground_truth/pose", stamp_ns, &PoseStamped::new(stamp_ns, "map", map_from_lidar))?;
             let points = scene.scan(&config.lidar, map_from_lidar, frame_seed);
             bag.write("/lidar/points", stamp_ns, &point_cloud(stamp_ns, &points))?;
             for (c, mount) in cameras.iter().enumerate() {

@@ -161,7 +161,7 @@ impl Scene {
                         p_lidar: [p.x as f32, p.y as f32, p.z as f32],
                         intensity: (material.reflectivity as f64 * (0.3 + 0.7 * incidence)) as f32,
                         ring: ring as u16,
-                        label: if *surface == Surface::Planned { 0 } else { 1 },
+                        label: if *surface == Surface::Planned { LabelMask::BACKGROUND } else { LabelMask::FOREGROUND },
                     })
                 })
             })

@@ -1,7 +1,7 @@
 //! `planloc sim` recordings are what a real robot's bags would be: foreign tools read them, and
 //! their geometry, calibration and labels agree with the floorplan.
 
-use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Point3};
 use planloc_bag::messages::{CameraInfo, Image, PointCloud2, PoseStamped, TFMessage};
 use planloc_mesh::{MeshIndex, load_mesh};
 use planloc_protocol::PinholeCamera;
@@ -20,16 +20,8 @@ fn labelled_points(cloud: &PointCloud2) -> Vec<(Point3<f64>, u8)> {
         .collect()
 }
 
-fn isometry(t: [f64; 3], q: [f64; 4]) -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::new(t[0], t[1], t[2]),
-        UnitQuaternion::from_quaternion(Quaternion::new(q[3], q[0], q[1], q[2])),
-    )
-}
-
 fn map_from_lidar(pose: &PoseStamped) -> Isometry3<f64> {
-    let (p, q) = (pose.pose.position, pose.pose.orientation);
-    isometry([p.x, p.y, p.z], [q.x, q.y, q.z, q.w])
+    pose.pose.to_isometry().expect("a rigid ground-truth pose")
 }
 
 #[test]
@@ -112,8 +104,7 @@ fn a_lidar_point_projects_onto_a_pixel_labelled_with_what_it_hit() {
         let c = &info[0];
         let camera = PinholeCamera::from_camera_info(c.width, c.height, &c.k, &c.distortion_model, &c.d).unwrap();
         let mount = tf[0].transforms.iter().find(|t| t.child_frame_id == format!("{cam}_optical")).unwrap();
-        let (t, q) = (mount.transform.translation, mount.transform.rotation);
-        let camera_from_lidar = isometry([t.x, t.y, t.z], [q.x, q.y, q.z, q.w]).inverse();
+        let camera_from_lidar = mount.transform.to_isometry().expect("a rigid mount").inverse();
         for (cloud, label_image) in clouds.iter().zip(&labels) {
             for (p, label) in labelled_points(cloud) {
                 if let Some((col, row)) = camera.pixel_of(&(camera_from_lidar * p).coords) {
