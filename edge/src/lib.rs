@@ -13,6 +13,7 @@ pub mod floorplan;
 pub mod icp;
 pub mod kdtree;
 pub mod localise;
+pub mod outbox;
 pub mod segmenter;
 pub mod sensors;
 pub mod slic;

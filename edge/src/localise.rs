@@ -157,10 +157,74 @@ pub fn segment_points(
     Ok(keep_background(&frame.points_lidar, sensors.cameras(), &views))
 }
 
+/// Localisation scan by scan, for a node that gets its scans one at a time: ICP from a
+/// constant-velocity prediction of the last two poses (the paper starts from the previous pose;
+/// the prediction halves the distance ICP must cover at walking speed).
+#[derive(Debug, Clone)]
+pub struct Localiser {
+    icp: IcpConfig,
+    initial_map_from_lidar: Option<Isometry3<f64>>,
+    previous: Option<Isometry3<f64>>,
+    /// previous_from_current of the last step.
+    velocity: Isometry3<f64>,
+}
+
+impl Localiser {
+    /// `initial_map_from_lidar`: the first scan's pose; `None` takes the first frame's ground truth.
+    pub fn new(icp: IcpConfig, initial_map_from_lidar: Option<Isometry3<f64>>) -> Localiser {
+        Localiser { icp, initial_map_from_lidar, previous: None, velocity: Isometry3::identity() }
+    }
+
+    /// Localises one scan from `points_lidar` (the points segmentation kept).
+    pub fn step(
+        &mut self,
+        plan: &Floorplan,
+        frame: &SensorFrame,
+        points_lidar: &[nalgebra::Point3<f64>],
+    ) -> Result<FramePose, LocaliseError> {
+        let prediction = match self.previous {
+            Some(previous) => previous * self.velocity,
+            None => self.initial_map_from_lidar.or(frame.gt_map_from_lidar).ok_or(LocaliseError::NoInitialPose)?,
+        };
+        let started = Instant::now();
+        let scan = prepare_scan(points_lidar, &self.icp);
+        let prepare_ms = started.elapsed().as_secs_f64() * 1e3;
+        let result = register(&plan.index, &scan, &prediction, &self.icp);
+        let icp_ms = started.elapsed().as_secs_f64() * 1e3;
+        tracing::debug!(
+            "scan {}: {} points, {} after subsampling, prepare {prepare_ms:.1} ms, {} iterations in {:.1} ms, rms {:.3} m, {:?}",
+            frame.index,
+            points_lidar.len(),
+            scan.points_lidar.len(),
+            result.iterations,
+            icp_ms - prepare_ms,
+            result.rms_residual_m,
+            result.failure
+        );
+        // A failed registration keeps the prediction, unless ICP merely ran out of iterations.
+        let map_from_lidar = match &result.failure {
+            None | Some(IcpFailure::NoConvergence { .. }) => result.map_from_lidar,
+            Some(_) => prediction,
+        };
+        if let Some(previous) = self.previous {
+            self.velocity = previous.inverse() * map_from_lidar;
+        }
+        self.previous = Some(map_from_lidar);
+        Ok(FramePose {
+            index: frame.index,
+            stamp_ns: frame.stamp_ns,
+            map_from_lidar,
+            gt_map_from_lidar: frame.gt_map_from_lidar,
+            points_used: points_lidar.len(),
+            icp_iterations: result.iterations,
+            icp_ms,
+            failure: result.failure.map(|f| f.to_string()),
+        })
+    }
+}
+
 /// Localises every scan of a bag in the plan. `on_frame` sees each result as it is made (for
-/// progress and streaming output). A constant-velocity prediction from the last two poses
-/// seeds ICP (the paper starts from the previous pose; the prediction halves the distance ICP
-/// must cover at walking speed).
+/// progress and streaming output).
 pub fn localise_bag(
     plan: &Floorplan,
     sensors: &BagSensors,
@@ -173,8 +237,7 @@ pub fn localise_bag(
     let mut poses: Vec<FramePose> = Vec::new();
     let mut skipped = 0;
     let mut segment_ms: Vec<f64> = Vec::new();
-    let mut previous: Option<Isometry3<f64>> = None;
-    let mut velocity = Isometry3::identity(); // previous_from_current of the last step
+    let mut localiser = Localiser::new(options.icp.clone(), options.initial_map_from_lidar);
     for frame in sensors.frames() {
         let frame = match frame {
             Ok(frame) => frame,
@@ -184,52 +247,12 @@ pub fn localise_bag(
                 continue;
             }
         };
-        let prediction = match previous {
-            Some(previous) => previous * velocity,
-            None => match options.initial_map_from_lidar.or(frame.gt_map_from_lidar) {
-                Some(initial) => initial,
-                None => return Err(LocaliseError::NoInitialPose),
-            },
-        };
         let segment_started = Instant::now();
         let points = segment_points(&frame, sensors, &options.segmentation)?;
         if matches!(options.segmentation, Segmentation::Model(_)) {
             segment_ms.push(segment_started.elapsed().as_secs_f64() * 1e3);
         }
-        let started = Instant::now();
-        let scan = prepare_scan(&points, &options.icp);
-        let prepare_ms = started.elapsed().as_secs_f64() * 1e3;
-        let result = register(&plan.index, &scan, &prediction, &options.icp);
-        let icp_ms = started.elapsed().as_secs_f64() * 1e3;
-        tracing::debug!(
-            "scan {}: {} points, {} after subsampling, prepare {prepare_ms:.1} ms, {} iterations in {:.1} ms, rms {:.3} m, {:?}",
-            frame.index,
-            points.len(),
-            scan.points_lidar.len(),
-            result.iterations,
-            icp_ms - prepare_ms,
-            result.rms_residual_m,
-            result.failure
-        );
-        // A failed registration keeps the prediction, unless ICP merely ran out of iterations.
-        let map_from_lidar = match &result.failure {
-            None | Some(IcpFailure::NoConvergence { .. }) => result.map_from_lidar,
-            Some(_) => prediction,
-        };
-        if let Some(previous) = previous {
-            velocity = previous.inverse() * map_from_lidar;
-        }
-        previous = Some(map_from_lidar);
-        let pose = FramePose {
-            index: frame.index,
-            stamp_ns: frame.stamp_ns,
-            map_from_lidar,
-            gt_map_from_lidar: frame.gt_map_from_lidar,
-            points_used: points.len(),
-            icp_iterations: result.iterations,
-            icp_ms,
-            failure: result.failure.map(|f| f.to_string()),
-        };
+        let pose = localiser.step(plan, &frame, &points)?;
         on_frame(&pose);
         poses.push(pose);
     }
