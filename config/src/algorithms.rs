@@ -234,6 +234,33 @@ pub enum Strategy {
     Ewc,
 }
 
+impl Strategy {
+    pub const ALL: [Strategy; 6] = [
+        Strategy::Finetune,
+        Strategy::Replay,
+        Strategy::ReplayRatio,
+        Strategy::OutputDistillation,
+        Strategy::FeatureDistillation,
+        Strategy::Ewc,
+    ];
+
+    /// The name in config files, reports and manifests, e.g. `replay-ratio`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Strategy::Finetune => "finetune",
+            Strategy::Replay => "replay",
+            Strategy::ReplayRatio => "replay-ratio",
+            Strategy::OutputDistillation => "output-distillation",
+            Strategy::FeatureDistillation => "feature-distillation",
+            Strategy::Ewc => "ewc",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Strategy> {
+        Strategy::ALL.into_iter().find(|s| s.name() == name)
+    }
+}
+
 /// Continual learning across buildings (paper section 4 and its ablation).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

@@ -63,6 +63,18 @@ pub async fn open_session(fleet: &FleetConfig) -> Result<zenoh::Session, Session
 /// A `tcp/127.0.0.1:PORT` endpoint on a port that was free a moment ago, for a peer that others
 /// must find (zenoh's stable API does not report the port it chose for `:0`). Another process
 /// could take the port in between; callers that cannot tolerate that name a fixed port.
+/// [`open_session`] for plain threads (zenoh's `Wait` API), as the nodes use it.
+pub fn open_session_blocking(fleet: &FleetConfig) -> Result<zenoh::Session, SessionError> {
+    use zenoh::Wait;
+    let config = zenoh_config(fleet)?;
+    zenoh::open(config).wait().map_err(|e| SessionError::Open {
+        mode: mode_name(fleet.zenoh.mode),
+        listen: fleet.zenoh.listen.clone(),
+        connect: fleet.zenoh.connect.clone(),
+        reason: e.to_string(),
+    })
+}
+
 pub fn free_loopback_endpoint() -> std::io::Result<String> {
     let listener = std::net::TcpListener::bind(("127.0.0.1", 0))?;
     Ok(format!("tcp/127.0.0.1:{}", listener.local_addr()?.port()))

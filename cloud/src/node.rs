@@ -1,0 +1,426 @@
+//! The cloud node on the fleet's Zenoh network: ingests pseudolabel frames (decode, check the
+//! sender, dedupe, store durably, then ack), trains in rounds per floorplan with the configured
+//! strategy, registers and signs each version, announces it, and serves manifests and weights.
+//!
+//! Threads, not async, as on the robot: subscriber callbacks hand frames to the ingest thread;
+//! training runs on its own thread so ingest and serving never wait for it.
+
+use crate::curriculum::Curriculum;
+use crate::memory::is_holdout;
+use crate::registry::{CloudKey, Lineage, Registry, RegistryError};
+use crate::replay::memory_for_strategy;
+use crate::samples::{TaskSamples, frame_to_sample};
+use crate::stage::{StageData, StageError, adaptation_config, evaluate_tasks, run_stage};
+use crate::store::{Appended, DatasetStore, FrameKey, StoreError};
+use planloc_config::CloudConfig;
+use planloc_model::{FastScnn, Sample};
+use planloc_protocol::{Ack, FloorplanId, Key, ModelManifest, PseudolabelFrame, WIRE_SCHEMA, decode, encode, keys};
+use std::collections::BTreeMap;
+use std::ops::ControlFlow;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, mpsc};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+use zenoh::bytes::Encoding;
+
+#[derive(Debug, thiserror::Error)]
+pub enum CloudError {
+    #[error(transparent)]
+    Session(#[from] planloc_config::session::SessionError),
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error(transparent)]
+    Registry(#[from] RegistryError),
+    #[error(transparent)]
+    Key(#[from] crate::registry::KeyError),
+    #[error(transparent)]
+    Stage(#[from] StageError),
+    #[error("model: {0}")]
+    Model(#[from] planloc_model::ModelError),
+    #[error("no model to start from: give cloud.initial_model or a pretrained model")]
+    NoInitialModel,
+}
+
+fn zenoh_error(e: impl std::fmt::Display) -> CloudError {
+    CloudError::Zenoh(e.to_string())
+}
+
+/// Counters the node keeps (for status lines and tests).
+#[derive(Debug, Default)]
+pub struct IngestCounters {
+    pub stored: AtomicU64,
+    pub duplicates: AtomicU64,
+    pub refused: AtomicU64,
+}
+
+struct Shared {
+    fleet: String,
+    config: CloudConfig,
+    session: zenoh::Session,
+    store: Mutex<DatasetStore>,
+    registry: Mutex<Registry>,
+    /// The task order: floorplans in the order their first frame arrived.
+    curriculum: Mutex<Curriculum>,
+    /// Frames stored per floorplan since its last round.
+    new_frames: Mutex<BTreeMap<FloorplanId, usize>>,
+    /// The pretraining set, replayed like a past task.
+    source: Vec<Sample>,
+    /// The model rounds start from when the registry is empty.
+    initial: Mutex<Option<FastScnn>>,
+    counters: IngestCounters,
+    stop: AtomicBool,
+    training: Mutex<()>,
+}
+
+/// A running cloud node. Dropping it stops its threads and closes its session.
+pub struct CloudNode {
+    shared: Arc<Shared>,
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+    _manifest_queryable: zenoh::query::Queryable<()>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+}
+
+/// What one training round made.
+#[derive(Debug, Clone)]
+pub struct Round {
+    pub manifest: ModelManifest,
+    pub trained_on: FloorplanId,
+    pub frames: usize,
+    pub epochs: usize,
+    pub duration_secs: f64,
+}
+
+impl CloudNode {
+    /// Opens the store and registry, joins the fleet and starts ingest, serving and (when
+    /// `automatic_rounds`) the round timer. `source` is the pretraining set replayed as a past
+    /// task; `initial` the model the first round starts from (else `cloud.initial_model`).
+    pub fn start(
+        config: CloudConfig,
+        source: Vec<Sample>,
+        initial: Option<FastScnn>,
+        automatic_rounds: bool,
+    ) -> Result<CloudNode, CloudError> {
+        let store = DatasetStore::open_for(&config)?;
+        let key = CloudKey::load_or_generate(&config.cloud.signing_key)?;
+        let registry = Registry::open(config.cloud.data_dir.join("registry"), key)?;
+        let initial = match (initial, &config.cloud.initial_model) {
+            (Some(model), _) => Some(model),
+            (None, Some(path)) => Some(planloc_model::load(path, &planloc_model::cpu_device())?),
+            (None, None) => None,
+        };
+        let curriculum = Curriculum::from_order(store.floorplans());
+        let session = planloc_config::session::open_session_blocking(&config.fleet)?;
+        let fleet = config.fleet.name.clone();
+        let shared = Arc::new(Shared {
+            fleet: fleet.clone(),
+            config,
+            session,
+            store: Mutex::new(store),
+            registry: Mutex::new(registry),
+            curriculum: Mutex::new(curriculum),
+            new_frames: Mutex::new(BTreeMap::new()),
+            source,
+            initial: Mutex::new(initial),
+            counters: IngestCounters::default(),
+            stop: AtomicBool::new(false),
+            training: Mutex::new(()),
+        });
+
+        let (frames_tx, frames_rx) = mpsc::channel::<(String, Vec<u8>)>();
+        let subscriber = shared
+            .session
+            .declare_subscriber(keys::all_pseudolabels(&fleet))
+            .callback(move |sample| {
+                let _ = frames_tx.send((sample.key_expr().to_string(), sample.payload().to_bytes().into_owned()));
+            })
+            .wait()
+            .map_err(zenoh_error)?;
+
+        let manifest_shared = Arc::clone(&shared);
+        let manifest_queryable = shared
+            .session
+            .declare_queryable(Key::Manifest { fleet: fleet.clone() }.to_string())
+            .callback(move |query| {
+                let latest = lock(&manifest_shared.registry).latest().cloned();
+                if let Some(bytes) = latest.and_then(|m| encode(&m).ok()) {
+                    let _ = query.reply(query.key_expr().clone(), bytes).encoding(Encoding::APPLICATION_CBOR).wait();
+                }
+            })
+            .wait()
+            .map_err(zenoh_error)?;
+        // Weight bundles are megabytes: served from a thread of their own, not from zenoh's.
+        let weights_queryable =
+            shared.session.declare_queryable(keys::all_weights(&fleet)).wait().map_err(zenoh_error)?;
+
+        let mut threads = Vec::new();
+        let ingest_shared = Arc::clone(&shared);
+        threads.push(spawn("cloud-ingest", move || run_ingest(&ingest_shared, frames_rx)));
+        let weights_shared = Arc::clone(&shared);
+        threads.push(spawn("cloud-weights", move || serve_weights(&weights_shared, weights_queryable)));
+        if automatic_rounds {
+            let round_shared = Arc::clone(&shared);
+            threads.push(spawn("cloud-rounds", move || run_round_timer(&round_shared)));
+        }
+        Ok(CloudNode { shared, _subscriber: subscriber, _manifest_queryable: manifest_queryable, threads })
+    }
+
+    pub fn counters(&self) -> &IngestCounters {
+        &self.shared.counters
+    }
+
+    /// Frames stored for each floorplan, in task order.
+    pub fn frames_per_task(&self) -> Vec<(FloorplanId, usize)> {
+        let store = lock(&self.shared.store);
+        let tasks = lock(&self.shared.curriculum).tasks().to_vec();
+        tasks.into_iter().map(|f| (f.clone(), store.frames(&f).len())).collect()
+    }
+
+    pub fn latest(&self) -> Option<ModelManifest> {
+        lock(&self.shared.registry).latest().cloned()
+    }
+
+    /// The cloud's public key, 64 hex digits, for the robots' `cloud_public_key`.
+    pub fn public_key_hex(&self) -> String {
+        hex::encode(lock(&self.shared.registry).verifying_key().to_bytes())
+    }
+
+    /// Trains one round on `floorplan` now (the timer does this on its own when enabled).
+    pub fn train_round(&self, floorplan: &FloorplanId) -> Result<Round, CloudError> {
+        train_round(&self.shared, floorplan)
+    }
+
+    /// Sends the newest manifest again (robots that missed the announcement also ask at start).
+    pub fn announce(&self) {
+        if let Some(manifest) = self.latest() {
+            announce(&self.shared, &manifest);
+        }
+    }
+}
+
+impl Drop for CloudNode {
+    fn drop(&mut self) {
+        self.shared.stop.store(true, Ordering::Relaxed);
+        for thread in self.threads.drain(..) {
+            let _ = thread.join();
+        }
+        let _ = self.shared.session.close().wait();
+    }
+}
+
+fn spawn(name: &str, f: impl FnOnce() + Send + 'static) -> std::thread::JoinHandle<()> {
+    std::thread::Builder::new().name(name.into()).spawn(f).expect("invariant: the OS can start a thread")
+}
+
+fn lock<T>(mutex: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    mutex.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// Decodes, checks and stores each frame, then acks the robot's highest contiguous seq.
+fn run_ingest(shared: &Shared, frames: mpsc::Receiver<(String, Vec<u8>)>) {
+    while !shared.stop.load(Ordering::Relaxed) {
+        let Ok((key, bytes)) = frames.recv_timeout(Duration::from_millis(100)) else { continue };
+        let refuse = |why: String| {
+            shared.counters.refused.fetch_add(1, Ordering::Relaxed);
+            tracing::warn!("frame on {key} refused: {why}");
+        };
+        let frame = match decode::<PseudolabelFrame>(&bytes) {
+            Ok(frame) => frame,
+            Err(e) => {
+                refuse(e.to_string());
+                continue;
+            }
+        };
+        // The key says who sent it (access control guards keys): the body must agree.
+        match Key::parse(&key) {
+            Ok(Key::Pseudolabel { robot, seq, floorplan, .. })
+                if robot == frame.robot && seq == frame.seq && floorplan == frame.floorplan => {}
+            _ => {
+                refuse("the key does not match the frame's robot, seq and floorplan".into());
+                continue;
+            }
+        }
+        let mut store = lock(&shared.store);
+        match store.append(&frame) {
+            Ok(Appended::Stored { .. }) => {
+                shared.counters.stored.fetch_add(1, Ordering::Relaxed);
+                lock(&shared.curriculum).observe(&frame.floorplan);
+                *lock(&shared.new_frames).entry(frame.floorplan.clone()).or_default() += 1;
+            }
+            Ok(Appended::Duplicate) => {
+                shared.counters.duplicates.fetch_add(1, Ordering::Relaxed);
+            }
+            Err(e) => {
+                // Not stored, so not acked: the robot keeps it and sends it again.
+                refuse(e.to_string());
+                continue;
+            }
+        }
+        let ack = Ack {
+            schema: WIRE_SCHEMA,
+            robot: frame.robot.clone(),
+            highest_contiguous_seq: store.highest_contiguous_seq(&frame.robot),
+        };
+        drop(store);
+        let ack_key = Key::Ack { fleet: shared.fleet.clone(), robot: frame.robot }.to_string();
+        if let Ok(bytes) = encode(&ack) {
+            let _ = shared.session.put(ack_key, bytes).encoding(Encoding::APPLICATION_CBOR).wait();
+        }
+    }
+}
+
+/// Answers `model/weights/<version>` with the verified bundle bytes.
+fn serve_weights(
+    shared: &Shared,
+    queryable: zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>,
+) {
+    while !shared.stop.load(Ordering::Relaxed) {
+        let query = match queryable.recv_timeout(Duration::from_millis(100)) {
+            Ok(Some(query)) => query,
+            Ok(None) => continue,
+            Err(_) => return,
+        };
+        let version = match Key::parse(query.key_expr().as_str()) {
+            Ok(Key::Weights { version, .. }) => version,
+            _ => continue,
+        };
+        let weights = lock(&shared.registry).weights(version);
+        let sent = match weights {
+            Ok(bytes) => query.reply(query.key_expr().clone(), bytes).wait(),
+            Err(e) => query.reply_err(e.to_string()).wait(),
+        };
+        if let Err(e) = sent {
+            tracing::warn!("weights {version}: reply failed: {e}");
+        }
+    }
+}
+
+/// Starts a round for a floorplan once enough new frames arrived, or after the interval if any did.
+fn run_round_timer(shared: &Shared) {
+    let rounds = shared.config.rounds.clone();
+    let mut last_round = Instant::now();
+    while !shared.stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(200));
+        let due: Vec<FloorplanId> = lock(&shared.new_frames)
+            .iter()
+            .filter(|(_, n)| {
+                **n >= rounds.min_new_frames || (**n > 0 && last_round.elapsed().as_secs_f64() >= rounds.interval_secs)
+            })
+            .map(|(f, _)| f.clone())
+            .collect();
+        for floorplan in due {
+            match train_round(shared, &floorplan) {
+                Ok(round) => tracing::info!(
+                    "round on {}: version {} from {} frames in {:.0} s",
+                    floorplan.short(),
+                    round.manifest.version,
+                    round.frames,
+                    round.duration_secs
+                ),
+                Err(e) => tracing::warn!("round on {} failed: {e}", floorplan.short()),
+            }
+            last_round = Instant::now();
+        }
+    }
+}
+
+/// A task's stored frames as samples, split into training and hold-out.
+fn task_samples(shared: &Shared, floorplan: &FloorplanId) -> (Vec<Sample>, Vec<Sample>) {
+    let (h, w) = (shared.config.training.input_height as usize, shared.config.training.input_width as usize);
+    let seed = shared.config.training.seed;
+    let fraction = shared.config.training.validation_fraction;
+    let store = lock(&shared.store);
+    let (mut train, mut holdout) = (Vec::new(), Vec::new());
+    for stored in store.frames(floorplan) {
+        let key: &FrameKey = &stored.key;
+        let sample = match store.read(key) {
+            Ok(Some(frame)) => frame_to_sample(&frame, h, w),
+            Ok(None) => continue,
+            Err(e) => {
+                tracing::warn!("stored frame {key:?} unreadable: {e}");
+                continue;
+            }
+        };
+        match sample {
+            Ok(sample) if is_holdout(key, fraction, seed) => holdout.push(sample),
+            Ok(sample) => train.push(sample),
+            Err(e) => tracing::warn!("stored frame {key:?} is no sample: {e}"),
+        }
+    }
+    (train, holdout)
+}
+
+fn train_round(shared: &Shared, floorplan: &FloorplanId) -> Result<Round, CloudError> {
+    let _one_at_a_time = lock(&shared.training);
+    let started = Instant::now();
+    let taken = lock(&shared.new_frames).remove(floorplan).unwrap_or(0);
+    let latest = lock(&shared.registry).latest().cloned();
+    let model = match &latest {
+        Some(manifest) => {
+            let bytes = lock(&shared.registry).weights(manifest.version)?;
+            planloc_model::from_bytes(&bytes, &planloc_model::cpu_autodiff_device())?
+        }
+        None => lock(&shared.initial).clone().ok_or(CloudError::NoInitialModel)?,
+    };
+    // Past tasks: every floorplan trained before this one, plus the source set.
+    let trained: Vec<FloorplanId> = latest.as_ref().map(|m| m.floorplans.clone()).unwrap_or_default();
+    let mut past: Vec<TaskSamples> = Vec::new();
+    if !shared.source.is_empty() {
+        past.push(TaskSamples::new("source", shared.source.clone()));
+    }
+    let mut past_holdouts: Vec<TaskSamples> = Vec::new();
+    for task in trained.iter().filter(|f| *f != floorplan) {
+        let (train, holdout) = task_samples(shared, task);
+        past.push(TaskSamples::new(task.as_str(), train));
+        past_holdouts.push(TaskSamples::new(task.as_str(), holdout));
+    }
+    let (current, holdout) = task_samples(shared, floorplan);
+    if current.is_empty() {
+        lock(&shared.new_frames).insert(floorplan.clone(), taken);
+        return Err(StageError::NoCurrentFrames.into());
+    }
+    let frames = current.len() + holdout.len();
+    let memory = memory_for_strategy(&shared.config.continual, past, shared.config.training.seed);
+    let train = adaptation_config(&shared.config.training);
+    let data = StageData { current: &current, holdout: &holdout, memory: &memory };
+    let stop = |_: &crate::stage::StageEpoch| {
+        if shared.stop.load(Ordering::Relaxed) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
+    };
+    let (model, report) = run_stage(model, data, &shared.config.continual, &train, &mut { stop })?;
+
+    let mut holdouts = past_holdouts;
+    holdouts.push(TaskSamples::new(floorplan.as_str(), holdout));
+    let metrics = evaluate_tasks(&model, &holdouts, shared.config.training.batch_size)?;
+    let mut floorplans = trained;
+    if !floorplans.contains(floorplan) {
+        floorplans.push(floorplan.clone());
+    }
+    let lineage = Lineage {
+        parent: latest.map(|m| m.version),
+        floorplans,
+        strategy: shared.config.continual.strategy.name().into(),
+        metrics,
+    };
+    let manifest = lock(&shared.registry).register_model(&model, lineage)?;
+    announce(shared, &manifest);
+    Ok(Round {
+        manifest,
+        trained_on: floorplan.clone(),
+        frames,
+        epochs: report.epochs,
+        duration_secs: started.elapsed().as_secs_f64(),
+    })
+}
+
+fn announce(shared: &Shared, manifest: &ModelManifest) {
+    let key = Key::Manifest { fleet: shared.fleet.clone() }.to_string();
+    match encode(manifest) {
+        Ok(bytes) => {
+            if let Err(e) = shared.session.put(key, bytes).encoding(Encoding::APPLICATION_CBOR).wait() {
+                tracing::warn!("announcing version {} failed: {e}", manifest.version);
+            }
+        }
+        Err(e) => tracing::warn!("manifest of version {} does not encode: {e}", manifest.version),
+    }
+}
