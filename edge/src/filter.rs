@@ -1,5 +1,6 @@
 //! Semantic filtering: only scan points that a camera sees as background go into ICP.
 
+use crate::projection::LidarToCamera;
 use crate::sensors::CameraCalibration;
 use nalgebra::Point3;
 use planloc_protocol::LabelMask;
@@ -19,17 +20,17 @@ pub fn keep_background(
     cameras: &[CameraCalibration],
     masks: &[Option<MaskView>],
 ) -> Vec<Point3<f64>> {
-    let camera_from_lidar: Vec<_> = cameras.iter().map(|c| c.lidar_from_camera.inverse()).collect();
+    let projectors: Vec<_> = cameras.iter().map(LidarToCamera::new).collect();
     points_lidar
         .iter()
         .filter(|p| {
-            cameras.iter().zip(masks).zip(&camera_from_lidar).any(|((calibration, mask), camera_from_lidar)| {
+            projectors.iter().zip(masks).any(|(projector, mask)| {
                 let Some(mask) = mask else { return false };
-                let Some((col, row)) = calibration.camera.pixel_of(&(camera_from_lidar * *p).coords) else {
+                let Some((col, row)) = projector.pixel_of(p) else {
                     return false;
                 };
-                let c = (col as u64 * mask.width as u64 / calibration.camera.width as u64) as usize;
-                let r = (row as u64 * mask.height as u64 / calibration.camera.height as u64) as usize;
+                let c = (col as u64 * mask.width as u64 / projector.camera.width as u64) as usize;
+                let r = (row as u64 * mask.height as u64 / projector.camera.height as u64) as usize;
                 mask.labels.get(r * mask.width as usize + c) == Some(&LabelMask::BACKGROUND)
             })
         })

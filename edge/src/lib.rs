@@ -3,17 +3,24 @@
 //! in verified model updates.
 //!
 //! The algorithms are plain functions on plain data, testable without Zenoh or files:
-//! [`icp`] (registration against the plan), [`filter`] (semantic filtering), [`slic`]
-//! (superpixels). [`sensors`] reads a ROS 2 bag as a stream of frames and [`localise`] runs the
-//! pipeline over it; start reading at [`localise::localise_bag`]. Pseudolabels, the outbox and
-//! model updates land with issues 5 and 8.
+//! [`icp`] (registration against the plan), [`filter`] (semantic filtering), [`projection`]
+//! (LiDAR points into camera pixels), [`slic`] (superpixels) and [`pseudolabel`] (labels from the
+//! localised scan and the plan, voted per superpixel; start at [`pseudolabel::pseudolabel_frame`]).
+//! [`sensors`] reads a ROS 2 bag as a stream of frames and [`localise`] runs the pipeline over it;
+//! start reading at [`localise::localise_bag`]. [`pseudolabel::run`] labels a whole recording.
+//! The outbox and model updates land with issue 8.
 
 pub mod filter;
 pub mod floorplan;
 pub mod icp;
 pub mod kdtree;
 pub mod localise;
+pub mod mission;
+pub mod node;
 pub mod outbox;
+pub mod projection;
+pub mod pseudolabel;
 pub mod segmenter;
 pub mod sensors;
 pub mod slic;
+pub mod update;

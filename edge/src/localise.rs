@@ -145,16 +145,25 @@ pub fn segment_points(
         }
         Segmentation::Model(segmenter) => segmenter.segment(&frame.images)?,
     };
+    Ok(keep_background_by_masks(frame, sensors.cameras(), &masks))
+}
+
+/// The points of `frame` that one of its cameras' masks (at the image's size) calls background.
+pub fn keep_background_by_masks(
+    frame: &SensorFrame,
+    cameras: &[crate::sensors::CameraCalibration],
+    masks: &[Option<Vec<u8>>],
+) -> Vec<nalgebra::Point3<f64>> {
     let views: Vec<Option<MaskView>> = frame
         .images
         .iter()
-        .zip(&masks)
+        .zip(masks)
         .map(|(image, mask)| {
             let (image, labels) = (image.as_ref()?, mask.as_deref()?);
             Some(MaskView { width: image.width, height: image.height, labels })
         })
         .collect();
-    Ok(keep_background(&frame.points_lidar, sensors.cameras(), &views))
+    keep_background(&frame.points_lidar, cameras, &views)
 }
 
 /// Localisation scan by scan, for a node that gets its scans one at a time: ICP from a

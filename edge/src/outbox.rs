@@ -86,10 +86,11 @@ impl Outbox {
                 path: counter.clone(),
                 content: text.chars().take(40).collect(),
             })?,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => 0,
+            // Sequence numbers start at 1 (the wire contract: an ack of 0 means none yet).
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => 1,
             Err(e) => return Err(io(&counter, "read")(e)),
         };
-        let after_queued = queued.last_key_value().map_or(0, |(seq, _)| seq + 1);
+        let after_queued = queued.last_key_value().map_or(1, |(seq, _)| seq + 1);
         Ok(Outbox { dir: dir.into(), max_bytes, queued, queued_bytes, next_seq: stored.max(after_queued), dropped: 0 })
     }
 
@@ -171,29 +172,31 @@ mod tests {
         for _ in 0..5 {
             outbox.push(|seq| format!("frame {seq}").into_bytes()).unwrap();
         }
-        assert_eq!(outbox.ack(2).unwrap(), 3);
+        // Numbers start at 1, so an ack of 0 (nothing stored yet) forgets nothing.
+        assert_eq!(outbox.ack(0).unwrap(), 0);
+        assert_eq!(outbox.ack(2).unwrap(), 2);
         drop(outbox);
         let mut outbox = Outbox::open(dir.path(), 1 << 20).unwrap();
-        assert_eq!(outbox.pending().collect::<Vec<_>>(), [3, 4]);
+        assert_eq!(outbox.pending().collect::<Vec<_>>(), [3, 4, 5]);
         assert_eq!(outbox.read(4).unwrap(), b"frame 4");
-        assert_eq!(outbox.ack(4).unwrap(), 2);
+        assert_eq!(outbox.ack(5).unwrap(), 3);
         assert_eq!(outbox.depth(), 0);
         drop(outbox);
         // Drained: the next frame still gets a new number.
         let mut outbox = Outbox::open(dir.path(), 1 << 20).unwrap();
-        assert_eq!(outbox.push(|_| vec![1]).unwrap(), Pushed::Queued { seq: 5 });
+        assert_eq!(outbox.push(|_| vec![1]).unwrap(), Pushed::Queued { seq: 6 });
     }
 
     #[test]
     fn a_full_outbox_drops_new_frames_and_keeps_old_ones() {
         let dir = tempfile::tempdir().unwrap();
         let mut outbox = Outbox::open(dir.path(), 25).unwrap();
-        assert_eq!(outbox.push(|_| vec![0; 10]).unwrap(), Pushed::Queued { seq: 0 });
         assert_eq!(outbox.push(|_| vec![0; 10]).unwrap(), Pushed::Queued { seq: 1 });
+        assert_eq!(outbox.push(|_| vec![0; 10]).unwrap(), Pushed::Queued { seq: 2 });
         assert_eq!(outbox.push(|_| vec![0; 10]).unwrap(), Pushed::Dropped);
         assert_eq!((outbox.depth(), outbox.dropped()), (2, 1));
-        outbox.ack(0).unwrap();
-        assert_eq!(outbox.push(|_| vec![0; 10]).unwrap(), Pushed::Queued { seq: 2 });
+        outbox.ack(1).unwrap();
+        assert_eq!(outbox.push(|_| vec![0; 10]).unwrap(), Pushed::Queued { seq: 3 });
     }
 
     #[test]
@@ -202,10 +205,10 @@ mod tests {
         let mut outbox = Outbox::open(dir.path(), 1 << 20).unwrap();
         outbox.push(|_| vec![7]).unwrap();
         drop(outbox);
-        fs::write(dir.path().join("00000000000000000001.tmp"), b"half").unwrap();
+        fs::write(dir.path().join("00000000000000000002.tmp"), b"half").unwrap();
         let outbox = Outbox::open(dir.path(), 1 << 20).unwrap();
-        assert_eq!(outbox.pending().collect::<Vec<_>>(), [0]);
-        assert!(!dir.path().join("00000000000000000001.tmp").exists());
+        assert_eq!(outbox.pending().collect::<Vec<_>>(), [1]);
+        assert!(!dir.path().join("00000000000000000002.tmp").exists());
         fs::write(dir.path().join("next_seq"), b"lots").unwrap();
         let err = Outbox::open(dir.path(), 1 << 20).unwrap_err();
         assert!(err.to_string().contains("next_seq"), "{err}");

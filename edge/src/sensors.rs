@@ -254,10 +254,10 @@ impl Frames<'_> {
             self.pending.push_back(PendingScan { index: self.next_index, stamp_ns, points });
             self.next_index += 1;
         } else if topic == GROUND_TRUTH_POSE_TOPIC {
-            if let Ok(pose) = decode::<PoseStamped>(data) {
-                if let Some(iso) = pose.pose.to_isometry() {
-                    self.poses.push_back((pose.header.stamp.to_ns(), iso));
-                }
+            if let Ok(pose) = decode::<PoseStamped>(data)
+                && let Some(iso) = pose.pose.to_isometry()
+            {
+                self.poses.push_back((pose.header.stamp.to_ns(), iso));
             }
         } else if let Some(c) = s.camera_topics.iter().position(|t| t.image == topic) {
             match decode_image(message_type, data) {

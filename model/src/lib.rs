@@ -48,12 +48,13 @@ pub use inference::{
     segment_with_probabilities,
 };
 pub use loss::{IGNORE_LABEL, masked_cross_entropy, masked_cross_entropy_sum};
-pub use metrics::IouAccumulator;
+pub use metrics::{IouAccumulator, RegionEvaluation, evaluate_regions};
 pub use model::{
     ARCHITECTURE, FastScnn, FastScnnConfig, INPUT_MULTIPLE, PAPER_PARAMETER_COUNT, trainable_parameter_count,
 };
 pub use train::{
     Augmenter, Batch, EpochStats, Evaluation, ExtraLoss, ReduceOnPlateau, Sample, StepContext, StepOutcome, StopReason,
-    TrainConfig, TrainReport, adam, evaluate, holdout_split, make_batch, no_extra_loss, train, train_step,
+    TrainConfig, TrainReport, adam, evaluate, holdout_split, make_batch, no_extra_loss, train, train_observing,
+    train_step,
 };
 pub use weights::{WeightsManifest, from_bytes, load, read_manifest, save, to_bytes};

@@ -441,6 +441,14 @@ impl FastScnn {
         &self.config
     }
 
+    /// The same network with another intended input size (what the weight file's manifest
+    /// records and a robot runs it at); the weights do not depend on it.
+    pub fn with_input_size(mut self, height: usize, width: usize) -> FastScnn {
+        self.config.input_height = height;
+        self.config.input_width = width;
+        self
+    }
+
     /// The device the weights live on (with autodiff if the model is in training mode).
     pub fn device(&self) -> Device {
         self.downsample.conv.conv.weight.val().device()

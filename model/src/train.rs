@@ -467,6 +467,18 @@ pub fn train<S: Borrow<Sample>>(
     extra: &ExtraLoss<'_>,
     progress: &mut dyn FnMut(&EpochStats) -> ControlFlow<()>,
 ) -> Result<(FastScnn, TrainReport), ModelError> {
+    train_observing(model, samples, config, extra, &mut |stats, _| progress(stats))
+}
+
+/// [`train`], with the model after each epoch passed to `progress` too (e.g. to write a
+/// checkpoint when `stats.improved`: the best weights so far).
+pub fn train_observing<S: Borrow<Sample>>(
+    model: FastScnn,
+    samples: &[S],
+    config: &TrainConfig,
+    extra: &ExtraLoss<'_>,
+    progress: &mut dyn FnMut(&EpochStats, &FastScnn) -> ControlFlow<()>,
+) -> Result<(FastScnn, TrainReport), ModelError> {
     config.check()?;
     let Some(first) = samples.first() else {
         return Err(ModelError::input("train needs at least one sample"));
@@ -533,7 +545,7 @@ pub fn train<S: Borrow<Sample>>(
             since_best += 1;
         }
         learning_rate = plateau.observe(monitored, learning_rate);
-        let flow = progress(&stats);
+        let flow = progress(&stats, &model);
         history.push(stats);
         if flow.is_break() {
             stop = StopReason::Cancelled;

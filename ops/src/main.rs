@@ -1,8 +1,14 @@
 //! `planloc`: the one binary. Each subcommand is a thin wrapper over a library crate.
 
 mod config_cmd;
+mod demo_cmd;
+mod eval_cmd;
 mod localise_cmd;
+mod node_cmd;
+mod plot;
+mod pseudolabel_cmd;
 mod sim_cmd;
+mod train_cmd;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -17,6 +23,9 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// The whole system on this machine: two buildings, a cloud and two robots over Zenoh on
+    /// loopback, learning between two missions; prints error and mIoU before and after.
+    Demo(demo_cmd::DemoArgs),
     /// Check configuration files, print the defaults, or name a floorplan.
     #[command(subcommand)]
     Config(config_cmd::ConfigCommand),
@@ -24,6 +33,16 @@ enum Command {
     Sim(sim_cmd::SimArgs),
     /// Localise a recording in a floorplan (point-to-plane ICP) and report the error.
     Localise(localise_cmd::LocaliseArgs),
+    /// Make self-supervised pseudolabels for a recording from its localised scans and the floorplan.
+    Pseudolabel(pseudolabel_cmd::PseudolabelArgs),
+    /// Train the segmentation network on labelled images (pretraining, or adapting with --init).
+    Train(train_cmd::TrainArgs),
+    /// Score weights on labelled images: mIoU over the whole image and inside the field of view.
+    Eval(eval_cmd::EvalArgs),
+    /// Run a robot node: missions from bags, pseudolabels to the cloud, model updates back.
+    Edge(node_cmd::EdgeArgs),
+    /// Run the cloud node: ingest, continual learning per floorplan, signed model roll-out.
+    Cloud(node_cmd::CloudArgs),
 }
 
 fn main() -> ExitCode {
@@ -33,9 +52,15 @@ fn main() -> ExitCode {
     };
     init_logging();
     let result = match cli.command {
+        Command::Demo(args) => demo_cmd::run(args),
         Command::Config(command) => config_cmd::run(command),
         Command::Sim(args) => sim_cmd::run(args),
         Command::Localise(args) => localise_cmd::run(args),
+        Command::Pseudolabel(args) => pseudolabel_cmd::run(args),
+        Command::Train(args) => train_cmd::run(args),
+        Command::Eval(args) => eval_cmd::run(args),
+        Command::Edge(args) => node_cmd::run_edge(args),
+        Command::Cloud(args) => node_cmd::run_cloud(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,239 @@
+//! One mission over a recording, as a robot runs it: each scan is segmented with the model of
+//! that moment, filtered, localised, and every n-th one pseudolabelled. What happens to the
+//! labels (the outbox, a folder, nothing) and where the model comes from are the caller's, so
+//! the node and offline evaluation share one pipeline.
+
+use crate::floorplan::Floorplan;
+use crate::localise::{FramePose, LocaliseError, Localiser, Stats, keep_background_by_masks};
+use crate::pseudolabel::{CameraPseudolabel, RgbImage, pseudolabel_frame, resolution::LidarResolution};
+use crate::sensors::{BagSensors, CameraCalibration, CameraImage, SensorFrame};
+use crate::update::Installed;
+use nalgebra::Isometry3;
+use planloc_config::EdgeConfig;
+use planloc_model::IouAccumulator;
+use planloc_protocol::LocalisationHealth;
+use std::time::{Duration, Instant};
+
+/// How fast a mission plays its recording.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pace {
+    /// At the rate it was recorded (a live robot).
+    Recorded,
+    /// As fast as the robot can process it.
+    Fastest,
+}
+
+/// One pseudolabelled camera image of a localised scan.
+pub struct LabelledCamera<'a> {
+    pub calibration: &'a CameraCalibration,
+    pub image: &'a CameraImage,
+    pub label: &'a CameraPseudolabel,
+    pub map_from_camera: Isometry3<f64>,
+    /// The model version the scan was segmented with.
+    pub model_version: Option<u64>,
+}
+
+/// What the pipeline asks of whoever runs it.
+pub trait MissionHooks {
+    /// The model to segment the next scan with (`None`: every point goes into ICP).
+    fn model(&self) -> Option<Installed>;
+    /// A labelled image; true if it was kept (queued), false if dropped.
+    fn labelled(&mut self, camera: LabelledCamera<'_>) -> bool;
+    /// After every scan (status, resends).
+    fn after_scan(&mut self, _pose: &FramePose, _health: &LocalisationHealth) {}
+}
+
+/// What one mission did.
+#[derive(Debug, Clone)]
+pub struct MissionReport {
+    pub poses: Vec<FramePose>,
+    pub xy_error_mm: Option<Stats>,
+    pub failures: usize,
+    /// Scans that could not be read.
+    pub skipped: usize,
+    /// The model version each scan was segmented with (`None`: no model or the initial one).
+    pub model_versions: Vec<Option<u64>>,
+    /// Network mIoU against the bag's ground truth inside the LiDAR's field of view, on the
+    /// pseudolabelled scans (when a model ran and the bag has ground truth).
+    pub miou_fov: Option<f64>,
+    /// Pseudolabel mIoU against the ground truth over labelled pixels.
+    pub pseudolabel_miou: Option<f64>,
+    pub frames_queued: u64,
+    pub frames_dropped: u64,
+    pub duration_secs: f64,
+}
+
+/// Runs the pipeline over every scan of `sensors`.
+pub fn run_mission(
+    plan: &Floorplan,
+    sensors: &BagSensors,
+    config: &EdgeConfig,
+    pace: Pace,
+    hooks: &mut dyn MissionHooks,
+) -> Result<MissionReport, LocaliseError> {
+    let started = Instant::now();
+    let mut localiser = Localiser::new(config.icp.clone(), None);
+    let every = config.pseudolabel.every_nth_frame.max(1);
+    let mut report = MissionReport {
+        poses: Vec::new(),
+        xy_error_mm: None,
+        failures: 0,
+        skipped: 0,
+        model_versions: Vec::new(),
+        miou_fov: None,
+        pseudolabel_miou: None,
+        frames_queued: 0,
+        frames_dropped: 0,
+        duration_secs: 0.0,
+    };
+    let (mut network_iou, mut label_iou) = (IouAccumulator::new(2), IouAccumulator::new(2));
+    let mut resolution: Option<LidarResolution> = None;
+    let mut health = LocalisationHealth::default();
+    let mut first_stamp_ns = None;
+    for frame in sensors.frames() {
+        let frame = match frame {
+            Ok(frame) => frame,
+            Err(e) => {
+                tracing::warn!("skipping a scan: {e}");
+                report.skipped += 1;
+                continue;
+            }
+        };
+        if pace == Pace::Recorded {
+            let first = *first_stamp_ns.get_or_insert(frame.stamp_ns);
+            let due = Duration::from_nanos(frame.stamp_ns.saturating_sub(first));
+            if let Some(wait) = due.checked_sub(started.elapsed()) {
+                std::thread::sleep(wait);
+            }
+        }
+        // The model of this moment, for the whole scan: a swap lands between scans.
+        let model = hooks.model();
+        let masks = match &model {
+            Some(installed) => match installed.segmenter.segment(&frame.images) {
+                Ok(masks) => Some(masks),
+                Err(e) => {
+                    tracing::warn!("segmentation failed, using every point: {e}");
+                    None
+                }
+            },
+            None => None,
+        };
+        let points = match &masks {
+            Some(masks) => keep_background_by_masks(&frame, sensors.cameras(), masks),
+            None => frame.points_lidar.clone(),
+        };
+        let pose = localiser.step(plan, &frame, &points)?;
+        health.frames += 1;
+        if let Some(failure) = &pose.failure {
+            health.failures += 1;
+            health.last_failure = Some(failure.clone());
+        }
+        if resolution.is_none() {
+            resolution = LidarResolution::estimate(&frame.points_lidar);
+        }
+        let version = model.as_ref().and_then(|m| m.version);
+        if let Some(resolution) = resolution.filter(|_| pose.failure.is_none() && frame.index % every == 0) {
+            let scores = (&mut network_iou, &mut label_iou);
+            let (queued, dropped) = pseudolabel_scan(
+                plan,
+                sensors,
+                config,
+                &frame,
+                &pose,
+                &resolution,
+                version,
+                masks.as_deref(),
+                scores,
+                hooks,
+            );
+            report.frames_queued += queued;
+            report.frames_dropped += dropped;
+        }
+        report.model_versions.push(version);
+        hooks.after_scan(&pose, &health);
+        report.poses.push(pose);
+    }
+    let errors: Vec<f64> = report.poses.iter().filter_map(FramePose::xy_error_mm).collect();
+    report.xy_error_mm = Stats::of(&errors);
+    report.failures = health.failures as usize;
+    report.miou_fov = network_iou.miou();
+    report.pseudolabel_miou = label_iou.miou();
+    report.duration_secs = started.elapsed().as_secs_f64();
+    Ok(report)
+}
+
+/// Pseudolabels one localised scan and hands each camera's labels to the hooks.
+#[allow(clippy::too_many_arguments)]
+fn pseudolabel_scan(
+    plan: &Floorplan,
+    sensors: &BagSensors,
+    config: &EdgeConfig,
+    frame: &SensorFrame,
+    pose: &FramePose,
+    resolution: &LidarResolution,
+    model_version: Option<u64>,
+    masks: Option<&[Option<Vec<u8>>]>,
+    (network_iou, label_iou): (&mut IouAccumulator, &mut IouAccumulator),
+    hooks: &mut dyn MissionHooks,
+) -> (u64, u64) {
+    let images: Vec<Option<RgbImage>> = frame
+        .images
+        .iter()
+        .map(|i| i.as_ref().map(|i| RgbImage { rgb: &i.rgb, width: i.width, height: i.height }))
+        .collect();
+    let labelled = match pseudolabel_frame(
+        &plan.index,
+        sensors.cameras(),
+        &images,
+        &frame.points_lidar,
+        &pose.map_from_lidar,
+        resolution,
+        &config.pseudolabel,
+    ) {
+        Ok(labelled) => labelled,
+        Err(e) => {
+            tracing::warn!("scan {} not pseudolabelled: {e}", frame.index);
+            return (0, 0);
+        }
+    };
+    let (mut queued, mut dropped) = (0, 0);
+    for (c, (calibration, label)) in sensors.cameras().iter().zip(labelled).enumerate() {
+        let (Some(label), Some(image)) = (label, frame.images[c].as_ref()) else { continue };
+        if let Some(gt) = image.gt_labels.as_ref().filter(|gt| gt.len() == label.fov_mask.len()) {
+            // Quality where it can be checked (sim data): the network inside the LiDAR's
+            // field of view, the pseudolabels over the pixels they label.
+            if let Some(mask) = masks.and_then(|m| m[c].as_ref()).filter(|m| m.len() == gt.len()) {
+                let inside: Vec<bool> = label.fov_mask.iter().map(|&f| f != 0).collect();
+                network_iou.update(mask, gt, Some(&inside));
+            }
+            let labels = label.labels.labels();
+            let labelled: Vec<bool> = labels.iter().map(|&l| l != planloc_protocol::LabelMask::IGNORE).collect();
+            label_iou.update(labels, gt, Some(&labelled));
+        }
+        let camera = LabelledCamera {
+            calibration,
+            image,
+            label: &label,
+            map_from_camera: pose.map_from_lidar * calibration.lidar_from_camera,
+            model_version,
+        };
+        if hooks.labelled(camera) {
+            queued += 1;
+        } else {
+            dropped += 1;
+        }
+    }
+    (queued, dropped)
+}
+
+/// Hooks for offline evaluation: one fixed model (or none), labels thrown away.
+pub struct FixedModel(pub Option<Installed>);
+
+impl MissionHooks for FixedModel {
+    fn model(&self) -> Option<Installed> {
+        self.0.clone()
+    }
+    fn labelled(&mut self, _camera: LabelledCamera<'_>) -> bool {
+        true
+    }
+}

@@ -1,0 +1,457 @@
+//! The robot node on the fleet's Zenoh network: runs missions (segment, filter, localise,
+//! pseudolabel), keeps pseudolabel frames in the outbox until the cloud acks them, publishes its
+//! status and a liveliness token, and swaps in verified model updates.
+//!
+//! Threads, not async: the pipeline is CPU work, and zenoh's `Wait` API serves plain threads.
+//! Subscriber callbacks only hand data over (an ack to the outbox, a manifest to the updater
+//! thread), so zenoh's own threads are never blocked by a download or a model load.
+
+use crate::floorplan::Floorplan;
+use crate::localise::FramePose;
+use crate::mission::{LabelledCamera, MissionHooks, MissionReport, Pace, run_mission};
+use crate::outbox::{Outbox, OutboxError, Pushed};
+use crate::pseudolabel::{gray_png, rgb_png};
+use crate::segmenter::ModelSegmenter;
+use crate::sensors::BagSensors;
+use crate::update::{Installed, ModelSlot, Refused, check_manifest, load_bundle, read_public_key};
+use ed25519_dalek::VerifyingKey;
+use planloc_config::EdgeConfig;
+use planloc_protocol::{
+    Ack, Key, LocalisationHealth, ModelManifest, Pose, PseudolabelFrame, RobotStatus, WIRE_SCHEMA, decode, encode,
+};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime};
+use zenoh::Wait;
+use zenoh::bytes::Encoding;
+use zenoh::qos::CongestionControl;
+
+#[derive(Debug, thiserror::Error)]
+pub enum EdgeError {
+    #[error(transparent)]
+    Session(#[from] planloc_config::session::SessionError),
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    #[error(transparent)]
+    Outbox(#[from] OutboxError),
+    #[error(transparent)]
+    KeyFile(#[from] crate::update::KeyFileError),
+    #[error("initial model {path}: {source}")]
+    InitialModel {
+        path: PathBuf,
+        #[source]
+        source: planloc_model::ModelError,
+    },
+    #[error(transparent)]
+    Floorplan(#[from] crate::floorplan::FloorplanError),
+    #[error("robot config has no floorplan (robot.floorplan)")]
+    NoFloorplan,
+    #[error(transparent)]
+    Sensors(#[from] crate::sensors::SensorError),
+    #[error(transparent)]
+    Localise(#[from] crate::localise::LocaliseError),
+}
+
+fn zenoh_error(e: impl std::fmt::Display) -> EdgeError {
+    EdgeError::Zenoh(e.to_string())
+}
+
+/// A model swap the robot made, with when it happened (for roll-out latency).
+#[derive(Debug, Clone)]
+pub struct ModelEvent {
+    pub version: u64,
+    /// When the manifest arrived and when the new model ran, since the node started.
+    pub announced_secs: f64,
+    pub swapped_secs: f64,
+    pub outcome: Result<(), String>,
+}
+
+struct Shared {
+    robot: String,
+    fleet: String,
+    started: Instant,
+    session: zenoh::Session,
+    outbox: Mutex<Outbox>,
+    models: ModelSlot,
+    events: Mutex<Vec<ModelEvent>>,
+    stop: AtomicBool,
+}
+
+/// A running robot node. Dropping it stops its threads and closes its session.
+pub struct EdgeNode {
+    config: EdgeConfig,
+    shared: Arc<Shared>,
+    plan: Floorplan,
+    _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    _alive: zenoh::liveliness::LivelinessToken,
+    updater: Option<std::thread::JoinHandle<()>>,
+}
+
+impl EdgeNode {
+    /// Joins the fleet: opens the session, loads the floorplan and initial model, declares the
+    /// liveliness token and subscriptions, and asks for the newest model (a late robot gets it
+    /// at start).
+    pub fn start(config: EdgeConfig) -> Result<EdgeNode, EdgeError> {
+        let plan = Floorplan::load(config.robot.floorplan.as_deref().ok_or(EdgeError::NoFloorplan)?)?;
+        let initial = match &config.segmentation.initial_model {
+            Some(path) => Some(Installed {
+                version: None,
+                segmenter: Arc::new(
+                    ModelSegmenter::load(path)
+                        .map_err(|source| EdgeError::InitialModel { path: path.clone(), source })?,
+                ),
+            }),
+            None => None,
+        };
+        let cloud_key = config.robot.cloud_public_key.as_deref().map(read_public_key).transpose()?;
+        let outbox = Outbox::open(&config.robot.data_dir.join("outbox"), config.outbox.max_bytes)?;
+        let session = planloc_config::session::open_session_blocking(&config.fleet)?;
+        let shared = Arc::new(Shared {
+            robot: config.robot.id.clone(),
+            fleet: config.fleet.name.clone(),
+            started: Instant::now(),
+            session,
+            outbox: Mutex::new(outbox),
+            models: ModelSlot::new(initial),
+            events: Mutex::new(Vec::new()),
+            stop: AtomicBool::new(false),
+        });
+        let (fleet, robot) = (shared.fleet.clone(), shared.robot.clone());
+        let alive = shared
+            .session
+            .liveliness()
+            .declare_token(Key::Alive { fleet: fleet.clone(), robot: robot.clone() }.to_string())
+            .wait()
+            .map_err(zenoh_error)?;
+
+        let ack_shared = Arc::clone(&shared);
+        let acks = shared
+            .session
+            .declare_subscriber(Key::Ack { fleet: fleet.clone(), robot: robot.clone() }.to_string())
+            .callback(move |sample| match decode::<Ack>(&sample.payload().to_bytes()) {
+                Ok(ack) if ack.robot == ack_shared.robot => {
+                    if let Err(e) = lock(&ack_shared.outbox).ack(ack.highest_contiguous_seq) {
+                        tracing::warn!("outbox: {e}");
+                    }
+                }
+                Ok(ack) => tracing::warn!("ack for robot {} on our key ignored", ack.robot),
+                Err(e) => tracing::warn!("undecodable ack ignored: {e}"),
+            })
+            .wait()
+            .map_err(zenoh_error)?;
+
+        let (manifest_tx, manifest_rx) = mpsc::channel::<(ModelManifest, f64)>();
+        let tx = manifest_tx.clone();
+        let manifest_shared = Arc::clone(&shared);
+        let manifests = shared
+            .session
+            .declare_subscriber(Key::Manifest { fleet: fleet.clone() }.to_string())
+            .callback(move |sample| match decode::<ModelManifest>(&sample.payload().to_bytes()) {
+                Ok(manifest) => {
+                    let _ = tx.send((manifest, manifest_shared.started.elapsed().as_secs_f64()));
+                }
+                Err(e) => tracing::warn!("undecodable model manifest ignored: {e}"),
+            })
+            .wait()
+            .map_err(zenoh_error)?;
+
+        let updater_shared = Arc::clone(&shared);
+        let gate = config.model_gate.clone();
+        let updater = std::thread::Builder::new()
+            .name(format!("{robot}-updater"))
+            .spawn(move || run_updater(&updater_shared, cloud_key, manifest_rx, gate.enabled))
+            .map_err(|e| EdgeError::Zenoh(format!("cannot start the updater thread: {e}")))?;
+
+        // A robot that starts after a version was announced asks for it.
+        if let Some(manifest) = query_manifest(&shared.session, &fleet) {
+            let _ = manifest_tx.send((manifest, shared.started.elapsed().as_secs_f64()));
+        }
+        Ok(EdgeNode {
+            config,
+            shared,
+            plan,
+            _subscribers: vec![acks, manifests],
+            _alive: alive,
+            updater: Some(updater),
+        })
+    }
+
+    pub fn robot(&self) -> &str {
+        &self.shared.robot
+    }
+
+    pub fn floorplan_id(&self) -> &planloc_protocol::FloorplanId {
+        &self.plan.id
+    }
+
+    /// The cloud version the robot runs (`None`: its initial model or none).
+    pub fn model_version(&self) -> Option<u64> {
+        self.shared.models.version()
+    }
+
+    /// Goes back to the model before the current one.
+    pub fn rollback(&self) -> bool {
+        self.shared.models.rollback()
+    }
+
+    /// Every model update the robot saw, in order.
+    pub fn model_events(&self) -> Vec<ModelEvent> {
+        lock(&self.shared.events).clone()
+    }
+
+    pub fn outbox_depth(&self) -> u64 {
+        lock(&self.shared.outbox).depth()
+    }
+
+    /// Waits until the outbox is empty (everything acked), resending what is pending every
+    /// `resend_after_secs`; false if `timeout` passed first.
+    pub fn flush(&self, timeout: Duration) -> bool {
+        let deadline = Instant::now() + timeout;
+        let resend_every = Duration::from_secs_f64(self.config.outbox.resend_after_secs);
+        loop {
+            if self.outbox_depth() == 0 {
+                return true;
+            }
+            self.resend_pending();
+            let wait_until = (Instant::now() + resend_every).min(deadline);
+            while Instant::now() < wait_until {
+                if self.outbox_depth() == 0 {
+                    return true;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            if Instant::now() >= deadline {
+                return false;
+            }
+        }
+    }
+
+    /// Runs one mission over a recording (see [`crate::mission`]): labels go into the outbox and
+    /// out to the cloud, the status after every scan, pending frames again every
+    /// `resend_after_secs`.
+    pub fn run_mission(&self, bag: &Path, pace: Pace) -> Result<MissionReport, EdgeError> {
+        let sensors = BagSensors::open(bag, &self.config.sensors)?;
+        let mut hooks = NodeHooks { node: self, last_resend: Instant::now() };
+        Ok(run_mission(&self.plan, &sensors, &self.config, pace, &mut hooks)?)
+    }
+
+    /// Queues one labelled image in the outbox and sends it; false if it was dropped.
+    fn send_labelled(&self, camera: LabelledCamera<'_>) -> bool {
+        let (image, label) = (camera.image, camera.label);
+        let (Ok(rgb), Ok(labels), Ok(fov)) = (
+            rgb_png(&image.rgb, image.width, image.height),
+            gray_png(label.labels.labels(), image.width, image.height),
+            gray_png(&label.fov_mask, image.width, image.height),
+        ) else {
+            tracing::warn!("{}: PNG encoding failed for a {} image", self.shared.robot, camera.calibration.name);
+            return false;
+        };
+        let message = |seq| PseudolabelFrame {
+            schema: WIRE_SCHEMA,
+            robot: self.shared.robot.clone(),
+            seq,
+            floorplan: self.plan.id.clone(),
+            stamp_ns: image.stamp_ns,
+            camera: camera.calibration.name.clone(),
+            map_from_camera: Pose::from_isometry(&camera.map_from_camera),
+            model_version: camera.model_version,
+            rgb_png: rgb.clone(),
+            label_png: labels.clone(),
+            fov_mask_png: fov.clone(),
+        };
+        let mut bytes = Vec::new();
+        let pushed = lock(&self.shared.outbox).push(|seq| {
+            bytes = encode(&message(seq)).unwrap_or_default();
+            bytes.clone()
+        });
+        match pushed {
+            Ok(Pushed::Queued { seq }) => {
+                self.send_frame(seq, &bytes);
+                true
+            }
+            Ok(Pushed::Dropped) => false,
+            Err(e) => {
+                tracing::warn!("{}: {e}", self.shared.robot);
+                false
+            }
+        }
+    }
+
+    fn frame_key(&self, seq: u64) -> String {
+        Key::Pseudolabel {
+            fleet: self.shared.fleet.clone(),
+            floorplan: self.plan.id.clone(),
+            robot: self.shared.robot.clone(),
+            seq,
+        }
+        .to_string()
+    }
+
+    fn send_frame(&self, seq: u64, bytes: &[u8]) {
+        // Block, not drop, under congestion: frames are big and each one matters.
+        let put = self
+            .shared
+            .session
+            .put(self.frame_key(seq), bytes.to_vec())
+            .encoding(Encoding::APPLICATION_CBOR)
+            .congestion_control(CongestionControl::Block)
+            .wait();
+        if let Err(e) = put {
+            tracing::warn!("{}: sending frame {seq} failed (it stays queued): {e}", self.shared.robot);
+        }
+    }
+
+    /// Sends every queued frame again (at-least-once delivery: the cloud dedupes).
+    fn resend_pending(&self) {
+        let outbox = lock(&self.shared.outbox);
+        let pending: Vec<(u64, Result<Vec<u8>, OutboxError>)> =
+            outbox.pending().map(|seq| (seq, outbox.read(seq))).collect();
+        drop(outbox);
+        for (seq, bytes) in pending {
+            match bytes {
+                Ok(bytes) => self.send_frame(seq, &bytes),
+                Err(e) => tracing::warn!("{}: {e}", self.shared.robot),
+            }
+        }
+    }
+
+    fn publish_status(&self, pose: Option<&FramePose>, health: &LocalisationHealth) {
+        let status = RobotStatus {
+            schema: WIRE_SCHEMA,
+            robot: self.shared.robot.clone(),
+            stamp_ns: now_ns(),
+            floorplan: Some(self.plan.id.clone()),
+            map_from_lidar: pose.map(|p| Pose::from_isometry(&p.map_from_lidar)),
+            health: health.clone(),
+            model_version: self.model_version(),
+            outbox_depth: self.outbox_depth(),
+        };
+        let key = Key::Status { fleet: self.shared.fleet.clone(), robot: self.shared.robot.clone() }.to_string();
+        if let Ok(bytes) = encode(&status)
+            && let Err(e) = self.shared.session.put(key, bytes).encoding(Encoding::APPLICATION_CBOR).wait()
+        {
+            tracing::debug!("status not sent: {e}");
+        }
+    }
+}
+
+struct NodeHooks<'a> {
+    node: &'a EdgeNode,
+    last_resend: Instant,
+}
+
+impl MissionHooks for NodeHooks<'_> {
+    fn model(&self) -> Option<Installed> {
+        self.node.shared.models.current()
+    }
+
+    fn labelled(&mut self, camera: LabelledCamera<'_>) -> bool {
+        self.node.send_labelled(camera)
+    }
+
+    fn after_scan(&mut self, pose: &FramePose, health: &LocalisationHealth) {
+        self.node.publish_status(Some(pose), health);
+        if self.last_resend.elapsed().as_secs_f64() >= self.node.config.outbox.resend_after_secs {
+            self.node.resend_pending();
+            self.last_resend = Instant::now();
+        }
+    }
+}
+
+impl Drop for EdgeNode {
+    fn drop(&mut self) {
+        self.shared.stop.store(true, Ordering::Relaxed);
+        if let Some(updater) = self.updater.take() {
+            let _ = updater.join();
+        }
+        let _ = self.shared.session.close().wait();
+    }
+}
+
+fn lock<T>(mutex: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    mutex.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// The cloud's newest manifest, if a cloud answers within a second.
+fn query_manifest(session: &zenoh::Session, fleet: &str) -> Option<ModelManifest> {
+    let replies =
+        session.get(Key::Manifest { fleet: fleet.into() }.to_string()).timeout(Duration::from_secs(1)).wait().ok()?;
+    while let Ok(reply) = replies.recv() {
+        if let Ok(sample) = reply.result() {
+            match decode::<ModelManifest>(&sample.payload().to_bytes()) {
+                Ok(manifest) => return Some(manifest),
+                Err(e) => tracing::warn!("undecodable manifest reply: {e}"),
+            }
+        }
+    }
+    None
+}
+
+fn fetch_weights(session: &zenoh::Session, fleet: &str, version: u64) -> Result<Vec<u8>, String> {
+    let key = Key::Weights { fleet: fleet.into(), version }.to_string();
+    let replies = session
+        .get(&key)
+        .congestion_control(CongestionControl::Block)
+        .timeout(Duration::from_secs(10))
+        .wait()
+        .map_err(|e| e.to_string())?;
+    match replies.recv() {
+        Ok(reply) => match reply.result() {
+            Ok(sample) => Ok(sample.payload().to_bytes().into_owned()),
+            Err(e) => Err(format!("{key}: the cloud answered with an error: {:?}", e.payload().to_bytes())),
+        },
+        Err(_) => Err(format!("{key}: no answer within 10 s")),
+    }
+}
+
+/// Takes manifests as they come, newest wins: checks, fetches, loads and swaps in.
+fn run_updater(
+    shared: &Shared,
+    cloud_key: Option<VerifyingKey>,
+    manifests: mpsc::Receiver<(ModelManifest, f64)>,
+    _gate_enabled: bool,
+) {
+    while !shared.stop.load(Ordering::Relaxed) {
+        let Ok((mut manifest, mut announced_secs)) = manifests.recv_timeout(Duration::from_millis(100)) else {
+            continue;
+        };
+        // A burst of announcements: only the newest matters.
+        while let Ok(newer) = manifests.try_recv() {
+            if newer.0.version > manifest.version {
+                (manifest, announced_secs) = newer;
+            }
+        }
+        let running = shared.models.version().unwrap_or(0);
+        if manifest.version <= running {
+            continue;
+        }
+        let outcome = (|| -> Result<(), String> {
+            let key = cloud_key.as_ref().ok_or("no cloud public key configured (robot.cloud_public_key)")?;
+            check_manifest(&manifest, key).map_err(|e| e.to_string())?;
+            let weights = fetch_weights(&shared.session, &shared.fleet, manifest.version)?;
+            let segmenter = load_bundle(&manifest, &weights).map_err(|e: Refused| e.to_string())?;
+            shared.models.install(Installed { version: Some(manifest.version), segmenter: Arc::new(segmenter) });
+            Ok(())
+        })();
+        match &outcome {
+            Ok(()) => tracing::info!("{}: running model version {}", shared.robot, manifest.version),
+            Err(e) => tracing::warn!(
+                "{}: model version {} refused, keeping the current one: {e}",
+                shared.robot,
+                manifest.version
+            ),
+        }
+        lock(&shared.events).push(ModelEvent {
+            version: manifest.version,
+            announced_secs,
+            swapped_secs: shared.started.elapsed().as_secs_f64(),
+            outcome,
+        });
+    }
+}

@@ -1,0 +1,133 @@
+//! A scan in one camera image, through a z-buffer of point footprints.
+//!
+//! LiDAR returns are sparse in an image (16 rings 2° apart are about 11 pixels apart at 480x640),
+//! so a one-pixel z-buffer would let a far point that the camera cannot see (it looks past an
+//! edge only the LiDAR, mounted elsewhere, sees around) fall between the pixels of a nearer
+//! surface's points and vote. Each point therefore covers a footprint: the part of its LiDAR cell
+//! (one azimuth step by one elevation step, centred on it) of [`FOOTPRINT_STEPS`] steps either
+//! side, mapped into the image by projecting its neighbours one step away (so distortion, the
+//! image position and the camera's offset from the LiDAR are accounted for), as the bounding box
+//! of that parallelogram. Footprints of neighbouring returns overlap, so a surface leaves no gaps,
+//! but stop short of the neighbours' own pixels, so a receding surface (a floor seen at a grazing
+//! angle) does not hide itself. A point is hidden when a footprint nearer by more than
+//! [`HIDDEN_MARGIN_M`] plus [`HIDDEN_MARGIN_RELATIVE`] of its range covers its pixel. The pixels
+//! any footprint covers are the LiDAR's field of view in that image.
+
+use super::LidarResolution;
+use crate::projection::LidarToCamera;
+use nalgebra::Point3;
+
+/// Half the footprint of a point, in LiDAR steps: over 0.5 so neighbours' footprints overlap,
+/// under 1 so they do not reach a neighbour's pixel.
+pub const FOOTPRINT_STEPS: f64 = 0.6;
+/// A point is hidden when something covers its pixel nearer by more than this ...
+pub const HIDDEN_MARGIN_M: f64 = 0.1;
+/// ... plus this share of the point's range (neighbours on a surface at a grazing angle differ
+/// in range by a few per cent).
+pub const HIDDEN_MARGIN_RELATIVE: f64 = 0.1;
+/// Footprints are capped at this share of the image width and height (a point right in front of
+/// the lens would otherwise cover everything).
+const MAX_FOOTPRINT_SHARE: f64 = 0.25;
+
+/// A scan point in one image.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImagePoint {
+    /// Index into the scan.
+    pub point: u32,
+    /// Row-major pixel index (row * width + column) of the point's own pixel.
+    pub pixel: u32,
+    /// Distance from the camera centre, metres.
+    pub range_m: f32,
+}
+
+/// Where the points of a scan land in one camera image.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraProjection {
+    pub width: u32,
+    pub height: u32,
+    /// The points the camera sees (they vote), in scan order.
+    pub visible: Vec<ImagePoint>,
+    /// Points in the image but hidden behind a nearer surface.
+    pub hidden: usize,
+    /// The z-buffer: range of the nearest footprint over each pixel, infinite where none reaches.
+    pub nearest_range_m: Vec<f32>,
+}
+
+impl CameraProjection {
+    /// 255 where a scan point's footprint reaches (the LiDAR's field of view), 0 elsewhere.
+    pub fn fov_mask(&self) -> Vec<u8> {
+        self.nearest_range_m.iter().map(|r| if r.is_finite() { 255 } else { 0 }).collect()
+    }
+}
+
+/// Projects a scan (LiDAR frame) into one camera and z-buffers it (see the module docs).
+pub fn project_points(
+    points_lidar: &[Point3<f64>],
+    projector: &LidarToCamera,
+    resolution: &LidarResolution,
+) -> CameraProjection {
+    let (width, height) = (projector.camera.width, projector.camera.height);
+    let mut nearest_range_m = vec![f32::INFINITY; width as usize * height as usize];
+    let mut in_image: Vec<ImagePoint> = Vec::new();
+    let (max_half_width, max_half_height) = (MAX_FOOTPRINT_SHARE * width as f64, MAX_FOOTPRINT_SHARE * height as f64);
+    for (i, p_lidar) in points_lidar.iter().enumerate() {
+        let Some(([u, v], p_camera)) = projector.project(p_lidar) else { continue };
+        let range_m = p_camera.coords.norm() as f32;
+        let [half_width, half_height] = footprint_px(projector, p_lidar, [u, v], resolution);
+        let (half_width, half_height) =
+            (half_width.clamp(0.5, max_half_width), half_height.clamp(0.5, max_half_height));
+        // Pixel centres within the footprint; it always holds the point's own pixel.
+        let col0 = (u - half_width).ceil().max(0.0) as usize;
+        let col1 = ((u + half_width).floor() as usize).min(width as usize - 1);
+        let row0 = (v - half_height).ceil().max(0.0) as usize;
+        let row1 = ((v + half_height).floor() as usize).min(height as usize - 1);
+        for row in row0..=row1 {
+            for nearest in &mut nearest_range_m[row * width as usize + col0..=row * width as usize + col1] {
+                *nearest = nearest.min(range_m);
+            }
+        }
+        let (col, row) = ((u + 0.5).floor() as u32, (v + 0.5).floor() as u32);
+        if col < width && row < height {
+            in_image.push(ImagePoint { point: i as u32, pixel: row * width + col, range_m });
+        }
+    }
+    let before = in_image.len();
+    in_image.retain(|p| {
+        let nearest = nearest_range_m[p.pixel as usize] as f64;
+        let range = p.range_m as f64;
+        nearest + HIDDEN_MARGIN_M + HIDDEN_MARGIN_RELATIVE * range >= range
+    });
+    CameraProjection { width, height, hidden: before - in_image.len(), visible: in_image, nearest_range_m }
+}
+
+/// Half width and half height in pixels of a point's footprint: the bounding box of
+/// ±[`FOOTPRINT_STEPS`] azimuth and elevation steps around it, as projected.
+fn footprint_px(
+    projector: &LidarToCamera,
+    p_lidar: &Point3<f64>,
+    uv: [f64; 2],
+    resolution: &LidarResolution,
+) -> [f64; 2] {
+    let range = p_lidar.coords.norm();
+    let azimuth = p_lidar.y.atan2(p_lidar.x);
+    let elevation = p_lidar.z.atan2(p_lidar.x.hypot(p_lidar.y));
+    let at = |azimuth: f64, elevation: f64| {
+        let (sa, ca) = azimuth.sin_cos();
+        let (se, ce) = elevation.sin_cos();
+        Point3::new(range * ce * ca, range * ce * sa, range * se)
+    };
+    // Pixel offset to the neighbour one step away (the other side if that one leaves the image).
+    let offset = |d_azimuth: f64, d_elevation: f64| {
+        [1.0, -1.0].into_iter().find_map(|sign| {
+            let ([u, v], _) = projector.project(&at(azimuth + sign * d_azimuth, elevation + sign * d_elevation))?;
+            Some([u - uv[0], v - uv[1]])
+        })
+    };
+    let (fx, fy) = (projector.camera.fx, projector.camera.fy);
+    let along_ring = offset(resolution.azimuth_step_rad, 0.0).unwrap_or([fx * resolution.azimuth_step_rad, 0.0]);
+    let across_rings = offset(0.0, resolution.elevation_step_rad).unwrap_or([0.0, fy * resolution.elevation_step_rad]);
+    [
+        FOOTPRINT_STEPS * (along_ring[0].abs() + across_rings[0].abs()),
+        FOOTPRINT_STEPS * (along_ring[1].abs() + across_rings[1].abs()),
+    ]
+}

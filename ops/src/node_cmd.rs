@@ -1,0 +1,87 @@
+//! `planloc edge` and `planloc cloud`: the fleet's two nodes as processes.
+
+use anyhow::{Context, Result};
+use clap::{Args, ValueEnum};
+use planloc_cloud::node::CloudNode;
+use planloc_edge::mission::Pace;
+use planloc_edge::node::EdgeNode;
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum PaceArg {
+    /// At the rate the bag was recorded, as a live robot.
+    Recorded,
+    /// As fast as the robot can process it.
+    Fastest,
+}
+
+/// Run a robot: segment, localise and pseudolabel recorded missions, stream the labels to the
+/// cloud over Zenoh (kept in a durable outbox until acked), and take the cloud's model updates.
+#[derive(Debug, Args)]
+pub struct EdgeArgs {
+    /// Robot config (TOML; `planloc config defaults --kind edge` prints one).
+    #[arg(long)]
+    config: PathBuf,
+    /// Missions to run, one bag (rosbag2 folder or .mcap) each, in order.
+    #[arg(long = "bag", required = true)]
+    bags: Vec<PathBuf>,
+    #[arg(long, value_enum, default_value = "recorded")]
+    pace: PaceArg,
+    /// After the last mission, wait this long for the cloud to ack the outbox, seconds.
+    #[arg(long, default_value_t = 60.0)]
+    flush_secs: f64,
+}
+
+pub fn run_edge(args: EdgeArgs) -> Result<()> {
+    let config = planloc_config::load_edge(&args.config)?;
+    let robot = EdgeNode::start(config).context("starting the robot node")?;
+    let pace = match args.pace {
+        PaceArg::Recorded => Pace::Recorded,
+        PaceArg::Fastest => Pace::Fastest,
+    };
+    for bag in &args.bags {
+        let report = robot.run_mission(bag, pace).with_context(|| format!("mission {}", bag.display()))?;
+        let error = report.xy_error_mm.map_or("no ground truth".to_string(), |e| {
+            format!("x-y error mean {:.1} / median {:.1} mm", e.mean, e.median)
+        });
+        tracing::info!(
+            "{}: {} scans, {} failures, {error}, {} labelled images queued ({} dropped), model {:?}",
+            bag.display(),
+            report.poses.len(),
+            report.failures,
+            report.frames_queued,
+            report.frames_dropped,
+            robot.model_version()
+        );
+    }
+    if robot.flush(Duration::from_secs_f64(args.flush_secs)) {
+        tracing::info!("every frame acked by the cloud");
+    } else {
+        tracing::warn!("{} frames not acked yet; they stay in the outbox for the next run", robot.outbox_depth());
+    }
+    Ok(())
+}
+
+/// Run the cloud: store the fleet's pseudolabels per floorplan, train in rounds with the
+/// configured continual-learning strategy, sign and announce each version, serve the weights.
+/// Runs until Ctrl-C.
+#[derive(Debug, Args)]
+pub struct CloudArgs {
+    /// Cloud config (TOML; `planloc config defaults --kind cloud` prints one).
+    #[arg(long)]
+    config: PathBuf,
+}
+
+pub fn run_cloud(args: CloudArgs) -> Result<()> {
+    let config = planloc_config::load_cloud(&args.config)?;
+    let cloud = CloudNode::start(config, Vec::new(), None, true).context("starting the cloud node")?;
+    tracing::info!("cloud running; robots need its public key {}", cloud.public_key_hex());
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?
+        .block_on(tokio::signal::ctrl_c())
+        .context("waiting for Ctrl-C")?;
+    tracing::info!("stopping: {} frames stored", cloud.counters().stored.load(std::sync::atomic::Ordering::Relaxed));
+    Ok(())
+}

@@ -1,0 +1,329 @@
+//! `planloc pseudolabel`: self-supervised labels for a recording, written as image/label pairs.
+//!
+//! Output folder (a dataset reader depends on it):
+//! `pseudolabels.jsonl` (one line per labelled camera image), `images/` (RGB PNG), `labels/`
+//! (0 background, 1 foreground, 255 ignore), `fov/` (255 inside the LiDAR's field of view),
+//! `gt/` (the bag's ground truth, where it has one) and `report.json`.
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use planloc_config::EdgeConfig;
+use planloc_edge::floorplan::Floorplan;
+use planloc_edge::localise::{LocaliseOptions, Segmentation, localise_bag};
+use planloc_edge::pseudolabel::run::{LabelledImage, PoseSource, PseudolabelRun, PseudolabelSummary};
+use planloc_edge::pseudolabel::{gray_png, rgb_png};
+use planloc_edge::segmenter::ModelSegmenter;
+use planloc_edge::sensors::BagSensors;
+use planloc_protocol::Pose;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// Where the scans were.
+#[derive(Debug, Clone)]
+enum PosesArg {
+    /// The bag's ground-truth poses.
+    GroundTruth,
+    /// Localise the bag first (as `planloc localise`).
+    Localise,
+    /// A CSV as `planloc localise --poses` writes it.
+    File(PathBuf),
+}
+
+fn parse_poses(s: &str) -> Result<PosesArg, String> {
+    match s {
+        "ground-truth" => Ok(PosesArg::GroundTruth),
+        "localise" => Ok(PosesArg::Localise),
+        "" => Err("--poses needs ground-truth, localise or a CSV file".into()),
+        path => Ok(PosesArg::File(path.into())),
+    }
+}
+
+/// Which points go into ICP with `--poses localise`.
+#[derive(Debug, Clone)]
+enum SegmentationArg {
+    None,
+    Model(PathBuf),
+}
+
+fn parse_segmentation(s: &str) -> Result<SegmentationArg, String> {
+    match s {
+        "none" => Ok(SegmentationArg::None),
+        _ => match s.strip_prefix("model:") {
+            Some(path) if !path.is_empty() => Ok(SegmentationArg::Model(path.into())),
+            _ => Err(format!("{s:?} is not none or model:PATH")),
+        },
+    }
+}
+
+/// Make pseudolabels for a recording: label each localised scan point by its distance to the
+/// floorplan, project the points into the cameras and vote per SLIC superpixel (paper section
+/// 3.2). Writes image/label pairs, field-of-view masks and a report into a folder.
+#[derive(Debug, Args)]
+pub struct PseudolabelArgs {
+    /// The floorplan mesh (PLY, OBJ, STL or OFF; metres, z up).
+    #[arg(long)]
+    floorplan: PathBuf,
+    /// The recording: a rosbag2 folder or an .mcap file.
+    #[arg(long)]
+    bag: PathBuf,
+    /// Output folder (created; files of an earlier run are overwritten).
+    #[arg(long)]
+    out: PathBuf,
+    /// Scan poses: ground-truth (the bag's), localise (run ICP over the bag first) or a CSV file
+    /// as `planloc localise --poses` writes it. Scans whose localisation failed are skipped.
+    #[arg(long, value_parser = parse_poses, default_value = "ground-truth")]
+    poses: PosesArg,
+    /// Label every N-th scan (default: the config's, 3 as in the paper).
+    #[arg(long)]
+    every: Option<usize>,
+    /// With `--poses localise`: none (every point goes into ICP) or model:PATH (the points the
+    /// network calls background).
+    #[arg(long, value_parser = parse_segmentation, default_value = "none")]
+    segmentation: SegmentationArg,
+    /// Robot config for the pseudolabel and ICP parameters and topic names (default: the
+    /// paper's values).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override the depth-spread limit of a superpixel, metres (paper: 0.5, 1 in its office).
+    #[arg(long)]
+    max_depth_spread_m: Option<f64>,
+    /// Override delta, the distance from the plan beyond which a point is foreground, metres.
+    #[arg(long)]
+    distance_threshold_m: Option<f64>,
+}
+
+/// One line of `pseudolabels.jsonl`.
+#[derive(Serialize)]
+struct Line<'a> {
+    frame: usize,
+    stamp_ns: u64,
+    camera: &'a str,
+    floorplan_id: &'a str,
+    map_from_camera: Pose,
+    image: String,
+    label: String,
+    fov: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    gt_label: Option<String>,
+}
+
+/// Reads the poses `planloc localise --poses` writes, leaving out scans whose ICP failed.
+fn read_poses_csv(path: &Path) -> Result<BTreeMap<usize, Isometry3<f64>>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading poses {}", path.display()))?;
+    let mut lines = text.lines().enumerate();
+    const HEADER: &str = "index,stamp_ns,x_m,y_m,z_m,qx,qy,qz,qw,failure";
+    match lines.next() {
+        Some((_, header)) if header.trim() == HEADER => {}
+        _ => bail!("{}: the first line must be {HEADER:?} (as `planloc localise --poses` writes)", path.display()),
+    }
+    let mut poses = BTreeMap::new();
+    for (n, line) in lines {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let bad =
+            || format!("{} line {}: {line:?} is not index,stamp_ns,x,y,z,qx,qy,qz,qw,failure", path.display(), n + 1);
+        let fields: Vec<&str> = line.split(',').collect();
+        if fields.len() != 10 {
+            bail!(bad());
+        }
+        let index: usize = fields[0].trim().parse().with_context(bad)?;
+        let v: Vec<f64> =
+            fields[2..9].iter().map(|f| f.trim().parse::<f64>()).collect::<Result<_, _>>().with_context(bad)?;
+        if !fields[9].trim().is_empty() {
+            continue;
+        }
+        let q = Quaternion::new(v[6], v[3], v[4], v[5]);
+        if !v.iter().all(|x| x.is_finite()) || q.norm() < 1e-9 {
+            bail!("{}: not a finite rigid pose", bad());
+        }
+        poses.insert(
+            index,
+            Isometry3::from_parts(Translation3::new(v[0], v[1], v[2]), UnitQuaternion::from_quaternion(q)),
+        );
+    }
+    Ok(poses)
+}
+
+fn create_dir(path: &Path) -> Result<()> {
+    std::fs::create_dir_all(path).with_context(|| format!("creating {}", path.display()))
+}
+
+fn write(path: &Path, bytes: &[u8]) -> Result<()> {
+    std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Writes one image's files and returns its jsonl line.
+fn write_image(out: &Path, frame: usize, stamp_ns: u64, floorplan_id: &str, image: &LabelledImage) -> Result<String> {
+    let stem = format!("{frame:06}_{}", image.camera);
+    let (w, h) = (image.image.width, image.image.height);
+    let rgb = rgb_png(&image.image.rgb, w, h).with_context(|| format!("encoding image {stem}"))?;
+    write(&out.join(format!("images/{stem}.png")), &rgb)?;
+    write(&out.join(format!("labels/{stem}.png")), &image.pseudolabel.labels.to_png())?;
+    let fov = gray_png(&image.pseudolabel.fov_mask, w, h).with_context(|| format!("encoding fov mask {stem}"))?;
+    write(&out.join(format!("fov/{stem}.png")), &fov)?;
+    let gt_label = match &image.image.gt_labels {
+        Some(gt) => {
+            let png = gray_png(gt, w, h).with_context(|| format!("encoding ground truth {stem}"))?;
+            write(&out.join(format!("gt/{stem}.png")), &png)?;
+            Some(format!("gt/{stem}.png"))
+        }
+        None => None,
+    };
+    let line = Line {
+        frame,
+        stamp_ns,
+        camera: &image.camera,
+        floorplan_id,
+        map_from_camera: Pose::from_isometry(&image.map_from_camera),
+        image: format!("images/{stem}.png"),
+        label: format!("labels/{stem}.png"),
+        fov: format!("fov/{stem}.png"),
+        gt_label,
+    };
+    Ok(serde_json::to_string(&line)?)
+}
+
+pub fn run(args: PseudolabelArgs) -> Result<()> {
+    let config = match &args.config {
+        Some(path) => planloc_config::load_edge(path)?,
+        None => EdgeConfig::default(),
+    };
+    let mut pseudolabel = config.pseudolabel.clone();
+    if let Some(n) = args.every {
+        pseudolabel.every_nth_frame = n;
+    }
+    if let Some(m) = args.max_depth_spread_m {
+        pseudolabel.max_depth_spread_m = m;
+    }
+    if let Some(m) = args.distance_threshold_m {
+        pseudolabel.distance_threshold_m = m;
+    }
+    if let Err(problem) = pseudolabel.validate() {
+        bail!("`{}` {}", problem.key, problem.reason);
+    }
+    let plan =
+        Floorplan::load(&args.floorplan).with_context(|| format!("loading floorplan {}", args.floorplan.display()))?;
+    let sensors =
+        BagSensors::open(&args.bag, &config.sensors).with_context(|| format!("opening bag {}", args.bag.display()))?;
+    for (camera, reason) in &sensors.missing_cameras {
+        tracing::warn!("camera {camera} left out: {reason}");
+    }
+    if sensors.cameras().is_empty() {
+        bail!("{} has no usable camera: nothing to label", args.bag.display());
+    }
+    let poses = match &args.poses {
+        PosesArg::GroundTruth => {
+            if !sensors.has_ground_truth_pose {
+                bail!("{} has no ground-truth pose; use --poses localise or --poses FILE.csv", args.bag.display());
+            }
+            PoseSource::GroundTruth
+        }
+        PosesArg::File(path) => PoseSource::Given(read_poses_csv(path)?),
+        PosesArg::Localise => {
+            if !sensors.has_ground_truth_pose {
+                bail!(
+                    "{} has no ground-truth pose to start from; localise it with `planloc localise --initial-pose` and pass --poses FILE.csv",
+                    args.bag.display()
+                );
+            }
+            let segmentation = match &args.segmentation {
+                SegmentationArg::None => Segmentation::None,
+                SegmentationArg::Model(path) => Segmentation::Model(Arc::new(
+                    ModelSegmenter::load(path)
+                        .with_context(|| format!("loading the segmentation model {}", path.display()))?,
+                )),
+            };
+            let options = LocaliseOptions { icp: config.icp.clone(), segmentation, initial_map_from_lidar: None };
+            let bar = progress(sensors.scan_count(), "localise");
+            let (frames, report) = localise_bag(&plan, &sensors, &options, |_| bar.inc(1))?;
+            bar.finish_and_clear();
+            tracing::info!("localised {} scans, {} failed", report.frames, report.failures);
+            PoseSource::Given(
+                frames.iter().filter(|p| p.failure.is_none()).map(|p| (p.index, p.map_from_lidar)).collect(),
+            )
+        }
+    };
+
+    let out = &args.out;
+    for sub in ["images", "labels", "fov", "gt"] {
+        create_dir(&out.join(sub))?;
+    }
+    let jsonl_path = out.join("pseudolabels.jsonl");
+    let mut jsonl = std::fs::File::create(&jsonl_path).with_context(|| format!("creating {}", jsonl_path.display()))?;
+    let floorplan_id = plan.id.as_str().to_owned();
+    let mut summary = PseudolabelSummary::default();
+    let mut write_ms = Vec::new();
+    let bar = progress(sensors.scan_count().div_ceil(pseudolabel.every_nth_frame as u64), "pseudolabel");
+    for frame in PseudolabelRun::new(&plan.index, &sensors, &poses, &pseudolabel) {
+        bar.inc(1);
+        let frame = match frame {
+            Ok(frame) => frame,
+            Err(e) => {
+                tracing::warn!("skipping: {e}");
+                summary.skip();
+                continue;
+            }
+        };
+        summary.add(&frame);
+        let started = Instant::now();
+        // PNG encoding dominates writing: one thread per camera.
+        let lines: Vec<Result<String>> = std::thread::scope(|scope| {
+            let handles: Vec<_> = frame
+                .images
+                .iter()
+                .map(|image| scope.spawn(|| write_image(out, frame.index, frame.stamp_ns, &floorplan_id, image)))
+                .collect();
+            handles.into_iter().map(|h| h.join().unwrap_or_else(|_| bail!("writing an image panicked"))).collect()
+        });
+        for line in lines {
+            // One line at a time, flushed: a crash loses at most the line being written.
+            writeln!(jsonl, "{}", line?)
+                .and_then(|()| jsonl.flush())
+                .with_context(|| format!("writing {}", jsonl_path.display()))?;
+        }
+        write_ms.push(started.elapsed().as_secs_f64() * 1e3);
+    }
+    bar.finish_and_clear();
+
+    let report = summary.report();
+    let mut json = serde_json::to_value(&report)?;
+    json["poses"] = match &args.poses {
+        PosesArg::GroundTruth => "ground-truth".into(),
+        PosesArg::Localise => "localise".into(),
+        PosesArg::File(path) => path.display().to_string().into(),
+    };
+    json["every_nth_frame"] = pseudolabel.every_nth_frame.into();
+    json["floorplan_id"] = floorplan_id.into();
+    json["write_ms_per_frame"] = serde_json::to_value(planloc_edge::localise::Timing::of(&write_ms))?;
+    write(&out.join("report.json"), serde_json::to_string_pretty(&json)?.as_bytes())?;
+    let fmt = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.3}"));
+    tracing::info!(
+        "{} scans, {} images, {} skipped; pseudolabel mIoU {} over labelled pixels, coverage {} of the field of view; {} ms per scan (median)",
+        report.frames,
+        report.images,
+        report.skipped_frames,
+        fmt(report.pseudolabel_miou),
+        fmt(report.coverage),
+        report.ms_per_frame.map_or("-".to_owned(), |t| format!("{:.1}", t.median)),
+    );
+    if report.frames == 0 {
+        bail!("no scan could be labelled (see the warnings above)");
+    }
+    Ok(())
+}
+
+fn progress(len: u64, what: &str) -> ProgressBar {
+    let bar = ProgressBar::new(len);
+    bar.set_style(
+        ProgressStyle::with_template(&format!("{what} [{{bar:30}}] {{pos}}/{{len}} scans"))
+            .expect("invariant: valid template"),
+    );
+    bar
+}

@@ -1,0 +1,188 @@
+//! The fleet over real Zenoh sessions on loopback: robots stream pseudolabels to the cloud,
+//! the cloud trains per floorplan and rolls the new version out, and a robot refuses bundles
+//! that are not what the cloud signed.
+
+use planloc_cloud::node::CloudNode;
+use planloc_config::session::free_loopback_endpoint;
+use planloc_config::{CloudConfig, EdgeConfig};
+use planloc_edge::mission::Pace;
+use planloc_edge::node::EdgeNode;
+use planloc_model::{FastScnnConfig, cpu_device};
+use planloc_sim::Style;
+use planloc_tests::simulate_small;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+/// Network input in these tests: small, so a round trains in seconds.
+const INPUT: (u32, u32) = (64, 64);
+
+fn cloud_config(dir: &Path, endpoint: &str) -> CloudConfig {
+    let mut config = CloudConfig::default();
+    config.fleet.name = "test".into();
+    config.fleet.zenoh.listen = vec![endpoint.into()];
+    config.cloud.data_dir = dir.join("cloud");
+    config.cloud.signing_key = dir.join("cloud").join("signing.key");
+    config.training.input_height = INPUT.0;
+    config.training.input_width = INPUT.1;
+    config.training.max_epochs = 2;
+    config.training.batch_size = 4;
+    config.training.adapt_learning_rate = 1e-4;
+    config
+}
+
+fn robot_config(dir: &Path, id: &str, floorplan: &Path, endpoint: &str, cloud_key: &Path) -> EdgeConfig {
+    let mut config = EdgeConfig::default();
+    config.fleet.name = "test".into();
+    config.fleet.zenoh.listen = vec!["tcp/127.0.0.1:0".into()];
+    config.fleet.zenoh.connect = vec![endpoint.into()];
+    config.robot.id = id.into();
+    config.robot.data_dir = dir.join(id);
+    config.robot.floorplan = Some(floorplan.into());
+    config.robot.cloud_public_key = Some(cloud_key.into());
+    config.segmentation.input_height = INPUT.0;
+    config.segmentation.input_width = INPUT.1;
+    config.pseudolabel.every_nth_frame = 1;
+    config.outbox.resend_after_secs = 0.5;
+    config
+}
+
+fn wait_until(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
+    let deadline = Instant::now() + timeout;
+    while !done() {
+        assert!(Instant::now() < deadline, "timed out waiting until {what}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn public_key_file(cloud: &CloudNode, dir: &Path) -> std::path::PathBuf {
+    let path = dir.join("cloud.pub");
+    std::fs::write(&path, cloud.public_key_hex()).unwrap();
+    path
+}
+
+#[test]
+fn two_robots_in_one_building_make_one_task_and_both_run_the_new_version() {
+    let dir = tempfile::tempdir().unwrap();
+    let garage = dir.path().join("garage");
+    let world = simulate_small(Style::Garage, 11, 4, &garage);
+    let endpoint = free_loopback_endpoint().unwrap();
+    let initial = FastScnnConfig::new().with_input_height(INPUT.0 as usize).with_input_width(INPUT.1 as usize);
+    let cloud =
+        CloudNode::start(cloud_config(dir.path(), &endpoint), Vec::new(), Some(initial.init(&cpu_device())), false)
+            .unwrap();
+    let key = public_key_file(&cloud, dir.path());
+    let floorplan = garage.join("floorplan.ply");
+    let bag = garage.join(&world.trajectories[0].bag);
+    let robots: Vec<EdgeNode> = ["r1", "r2"]
+        .iter()
+        .map(|id| EdgeNode::start(robot_config(dir.path(), id, &floorplan, &endpoint, &key)).unwrap())
+        .collect();
+    let mut queued = 0;
+    for robot in &robots {
+        let mission = robot.run_mission(&bag, Pace::Fastest).unwrap();
+        assert_eq!(mission.poses.len(), 4);
+        assert!(mission.frames_queued > 0, "no pseudolabels made");
+        queued += mission.frames_queued;
+        assert!(robot.flush(Duration::from_secs(20)), "{} never got its acks", robot.robot());
+    }
+    // One building, one task, every frame of both robots in it.
+    let tasks = cloud.frames_per_task();
+    assert_eq!(tasks.len(), 1, "{tasks:?}");
+    assert_eq!(tasks[0].0, *robots[0].floorplan_id());
+    assert_eq!(tasks[0].1 as u64, queued);
+
+    let round = cloud.train_round(&tasks[0].0).unwrap();
+    assert_eq!(round.manifest.version, 1);
+    for robot in &robots {
+        let waited = Instant::now();
+        while robot.model_version() != Some(1) {
+            assert!(waited.elapsed() < Duration::from_secs(30), "{} events: {:?}", robot.robot(), robot.model_events());
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let event = robot.model_events().into_iter().find(|e| e.version == 1).unwrap();
+        eprintln!("{}: announced to swapped {:.3} s", robot.robot(), event.swapped_secs - event.announced_secs);
+    }
+    // A robot that joins after the announcement asks for the newest version at start.
+    let late = EdgeNode::start(robot_config(dir.path(), "r3", &floorplan, &endpoint, &key)).unwrap();
+    wait_until("the late robot runs version 1", Duration::from_secs(30), || late.model_version() == Some(1));
+}
+
+#[test]
+fn a_robot_refuses_a_bundle_that_is_not_what_the_cloud_signed_and_keeps_its_model() {
+    use planloc_protocol::{Key, ModelManifest, WIRE_SCHEMA, encode};
+    use zenoh::Wait;
+    let dir = tempfile::tempdir().unwrap();
+    let garage = dir.path().join("garage");
+    simulate_small(Style::Garage, 12, 2, &garage);
+    let endpoint = free_loopback_endpoint().unwrap();
+    // The fleet's key, and a stranger's.
+    let cloud_key = planloc_cloud::CloudKey::from_secret([7; 32]);
+    let stranger = planloc_cloud::CloudKey::from_secret([9; 32]);
+    let key_file = dir.path().join("cloud.pub");
+    std::fs::write(&key_file, cloud_key.public_hex()).unwrap();
+    let robot = EdgeNode::start(robot_config(dir.path(), "r1", &garage.join("floorplan.ply"), &endpoint, &key_file))
+        .unwrap_or_else(|e| panic!("{e}"));
+
+    // A hand-made "cloud" that serves good weights under a manifest whose hash is wrong (tampered
+    // bundle), then a manifest signed by the stranger.
+    let mut fleet = planloc_config::FleetConfig { name: "test".into(), ..Default::default() };
+    fleet.zenoh.listen = vec![endpoint.clone()];
+    let session = planloc_config::session::open_session_blocking(&fleet).unwrap();
+    let model = FastScnnConfig::new().with_input_height(64).with_input_width(64).init(&cpu_device());
+    let weights = planloc_model::to_bytes(&model).unwrap();
+    let served = weights.clone();
+    let _queryable = session
+        .declare_queryable(planloc_protocol::keys::all_weights("test"))
+        .callback(move |query| {
+            let _ = query.reply(query.key_expr().clone(), served.clone()).wait();
+        })
+        .wait()
+        .unwrap();
+    let manifest = |version: u64, sha: String, signer: &planloc_cloud::CloudKey| {
+        let mut m = ModelManifest {
+            schema: WIRE_SCHEMA,
+            version,
+            parent: None,
+            created_ns: 1,
+            architecture: planloc_model::ARCHITECTURE.into(),
+            input_height: 64,
+            input_width: 64,
+            parameter_count: 0,
+            weights_sha256: sha,
+            weights_bytes: weights.len() as u64,
+            floorplans: Vec::new(),
+            strategy: "replay".into(),
+            metrics: Default::default(),
+            signature: vec![0; 64],
+        };
+        m.signature = signer.sign(&m.signed_bytes()).to_bytes().to_vec();
+        m
+    };
+    use sha2::Digest;
+    let good_sha = hex::encode(sha2::Sha256::digest(&weights));
+    let tampered = manifest(1, "ab".repeat(32), &cloud_key);
+    let forged = manifest(2, good_sha.clone(), &stranger);
+    let key = Key::Manifest { fleet: "test".into() }.to_string();
+    for m in [&tampered, &forged] {
+        let version = m.version;
+        wait_until("the robot has seen the manifest", Duration::from_secs(20), || {
+            session.put(&key, encode(m).unwrap()).wait().unwrap();
+            std::thread::sleep(Duration::from_millis(200));
+            robot.model_events().iter().any(|e| e.version == version)
+        });
+    }
+    let events = robot.model_events();
+    let outcome = |v: u64| events.iter().find(|e| e.version == v).unwrap().outcome.clone().unwrap_err();
+    assert!(outcome(1).contains("sha256"), "{}", outcome(1));
+    assert!(outcome(2).contains("signature"), "{}", outcome(2));
+    assert_eq!(robot.model_version(), None, "a refused bundle was swapped in");
+    // And the real thing is taken.
+    let good = manifest(3, good_sha, &cloud_key);
+    wait_until("the robot runs version 3", Duration::from_secs(20), || {
+        session.put(&key, encode(&good).unwrap()).wait().unwrap();
+        std::thread::sleep(Duration::from_millis(200));
+        robot.model_version() == Some(3)
+    });
+    assert!(robot.rollback());
+    assert_eq!(robot.model_version(), None);
+}
