@@ -88,6 +88,10 @@ pub struct Round {
     pub manifest: ModelManifest,
     pub trained_on: FloorplanId,
     pub frames: usize,
+    /// The past tasks replayed (memory buffers, source set included) and how many of their
+    /// frames the round trained on, over all epochs.
+    pub memory_tasks: Vec<String>,
+    pub replayed_frames: usize,
     pub epochs: usize,
     pub duration_secs: f64,
 }
@@ -108,7 +112,16 @@ impl CloudNode {
         let initial = match (initial, &config.cloud.initial_model) {
             (Some(model), _) => Some(model),
             (None, Some(path)) => Some(planloc_model::load(path, &planloc_model::cpu_device())?),
-            (None, None) => None,
+            (None, None) => {
+                tracing::warn!("no initial model: the first round starts from an untrained network");
+                let (h, w) = (config.training.input_height as usize, config.training.input_width as usize);
+                Some(
+                    planloc_model::FastScnnConfig::new()
+                        .with_input_height(h)
+                        .with_input_width(w)
+                        .init(&planloc_model::cpu_device()),
+                )
+            }
         };
         let curriculum = Curriculum::from_order(store.floorplans());
         let session = planloc_config::session::open_session_blocking(&config.fleet)?;
@@ -361,7 +374,10 @@ fn train_round(shared: &Shared, floorplan: &FloorplanId) -> Result<Round, CloudE
             let bytes = lock(&shared.registry).weights(manifest.version)?;
             planloc_model::from_bytes(&bytes, &planloc_model::cpu_autodiff_device())?
         }
-        None => lock(&shared.initial).clone().ok_or(CloudError::NoInitialModel)?,
+        None => lock(&shared.initial)
+            .clone()
+            .ok_or(CloudError::NoInitialModel)?
+            .with_input_size(shared.config.training.input_height as usize, shared.config.training.input_width as usize),
     };
     // Past tasks: every floorplan trained before this one, plus the source set.
     let trained: Vec<FloorplanId> = latest.as_ref().map(|m| m.floorplans.clone()).unwrap_or_default();
@@ -388,6 +404,8 @@ fn train_round(shared: &Shared, floorplan: &FloorplanId) -> Result<Round, CloudE
         if shared.stop.load(Ordering::Relaxed) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
     };
     let (model, report) = run_stage(model, data, &shared.config.continual, &train, &mut { stop })?;
+    let memory_tasks = memory.iter().filter(|t| !t.samples.is_empty()).map(|t| t.name.clone()).collect();
+    let replayed_frames = report.history.iter().map(|e| e.replayed_frames).sum();
 
     let mut holdouts = past_holdouts;
     holdouts.push(TaskSamples::new(floorplan.as_str(), holdout));
@@ -408,6 +426,8 @@ fn train_round(shared: &Shared, floorplan: &FloorplanId) -> Result<Round, CloudE
         manifest,
         trained_on: floorplan.clone(),
         frames,
+        memory_tasks,
+        replayed_frames,
         epochs: report.epochs,
         duration_secs: started.elapsed().as_secs_f64(),
     })

@@ -3,6 +3,10 @@
 //! projection and z-buffer, and the point-to-plan distances.
 //!
 //! `cargo bench -p planloc-edge --bench pseudolabel`
+//!
+//! Before criterion's wall times it prints the CPU time (all threads) per call of the whole step
+//! and of SLIC alone, from `/proc/self/stat`: unlike wall time this barely moves when other jobs
+//! share the cores, and half of it is what the step costs on two free cores at best.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use planloc_config::{PseudolabelConfig, SensorTopics};
@@ -41,22 +45,40 @@ fn bench_pseudolabel(c: &mut Criterion) {
     let points = &frame.points_lidar;
     eprintln!("{} points, {resolution:?}", points.len());
 
+    let params = slic_params(&config);
+    let step = || {
+        pseudolabel_frame(&plan.index, cameras, black_box(&images), points, &map_from_lidar, &resolution, &config)
+            .expect("pseudolabels")
+    };
+    let slic_all = || {
+        for i in images.iter().flatten() {
+            black_box(slic(i.rgb, i.width as usize, i.height as usize, &params).expect("slic"));
+        }
+    };
+    if let (Some(step_cpu_ms), Some(slic_cpu_ms)) =
+        (cpu_ms_per_call(30, || drop(step())), cpu_ms_per_call(30, slic_all))
+    {
+        eprintln!("CPU time per call: whole step {step_cpu_ms:.1} ms, SLIC of the 3 images {slic_cpu_ms:.1} ms");
+    }
+    // The same for SLIC of the real frames `--bench slic` times (its wall time on a quiet machine
+    // is in BENCHMARKS.md), to scale CPU time to quiet wall time.
+    let real = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/real-rgbd/color");
+    let real: Vec<_> =
+        (1..=5).filter_map(|i| image::open(real.join(format!("{i}.png"))).ok()).map(|i| i.to_rgb8()).collect();
+    if let Some(real_cpu_ms) = cpu_ms_per_call(10, || {
+        for frame in &real {
+            let (w, h) = (frame.width() as usize, frame.height() as usize);
+            black_box(slic(frame.as_raw(), w, h, &params).expect("slic"));
+        }
+    }) && !real.is_empty()
+    {
+        eprintln!("CPU time per call: SLIC of one real 480x640 frame {:.1} ms", real_cpu_ms / real.len() as f64);
+    }
+
     let mut group = c.benchmark_group("pseudolabel");
     group.sample_size(20);
-    group.bench_function("3_cameras_480x640", |b| {
-        b.iter(|| {
-            pseudolabel_frame(&plan.index, cameras, black_box(&images), points, &map_from_lidar, &resolution, &config)
-                .expect("pseudolabels")
-        })
-    });
-    let params = slic_params(&config);
-    group.bench_function("slic_3_cameras_one_after_another", |b| {
-        b.iter(|| {
-            for i in images.iter().flatten() {
-                black_box(slic(i.rgb, i.width as usize, i.height as usize, &params).expect("slic"));
-            }
-        })
-    });
+    group.bench_function("3_cameras_480x640", |b| b.iter(step));
+    group.bench_function("slic_3_cameras_one_after_another", |b| b.iter(slic_all));
     group.bench_function("project_zbuffer_3_cameras", |b| {
         b.iter(|| {
             for (calibration, i) in cameras.iter().zip(images.iter().flatten()) {
@@ -70,6 +92,24 @@ fn bench_pseudolabel(c: &mut Criterion) {
         b.iter(|| label_points_by_distance(black_box(&points_map), &plan.index, config.distance_threshold_m))
     });
     group.finish();
+}
+
+/// CPU time of this process (user + system, all threads) per call of `f`, milliseconds; `None`
+/// where `/proc/self/stat` cannot be read.
+fn cpu_ms_per_call(calls: usize, mut f: impl FnMut()) -> Option<f64> {
+    let cpu_ticks = || -> Option<u64> {
+        let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+        // Fields after the command name (which is in parentheses and may hold spaces).
+        let fields: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
+        Some(fields.get(11)?.parse::<u64>().ok()? + fields.get(12)?.parse::<u64>().ok()?)
+    };
+    f();
+    let before = cpu_ticks()?;
+    for _ in 0..calls {
+        f();
+    }
+    // Linux reports in USER_HZ, 100 ticks a second.
+    Some((cpu_ticks()? - before) as f64 * 10.0 / calls as f64)
 }
 
 criterion_group!(benches, bench_pseudolabel);

@@ -31,10 +31,29 @@ pub struct EdgeArgs {
     /// After the last mission, wait this long for the cloud to ack the outbox, seconds.
     #[arg(long, default_value_t = 60.0)]
     flush_secs: f64,
+    /// The building's floorplan (overrides robot.floorplan).
+    #[arg(long)]
+    floorplan: Option<PathBuf>,
+    /// The cloud's public key file, 64 hex digits (overrides robot.cloud_public_key; the cloud
+    /// writes it beside its signing key as `<key>.pub`).
+    #[arg(long)]
+    cloud_public_key: Option<PathBuf>,
+    /// Weights to start with (overrides segmentation.initial_model).
+    #[arg(long)]
+    initial_model: Option<PathBuf>,
 }
 
 pub fn run_edge(args: EdgeArgs) -> Result<()> {
-    let config = planloc_config::load_edge(&args.config)?;
+    let mut config = planloc_config::load_edge(&args.config)?;
+    if let Some(path) = args.floorplan {
+        config.robot.floorplan = Some(path);
+    }
+    if let Some(path) = args.cloud_public_key {
+        config.robot.cloud_public_key = Some(path);
+    }
+    if let Some(path) = args.initial_model {
+        config.segmentation.initial_model = Some(path);
+    }
     let robot = EdgeNode::start(config).context("starting the robot node")?;
     let pace = match args.pace {
         PaceArg::Recorded => Pace::Recorded,
@@ -71,11 +90,35 @@ pub struct CloudArgs {
     /// Cloud config (TOML; `planloc config defaults --kind cloud` prints one).
     #[arg(long)]
     config: PathBuf,
+    /// The model the first round starts from (overrides cloud.initial_model).
+    #[arg(long)]
+    initial_model: Option<PathBuf>,
+    /// The pretraining set, replayed as a past task: a `planloc sim --style source` folder or
+    /// any dataset `planloc train` reads (ground-truth labels).
+    #[arg(long)]
+    source: Option<PathBuf>,
 }
 
 pub fn run_cloud(args: CloudArgs) -> Result<()> {
-    let config = planloc_config::load_cloud(&args.config)?;
-    let cloud = CloudNode::start(config, Vec::new(), None, true).context("starting the cloud node")?;
+    let mut config = planloc_config::load_cloud(&args.config)?;
+    if let Some(path) = args.initial_model {
+        config.cloud.initial_model = Some(path);
+    }
+    let source = match &args.source {
+        Some(path) => {
+            let size = (config.training.input_height as usize, config.training.input_width as usize);
+            let options = planloc_data::ReadOptions {
+                size: Some(size),
+                labels: planloc_data::LabelChoice::GroundTruthIfPresent,
+                ..Default::default()
+            };
+            let dataset = planloc_data::read_dataset(path, &options)
+                .with_context(|| format!("reading the source set {}", path.display()))?;
+            dataset.frames.into_iter().map(|f| f.sample).collect()
+        }
+        None => Vec::new(),
+    };
+    let cloud = CloudNode::start(config, source, None, true).context("starting the cloud node")?;
     tracing::info!("cloud running; robots need its public key {}", cloud.public_key_hex());
     tokio::runtime::Builder::new_current_thread()
         .enable_all()

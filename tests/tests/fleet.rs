@@ -186,3 +186,80 @@ fn a_robot_refuses_a_bundle_that_is_not_what_the_cloud_signed_and_keeps_its_mode
     assert!(robot.rollback());
     assert_eq!(robot.model_version(), None);
 }
+
+#[test]
+fn robots_in_two_buildings_make_two_tasks_and_the_second_round_replays_the_first() {
+    let dir = tempfile::tempdir().unwrap();
+    let endpoint = free_loopback_endpoint().unwrap();
+    let initial = FastScnnConfig::new().with_input_height(INPUT.0 as usize).with_input_width(INPUT.1 as usize);
+    let cloud =
+        CloudNode::start(cloud_config(dir.path(), &endpoint), Vec::new(), Some(initial.init(&cpu_device())), false)
+            .unwrap();
+    let key = public_key_file(&cloud, dir.path());
+    let mut robots = Vec::new();
+    for (id, style, seed) in [("r1", Style::Garage, 21), ("r2", Style::Office, 22)] {
+        let building = dir.path().join(id).with_extension("world");
+        let world = simulate_small(style, seed, 4, &building);
+        let robot =
+            EdgeNode::start(robot_config(dir.path(), id, &building.join("floorplan.ply"), &endpoint, &key)).unwrap();
+        robot.run_mission(&building.join(&world.trajectories[0].bag), Pace::Fastest).unwrap();
+        assert!(robot.flush(Duration::from_secs(20)));
+        robots.push(robot);
+    }
+    let tasks = cloud.frames_per_task();
+    assert_eq!(tasks.len(), 2, "{tasks:?}");
+    assert_eq!(tasks[0].0, *robots[0].floorplan_id());
+    assert_eq!(tasks[1].0, *robots[1].floorplan_id());
+    let first = cloud.train_round(&tasks[0].0).unwrap();
+    assert!(first.memory_tasks.is_empty(), "nothing to replay in the first task: {:?}", first.memory_tasks);
+    let second = cloud.train_round(&tasks[1].0).unwrap();
+    assert_eq!(second.memory_tasks, [tasks[0].0.as_str().to_string()]);
+    assert!(second.replayed_frames > 0);
+    assert_eq!(second.manifest.floorplans, [tasks[0].0.clone(), tasks[1].0.clone()]);
+    assert_eq!(second.manifest.parent, Some(first.manifest.version));
+    for robot in &robots {
+        wait_until("both robots run version 2", Duration::from_secs(30), || robot.model_version() == Some(2));
+    }
+}
+
+#[test]
+fn a_python_zenoh_subscriber_receives_and_decodes_a_robots_frames() {
+    use std::io::{BufRead, BufReader};
+    let dir = tempfile::tempdir().unwrap();
+    let garage = dir.path().join("garage");
+    let world = simulate_small(Style::Garage, 11, 4, &garage);
+    let robot_endpoint = free_loopback_endpoint().unwrap();
+    let mut config =
+        robot_config(dir.path(), "r1", &garage.join("floorplan.ply"), "tcp/127.0.0.1:1", Path::new("none"));
+    config.fleet.zenoh.listen = vec![robot_endpoint.clone()];
+    config.fleet.zenoh.connect = Vec::new();
+    config.robot.cloud_public_key = None;
+    let robot = EdgeNode::start(config).unwrap();
+    let mut python = std::process::Command::new("python3")
+        .arg(planloc_tests::python_script("subscribe_frames.py"))
+        .args([&robot_endpoint, "test", "3", "30"])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("python3 with eclipse-zenoh (ops/test.sh installs it)");
+    let mut lines = BufReader::new(python.stdout.take().unwrap()).lines();
+    assert_eq!(lines.next().unwrap().unwrap(), "ready");
+    // No cloud acks them, so the robot keeps resending: a late subscription still gets frames.
+    let mission = robot.run_mission(&garage.join(&world.trajectories[0].bag), Pace::Recorded).unwrap();
+    assert!(mission.frames_queued >= 3, "{mission:?}");
+    let summary: serde_json::Value = serde_json::from_str(&lines.next().unwrap().unwrap()).unwrap();
+    python.wait().unwrap();
+    let frames = summary["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 3, "{summary}");
+    for frame in frames {
+        assert_eq!(frame["robot"], "r1");
+        assert_eq!(frame["encoding"], "application/cbor");
+        assert_eq!(frame["rgb_mode"], "RGB");
+        assert_eq!(frame["rgb_size"], serde_json::json!([64, 48]));
+        assert_eq!(frame["label_mode"], "L");
+        assert!(frame["label_values"].as_array().unwrap().iter().all(|v| [0, 1, 255].contains(&v.as_u64().unwrap())));
+        let key = frame["key"].as_str().unwrap();
+        assert!(
+            key.starts_with("planloc/test/env/") && key.ends_with(&format!("/robot/r1/pseudolabel/{}", frame["seq"]))
+        );
+    }
+}

@@ -88,6 +88,8 @@ impl Iterator for PseudolabelRun<'_> {
         loop {
             let frame = match self.frames.next()? {
                 Ok(frame) => frame,
+                // A broken scan that would not have been labelled anyway is no loss.
+                Err(SensorError::BadFrame { index, .. }) if !index.is_multiple_of(every) => continue,
                 Err(e) => return Some(Err(e.into())),
             };
             if !frame.index.is_multiple_of(every) {

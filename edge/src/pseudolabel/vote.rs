@@ -45,7 +45,7 @@ pub fn vote_superpixels(
         else {
             continue;
         };
-        let tally = &mut tallies[superpixel as usize];
+        let Some(tally) = tallies.get_mut(superpixel as usize) else { continue };
         match label {
             LabelMask::BACKGROUND => tally.background += 1,
             LabelMask::FOREGROUND => tally.foreground += 1,
@@ -78,8 +78,12 @@ pub fn vote_superpixels(
             if t.foreground > t.background { LabelMask::FOREGROUND } else { LabelMask::BACKGROUND }
         })
         .collect();
-    let labels = superpixels.labels.iter().map(|&s| decided[s as usize]).collect();
-    let mask = LabelMask::from_raw(superpixels.width as u32, superpixels.height as u32, labels)
-        .expect("invariant: one label per pixel, each 0, 1 or 255");
+    let (width, height) = (superpixels.width as u32, superpixels.height as u32);
+    let pixel_label = |i: usize| {
+        let superpixel = superpixels.labels.get(i).map(|&s| s as usize);
+        superpixel.and_then(|s| decided.get(s)).copied().unwrap_or(LabelMask::IGNORE)
+    };
+    let labels = (0..width as usize * height as usize).map(pixel_label).collect();
+    let mask = LabelMask::from_raw(width, height, labels).expect("invariant: width x height labels, each 0, 1 or 255");
     (mask, counts)
 }

@@ -69,11 +69,19 @@ pub fn project_points(
     let (width, height) = (projector.camera.width, projector.camera.height);
     let mut nearest_range_m = vec![f32::INFINITY; width as usize * height as usize];
     let mut in_image: Vec<ImagePoint> = Vec::new();
+    let steps = Steps {
+        azimuth: resolution.azimuth_step_rad.sin_cos(),
+        elevation: resolution.elevation_step_rad.sin_cos(),
+        centre_px: [
+            projector.camera.fx * resolution.azimuth_step_rad,
+            projector.camera.fy * resolution.elevation_step_rad,
+        ],
+    };
     let (max_half_width, max_half_height) = (MAX_FOOTPRINT_SHARE * width as f64, MAX_FOOTPRINT_SHARE * height as f64);
     for (i, p_lidar) in points_lidar.iter().enumerate() {
         let Some(([u, v], p_camera)) = projector.project(p_lidar) else { continue };
         let range_m = p_camera.coords.norm() as f32;
-        let [half_width, half_height] = footprint_px(projector, p_lidar, [u, v], resolution);
+        let [half_width, half_height] = footprint_px(projector, p_lidar, [u, v], &steps);
         let (half_width, half_height) =
             (half_width.clamp(0.5, max_half_width), half_height.clamp(0.5, max_half_height));
         // Pixel centres within the footprint; it always holds the point's own pixel.
@@ -100,34 +108,44 @@ pub fn project_points(
     CameraProjection { width, height, hidden: before - in_image.len(), visible: in_image, nearest_range_m }
 }
 
+/// Sines and cosines of the LiDAR's steps, once per scan.
+struct Steps {
+    azimuth: (f64, f64),
+    elevation: (f64, f64),
+    /// The steps in pixels at the image centre, for neighbours that do not project.
+    centre_px: [f64; 2],
+}
+
 /// Half width and half height in pixels of a point's footprint: the bounding box of
 /// ±[`FOOTPRINT_STEPS`] azimuth and elevation steps around it, as projected.
-fn footprint_px(
-    projector: &LidarToCamera,
-    p_lidar: &Point3<f64>,
-    uv: [f64; 2],
-    resolution: &LidarResolution,
-) -> [f64; 2] {
-    let range = p_lidar.coords.norm();
-    let azimuth = p_lidar.y.atan2(p_lidar.x);
-    let elevation = p_lidar.z.atan2(p_lidar.x.hypot(p_lidar.y));
-    let at = |azimuth: f64, elevation: f64| {
-        let (sa, ca) = azimuth.sin_cos();
-        let (se, ce) = elevation.sin_cos();
-        Point3::new(range * ce * ca, range * ce * sa, range * se)
+fn footprint_px(projector: &LidarToCamera, p: &Point3<f64>, uv: [f64; 2], steps: &Steps) -> [f64; 2] {
+    let fallback = steps.centre_px;
+    let horizontal = p.x.hypot(p.y);
+    if horizontal < 1e-9 {
+        return [FOOTPRINT_STEPS * fallback[0], FOOTPRINT_STEPS * fallback[1]];
+    }
+    // The neighbours at the same range one step away: rotated about the spin axis, and about
+    // the horizontal axis across the point's azimuth (`up` is range times the unit vector of
+    // growing elevation).
+    let (sin_a, cos_a) = steps.azimuth;
+    let (sin_e, cos_e) = steps.elevation;
+    let up = [-p.z * p.x / horizontal, -p.z * p.y / horizontal, horizontal];
+    let along_ring = |sign: f64| Point3::new(p.x * cos_a - sign * p.y * sin_a, sign * p.x * sin_a + p.y * cos_a, p.z);
+    let across_rings = |sign: f64| {
+        Point3::new(
+            p.x * cos_e + sign * up[0] * sin_e,
+            p.y * cos_e + sign * up[1] * sin_e,
+            p.z * cos_e + sign * up[2] * sin_e,
+        )
     };
-    // Pixel offset to the neighbour one step away (the other side if that one leaves the image).
-    let offset = |d_azimuth: f64, d_elevation: f64| {
+    // Pixel offset to a neighbour (the one on the other side if the first leaves the image).
+    let offset = |neighbour: &dyn Fn(f64) -> Point3<f64>| {
         [1.0, -1.0].into_iter().find_map(|sign| {
-            let ([u, v], _) = projector.project(&at(azimuth + sign * d_azimuth, elevation + sign * d_elevation))?;
-            Some([u - uv[0], v - uv[1]])
+            let ([u, v], _) = projector.project(&neighbour(sign))?;
+            Some([(u - uv[0]).abs(), (v - uv[1]).abs()])
         })
     };
-    let (fx, fy) = (projector.camera.fx, projector.camera.fy);
-    let along_ring = offset(resolution.azimuth_step_rad, 0.0).unwrap_or([fx * resolution.azimuth_step_rad, 0.0]);
-    let across_rings = offset(0.0, resolution.elevation_step_rad).unwrap_or([0.0, fy * resolution.elevation_step_rad]);
-    [
-        FOOTPRINT_STEPS * (along_ring[0].abs() + across_rings[0].abs()),
-        FOOTPRINT_STEPS * (along_ring[1].abs() + across_rings[1].abs()),
-    ]
+    let a = offset(&along_ring).unwrap_or([fallback[0], 0.0]);
+    let e = offset(&across_rings).unwrap_or([0.0, fallback[1]]);
+    [FOOTPRINT_STEPS * (a[0] + e[0]), FOOTPRINT_STEPS * (a[1] + e[1])]
 }
