@@ -3,17 +3,22 @@
 //! ICP on the same scan and plan (written to `PLANLOC_ICP_CASE`, default
 //! `target/icp-case/`).
 //!
+//! The plan is indexed as `Floorplan::load` does it (BVH and closest-point grid, built once per
+//! building, timed apart); `register_bvh_only` is the same registration without the grid.
+//!
 //! `cargo bench -p planloc-edge --bench icp`, then `python3 ops/bench/icp_open3d.py DIR`.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use planloc_config::IcpConfig;
-use planloc_edge::icp::{prepare_scan, register};
+use planloc_edge::floorplan::{PLAN_GRID_CELL_M, PLAN_GRID_REACH_M};
+use planloc_edge::icp::{estimate_normals, prepare_scan, register, subsample_by_density};
 use planloc_mesh::MeshIndex;
 use rand::SeedableRng;
 use std::hint::black_box;
 use std::io::Write;
 use std::path::PathBuf;
+use std::time::{Duration, Instant};
 
 fn case() -> (MeshIndex, Vec<Point3<f64>>, Isometry3<f64>, Isometry3<f64>) {
     let building =
@@ -60,22 +65,54 @@ fn write_case(plan: &MeshIndex, points: &[Point3<f64>], truth: &Isometry3<f64>, 
     eprintln!("ICP case written to {}", dir.display());
 }
 
+/// Median wall time of `runs` calls of `f`.
+fn median_time(runs: usize, mut f: impl FnMut()) -> Duration {
+    let mut times: Vec<Duration> = (0..runs)
+        .map(|_| {
+            let start = Instant::now();
+            f();
+            start.elapsed()
+        })
+        .collect();
+    times.sort();
+    times[runs / 2]
+}
+
 fn bench_icp(c: &mut Criterion) {
-    let (plan, points, truth, start) = case();
-    write_case(&plan, &points, &truth, &start);
+    let (bvh_only, points, truth, start) = case();
+    write_case(&bvh_only, &points, &truth, &start);
+    let build = Instant::now();
+    let plan = MeshIndex::new(bvh_only.mesh()).expect("plan");
+    let bvh_ms = build.elapsed().as_secs_f64() * 1e3;
+    let build = Instant::now();
+    let plan = plan.with_closest_point_grid(PLAN_GRID_CELL_M, PLAN_GRID_REACH_M);
+    let grid_ms = build.elapsed().as_secs_f64() * 1e3;
+    eprintln!("plan index: BVH {bvh_ms:.1} ms, closest-point grid {grid_ms:.1} ms more: {plan:?}");
     let config = IcpConfig::default();
     let scan = prepare_scan(&points, &config);
-    let result = register(&plan, &scan, &start, &config);
-    let error = truth.inverse() * result.map_from_lidar;
-    eprintln!(
-        "{} points ({} after subsampling): {} iterations, error {:.1} mm / {:.3} deg, failure {:?}",
-        points.len(),
-        scan.points_lidar.len(),
-        result.iterations,
-        error.translation.vector.norm() * 1e3,
-        error.rotation.angle().to_degrees(),
-        result.failure
-    );
+    for (name, index) in [("grid", &plan), ("BVH only", &bvh_only)] {
+        let result = register(index, &scan, &start, &config);
+        let error = truth.inverse() * result.map_from_lidar;
+        eprintln!(
+            "{name}: {} points ({} after subsampling): {} iterations, {} associations, rms {:.2} mm, \
+             error {:.2} mm / {:.4} deg, failure {:?}",
+            points.len(),
+            scan.points_lidar.len(),
+            result.iterations,
+            result.associations,
+            result.rms_residual_m * 1e3,
+            error.translation.vector.norm() * 1e3,
+            error.rotation.angle().to_degrees(),
+            result.failure
+        );
+    }
+    // The parts of prepare_scan, for the breakdown (median of 21).
+    let subsampled = subsample_by_density(&points, config.max_density_points_per_m3);
+    let subsample =
+        median_time(21, || drop(black_box(subsample_by_density(&points, config.max_density_points_per_m3))));
+    let normals = median_time(21, || drop(black_box(estimate_normals(&subsampled, config.normal_neighbours))));
+    eprintln!("subsampling {:.2} ms, normals {:.2} ms", subsample.as_secs_f64() * 1e3, normals.as_secs_f64() * 1e3);
+
     let mut group = c.benchmark_group("icp_16x1024");
     group.sample_size(20);
     group.bench_function("prepare_scan", |b| b.iter(|| prepare_scan(black_box(&points), &config)));
@@ -83,6 +120,7 @@ fn bench_icp(c: &mut Criterion) {
     group.bench_function("prepare_and_register", |b| {
         b.iter(|| register(&plan, &prepare_scan(black_box(&points), &config), &start, &config))
     });
+    group.bench_function("register_bvh_only", |b| b.iter(|| register(&bvh_only, black_box(&scan), &start, &config)));
     group.finish();
 }
 

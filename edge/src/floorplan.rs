@@ -4,6 +4,14 @@ use planloc_mesh::{MeshError, MeshIndex, load_mesh};
 use planloc_protocol::FloorplanId;
 use std::path::{Path, PathBuf};
 
+/// Cell edge of the plan's closest-point grid, metres: queries test one or two triangles, and
+/// an office's grid takes some 100 ms and 1 MB (20 cm cells query no faster and cost twice).
+pub const PLAN_GRID_CELL_M: f64 = 0.25;
+
+/// Closest-point queries up to this distance use the grid (larger ones the BVH): ICP's
+/// association limit (DESIGN section 5) covers pseudolabelling's 0.1 m too.
+pub const PLAN_GRID_REACH_M: f64 = 2.0;
+
 pub struct Floorplan {
     pub path: PathBuf,
     /// Hex SHA-256 of the file's bytes: the continual-learning task of this building.
@@ -32,7 +40,7 @@ impl Floorplan {
         Ok(Floorplan {
             path: path.into(),
             id: FloorplanId::from_mesh_bytes(&bytes),
-            index: MeshIndex::from_mesh(loaded.mesh)?,
+            index: MeshIndex::from_mesh(loaded.mesh)?.with_closest_point_grid(PLAN_GRID_CELL_M, PLAN_GRID_REACH_M),
             degenerate_dropped: loaded.degenerate_dropped,
         })
     }

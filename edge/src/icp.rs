@@ -1,17 +1,19 @@
 //! Point-to-plane ICP of a LiDAR scan against the floorplan's triangles (DESIGN section 5, the
 //! paper's appendix "Localisation Parameters").
 //!
-//! Each scan point is associated with the closest point on the plan (exact, through the mesh
-//! BVH) and that triangle's normal; the farthest 20 % of associations and those whose scan
-//! normal disagrees with the plan's are dropped; a linearised point-to-plane step is solved in
-//! 6 or 4 degrees of freedom; repeat until the step is small.
+//! Each scan point is associated with the closest point on the plan (exact, through the plan's
+//! closest-point grid or the mesh BVH) and that triangle's normal; the farthest 20 % of
+//! associations and those whose scan normal disagrees with the plan's are dropped; a
+//! linearised point-to-plane step is solved in 6 or 4 degrees of freedom; repeat until the
+//! step is small.
 
-use crate::kdtree::KdTree;
-use nalgebra::{Isometry3, Matrix4, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector4, Vector6};
+use crate::kdtree::{ChainedQueries, KdTree};
+use nalgebra::{Isometry3, Matrix3, Matrix4, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector4, Vector6};
 use planloc_config::{Dof, IcpConfig};
 use planloc_mesh::MeshIndex;
 use rayon::prelude::*;
 use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
 
 /// A scan ready for registration: subsampled points with normals, LiDAR frame.
 #[derive(Debug, Clone, Default)]
@@ -73,21 +75,45 @@ const DENSITY_VOXEL_M: f64 = 0.1;
 /// first points of each voxel in scan order, so the result is deterministic).
 pub fn subsample_by_density(points: &[Point3<f64>], max_points_per_m3: f64) -> Vec<Point3<f64>> {
     let per_voxel = (max_points_per_m3 * DENSITY_VOXEL_M.powi(3)).floor().max(1.0) as u32;
-    let mut counts: HashMap<[i32; 3], u32> = HashMap::with_capacity(points.len());
+    let mut counts: HashMap<(i32, i32, i32), u32, BuildHasherDefault<VoxelHasher>> =
+        HashMap::with_capacity_and_hasher(points.len(), Default::default());
     points
         .iter()
         .filter(|p| {
-            let key = [
+            let key = (
                 (p.x / DENSITY_VOXEL_M).floor() as i32,
                 (p.y / DENSITY_VOXEL_M).floor() as i32,
                 (p.z / DENSITY_VOXEL_M).floor() as i32,
-            ];
+            );
             let count = counts.entry(key).or_insert(0);
             *count += 1;
             *count <= per_voxel
         })
         .copied()
         .collect()
+}
+
+/// The Fx hash (rustc's) for voxel keys: the default SipHash resists collision attacks, which a
+/// scan cannot mount, at several times the cost.
+#[derive(Default)]
+struct VoxelHasher(u64);
+
+impl Hasher for VoxelHasher {
+    fn write(&mut self, bytes: &[u8]) {
+        bytes.iter().for_each(|&b| self.write_u64(u64::from(b)));
+    }
+
+    fn write_i32(&mut self, i: i32) {
+        self.write_u64(u64::from(i as u32));
+    }
+
+    fn write_u64(&mut self, i: u64) {
+        self.0 = (self.0.rotate_left(5) ^ i).wrapping_mul(0x51_7c_c1_b7_27_22_0a_95);
+    }
+
+    fn finish(&self) -> u64 {
+        self.0
+    }
 }
 
 /// Normal of a neighbourhood: its smallest principal axis, if it spreads in two directions.
@@ -97,20 +123,50 @@ fn plane_normal(points: &[Point3<f64>], neighbours: &[(f64, u32)]) -> Option<Vec
     }
     let mean =
         neighbours.iter().fold(Vector3::zeros(), |s, (_, i)| s + points[*i as usize].coords) / neighbours.len() as f64;
-    let mut covariance = nalgebra::Matrix3::zeros();
+    let mut covariance = Matrix3::zeros();
     for (_, i) in neighbours {
         let d = points[*i as usize].coords - mean;
         covariance += d * d.transpose();
     }
-    let eigen = covariance.symmetric_eigen();
-    let mut order = [0usize, 1, 2];
-    order.sort_by(|&a, &b| eigen.eigenvalues[a].total_cmp(&eigen.eigenvalues[b]));
-    let (smallest, middle, largest) = (order[0], eigen.eigenvalues[order[1]], eigen.eigenvalues[order[2]]);
+    let [smallest, middle, largest] = symmetric_eigenvalues(&covariance);
     // Points along one LiDAR ring are a line whose noise would give a random "normal".
     if largest.is_nan() || largest <= 0.0 || middle < 0.1 * largest {
         return None;
     }
-    Some(eigen.eigenvectors.column(smallest).into_owned())
+    if middle - smallest < 1e-3 * largest {
+        // Nearly equal small eigenvalues: the closed form below is ill-conditioned there (and
+        // such a blob has no clear normal); the iterative solver is exact, and rare.
+        let eigen = covariance.symmetric_eigen();
+        let smallest = (0..3).min_by(|&a, &b| eigen.eigenvalues[a].total_cmp(&eigen.eigenvalues[b]))?;
+        return Some(eigen.eigenvectors.column(smallest).into_owned());
+    }
+    // The smallest eigenvalue is simple: `covariance - smallest I` has rank 2 and its null
+    // space, the normal, is the cross product of two of its rows (the best conditioned pair).
+    let m = covariance - Matrix3::from_diagonal_element(smallest);
+    let rows = [m.row(0).transpose(), m.row(1).transpose(), m.row(2).transpose()];
+    let normal = [rows[0].cross(&rows[1]), rows[0].cross(&rows[2]), rows[1].cross(&rows[2])]
+        .into_iter()
+        .max_by(|a, b| a.norm_squared().total_cmp(&b.norm_squared()))?;
+    Some(normal.normalize())
+}
+
+/// Eigenvalues of a symmetric 3x3 matrix, ascending, in closed form (the trigonometric solution
+/// of the characteristic cubic, Smith 1961): several times faster than an iterative solver,
+/// and normals are estimated for every scan point.
+fn symmetric_eigenvalues(a: &Matrix3<f64>) -> [f64; 3] {
+    let q = a.trace() / 3.0;
+    let off = a[(0, 1)].powi(2) + a[(0, 2)].powi(2) + a[(1, 2)].powi(2);
+    let p2 = (a[(0, 0)] - q).powi(2) + (a[(1, 1)] - q).powi(2) + (a[(2, 2)] - q).powi(2) + 2.0 * off;
+    if p2 <= 0.0 || p2.is_nan() {
+        return [q; 3];
+    }
+    let p = (p2 / 6.0).sqrt();
+    let b = (a - Matrix3::from_diagonal_element(q)) / p;
+    let phi = (b.determinant() / 2.0).clamp(-1.0, 1.0).acos() / 3.0;
+    let largest = q + 2.0 * p * phi.cos();
+    let smallest = q + 2.0 * p * (phi + 2.0 * std::f64::consts::FRAC_PI_3).cos();
+    let middle = (3.0 * q - largest - smallest).clamp(smallest, largest);
+    [smallest, middle, largest]
 }
 
 /// Normal of each point from its `k` nearest neighbours, oriented towards the sensor at the
@@ -118,16 +174,20 @@ fn plane_normal(points: &[Point3<f64>], neighbours: &[(f64, u32)]) -> Option<Vec
 /// neighbours reach the next ring; `None` where even they do not span a plane.
 pub fn estimate_normals(points: &[Point3<f64>], k: usize) -> Vec<Option<Vector3<f64>>> {
     let tree = KdTree::new(points);
+    // Each worker takes a run of points in scan order: consecutive queries bound each other.
     points
         .par_iter()
-        .map_init(Vec::new, |neighbours, p| {
-            tree.nearest(p, k, neighbours);
-            let n = plane_normal(points, neighbours).or_else(|| {
-                tree.nearest(p, 4 * k, neighbours);
-                plane_normal(points, neighbours)
-            })?;
-            Some(if n.dot(&-p.coords) < 0.0 { -n } else { n })
-        })
+        .map_init(
+            || (Vec::new(), ChainedQueries::default(), ChainedQueries::default()),
+            |(neighbours, chain, wide_chain), p| {
+                chain.nearest(&tree, p, k, neighbours);
+                let n = plane_normal(points, neighbours).or_else(|| {
+                    wide_chain.nearest(&tree, p, 4 * k, neighbours);
+                    plane_normal(points, neighbours)
+                })?;
+                Some(if n.dot(&-p.coords) < 0.0 { -n } else { n })
+            },
+        )
         .collect()
 }
 
@@ -146,45 +206,44 @@ struct Association {
     n_map: Vector3<f64>,
 }
 
+/// The associations of the scan at `map_from_lidar`, into `out` (reused across iterations).
 fn associate(
     plan: &MeshIndex,
     scan: &PreparedScan,
     map_from_lidar: &Isometry3<f64>,
     config: &IcpConfig,
-) -> Vec<Association> {
+    out: &mut Vec<Association>,
+) {
     let sensor = Point3::from(map_from_lidar.translation.vector);
     let cos_max = config.max_normal_angle_rad.cos();
-    scan.points_lidar
-        .par_iter()
-        .zip(scan.normals_lidar.par_iter())
-        .filter_map(|(p, n)| {
-            let p_map = map_from_lidar * p;
-            let closest = plan.closest_point_within(&p_map, config.max_association_distance_m)?;
-            let towards_sensor = closest.normal.dot(&(sensor - closest.point)) >= 0.0;
-            let facing = if towards_sensor { closest.normal } else { -closest.normal };
-            // The paper's normal test, with the scan normal facing the sensor and the plan's
-            // outward normal as it is: the back of a wall fails it, so a scan cannot slide a
-            // wall's thickness and sit on the wall's far face. Points without a normal (rings
-            // on the floor) skip the test.
-            if let Some(n) = n {
-                let plan_normal = if config.two_sided_plan { facing } else { closest.normal };
-                if (map_from_lidar.rotation * n).dot(&plan_normal) < cos_max {
-                    return None;
-                }
+    out.clear();
+    let associations = scan.points_lidar.par_iter().zip(scan.normals_lidar.par_iter()).filter_map(|(p, n)| {
+        let p_map = map_from_lidar * p;
+        let closest = plan.closest_point_within(&p_map, config.max_association_distance_m)?;
+        let towards_sensor = closest.normal.dot(&(sensor - closest.point)) >= 0.0;
+        let facing = if towards_sensor { closest.normal } else { -closest.normal };
+        // The paper's normal test, with the scan normal facing the sensor and the plan's
+        // outward normal as it is: the back of a wall fails it, so a scan cannot slide a
+        // wall's thickness and sit on the wall's far face. Points without a normal (rings
+        // on the floor) skip the test.
+        if let Some(n) = n {
+            let plan_normal = if config.two_sided_plan { facing } else { closest.normal };
+            if (map_from_lidar.rotation * n).dot(&plan_normal) < cos_max {
+                return None;
             }
-            Some(Association { distance_m: closest.distance_m, p_map, q_map: closest.point, n_map: facing })
-        })
-        .collect()
+        }
+        Some(Association { distance_m: closest.distance_m, p_map, q_map: closest.point, n_map: facing })
+    });
+    out.par_extend(associations);
 }
 
 /// Keeps the `ratio` closest associations.
-fn trim(mut associations: Vec<Association>, ratio: f64) -> Vec<Association> {
+fn trim(associations: &mut Vec<Association>, ratio: f64) {
     let keep = ((associations.len() as f64) * ratio).ceil() as usize;
     if keep < associations.len() && keep > 0 {
         associations.select_nth_unstable_by(keep - 1, |a, b| a.distance_m.total_cmp(&b.distance_m));
         associations.truncate(keep);
     }
-    associations
 }
 
 /// One linearised point-to-plane step about `center`: the rotation vector and translation that
@@ -248,10 +307,12 @@ pub fn register(
     // within the maximum distance, then refine with the configured trimming.
     let coarse_iterations = if config.trimmed_ratio < 1.0 { config.max_iterations / 2 } else { 0 };
     let mut coarse = coarse_iterations > 0;
+    let mut associations = Vec::with_capacity(scan.points_lidar.len());
     for iteration in 1..=config.max_iterations {
         result.iterations = iteration;
         let ratio = if coarse { 1.0 } else { config.trimmed_ratio };
-        let associations = trim(associate(plan, scan, &pose, config), ratio);
+        associate(plan, scan, &pose, config, &mut associations);
+        trim(&mut associations, ratio);
         result.associations = associations.len();
         let center = Point3::from(pose.translation.vector);
         let step = if associations.len() < 6 { None } else { solve_step(&associations, &center, config.dof) };
@@ -350,6 +411,24 @@ mod tests {
     }
 
     #[test]
+    fn the_plan_grid_gives_the_bvh_registration() {
+        let plan = office_plan();
+        let gridded = MeshIndex::new(plan.mesh()).unwrap().with_closest_point_grid(0.2, 2.0);
+        let truth = Isometry3::from_parts(
+            Translation3::new(6.0, 7.0, 1.0),
+            UnitQuaternion::from_euler_angles(0.01, -0.02, 0.4),
+        );
+        let config = IcpConfig::default();
+        let scan = prepare_scan(&scan_of(&plan, &truth), &config);
+        let start = Translation3::new(0.2, -0.15, 0.05) * truth;
+        let (a, b) = (register(&plan, &scan, &start, &config), register(&gridded, &scan, &start, &config));
+        assert!(a.failure.is_none() && b.failure.is_none(), "{:?} {:?}", a.failure, b.failure);
+        assert_eq!(a.iterations, b.iterations);
+        let (dt, dr) = error(&a.map_from_lidar, &b.map_from_lidar);
+        assert!(dt < 1e-6 && dr < 1e-7, "{dt} m, {dr} rad apart");
+    }
+
+    #[test]
     fn four_dof_keeps_roll_and_pitch_and_finds_yaw() {
         let plan = office_plan();
         let truth =
@@ -400,6 +479,50 @@ mod tests {
         let sparse: Vec<Point3<f64>> = (0..100).map(|i| Point3::new(i as f64, 0.0, 0.0)).collect();
         assert_eq!(subsample_by_density(&sparse, 10_000.0).len(), 100);
         let _ = TriangleMesh::default();
+    }
+
+    #[test]
+    fn closed_form_normals_match_the_iterative_eigensolver() {
+        use rand::Rng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut checked = 0;
+        for _ in 0..2000 {
+            // Noisy patches of every shape: lines, planes, blobs, at any orientation.
+            let axes = [rng.random_range(0.0..1.0), rng.random_range(0.0..1.0), rng.random_range(0.0..0.1f64)];
+            let rotation = UnitQuaternion::from_euler_angles(
+                rng.random_range(-3.0..3.0),
+                rng.random_range(-3.0..3.0),
+                rng.random_range(-3.0..3.0),
+            );
+            let points: Vec<Point3<f64>> = (0..10)
+                .map(|_| {
+                    let local = Vector3::from_fn(|i, _| axes[i] * rng.random_range(-1.0..1.0));
+                    Point3::new(5.0, -3.0, 1.0) + rotation * local
+                })
+                .collect();
+            let neighbours: Vec<(f64, u32)> = (0..10).map(|i| (0.0, i)).collect();
+            let mut covariance = Matrix3::zeros();
+            let mean = points.iter().fold(Vector3::zeros(), |s, p| s + p.coords) / 10.0;
+            for p in &points {
+                covariance += (p.coords - mean) * (p.coords - mean).transpose();
+            }
+            let eigen = covariance.symmetric_eigen();
+            let mut values: Vec<f64> = eigen.eigenvalues.iter().copied().collect();
+            values.sort_by(f64::total_cmp);
+            let closed = symmetric_eigenvalues(&covariance);
+            for (a, b) in closed.iter().zip(&values) {
+                assert!((a - b).abs() < 1e-9 * values[2], "{closed:?} {values:?}");
+            }
+            let expected = values[1] >= 0.1 * values[2];
+            assert_eq!(plane_normal(&points, &neighbours).is_some(), expected);
+            if let Some(n) = plane_normal(&points, &neighbours) {
+                let smallest = (0..3).min_by(|&a, &b| eigen.eigenvalues[a].total_cmp(&eigen.eigenvalues[b])).unwrap();
+                let reference = eigen.eigenvectors.column(smallest).into_owned();
+                assert!(n.dot(&reference).abs() > 1.0 - 1e-9, "{n:?} {reference:?}");
+                checked += 1;
+            }
+        }
+        assert!(checked > 500, "{checked}");
     }
 
     #[test]

@@ -4,6 +4,10 @@
 //! point are then recomputed in `f64` on the original triangle, so results are exact to
 //! `f64` rounding except when two triangles are within `f32` noise (~1e-6 of the mesh size)
 //! of each other, where either may be reported.
+//!
+//! [`MeshIndex::with_closest_point_grid`] adds a voxel grid of candidate triangles
+//! (`grid.rs`) that answers bounded closest-point queries near the mesh without the BVH,
+//! exactly in `f64`.
 
 use nalgebra::{Point3, Vector3};
 use parry3d::query::Ray;
@@ -11,6 +15,7 @@ use parry3d::shape::{CompositeShapeRef, TriMesh};
 
 use crate::convert::{point_to_parry, vector_to_parry};
 use crate::geometry::closest_point_on_triangle;
+use crate::grid::{ClosestPointGrid, GridAnswer};
 use crate::mesh::{is_degenerate, triangle_normal};
 use crate::{MeshError, TriangleMesh};
 
@@ -59,6 +64,8 @@ pub struct MeshIndex {
     origin_m: Vector3<f64>,
     /// parry's triangle `k` is input triangle `input_triangle[k]`.
     input_triangle: Vec<u32>,
+    /// Candidate triangles per voxel for closest points near the mesh, if built.
+    grid: Option<ClosestPointGrid>,
 }
 
 impl std::fmt::Debug for MeshIndex {
@@ -67,6 +74,7 @@ impl std::fmt::Debug for MeshIndex {
             .field("vertices", &self.mesh.vertices_m.len())
             .field("triangles", &self.mesh.triangles.len())
             .field("indexed_triangles", &self.input_triangle.len())
+            .field("closest_point_grid", &self.grid.as_ref().map(ClosestPointGrid::describe))
             .finish()
     }
 }
@@ -112,7 +120,20 @@ impl MeshIndex {
                 what: format!("parry3d kept {} of {} triangles", trimesh.num_triangles(), input_triangle.len()),
             });
         }
-        Ok(MeshIndex { mesh, trimesh, origin_m, input_triangle })
+        Ok(MeshIndex { mesh, trimesh, origin_m, input_triangle, grid: None })
+    }
+
+    /// Adds a voxel grid (cells of `cell_m`, doubled for very large meshes) that answers
+    /// [`MeshIndex::closest_point_within`] for limits up to `reach_m` by testing the few
+    /// triangles listed for the query's cell, exactly, instead of descending the BVH: several
+    /// times faster for the many queries near a static mesh that ICP makes. Building costs
+    /// some milliseconds per hundred triangles; memory is 4 bytes per cell plus the lists.
+    /// Answers are the same as without the grid, except that between triangles at equal
+    /// distance either may be reported.
+    pub fn with_closest_point_grid(mut self, cell_m: f64, reach_m: f64) -> MeshIndex {
+        let triangles = self.input_triangle.iter().map(|&t| (t, self.mesh.triangle(t as usize)));
+        self.grid = ClosestPointGrid::new(triangles, cell_m, reach_m);
+        self
     }
 
     /// The mesh this index was built from.
@@ -175,6 +196,22 @@ impl MeshIndex {
         // `>=` is false for a NaN limit.
         if !(p.coords.iter().all(|c| c.is_finite()) && max_distance_m >= 0.0) {
             return None;
+        }
+        if let Some(grid) = &self.grid
+            && max_distance_m <= grid.reach_m
+        {
+            match grid.closest(p) {
+                GridAnswer::Closest { point, distance_m, triangle, normal } => {
+                    return (distance_m <= max_distance_m).then_some(ClosestPoint {
+                        point,
+                        distance_m,
+                        triangle,
+                        normal,
+                    });
+                }
+                GridAnswer::Nothing => return None,
+                GridAnswer::Unknown => {}
+            }
         }
         let (k, _) = CompositeShapeRef(&self.trimesh).project_local_point(
             point_to_parry(p, &self.origin_m),

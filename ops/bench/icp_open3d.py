@@ -3,8 +3,11 @@ writes (plan.ply, scan.xyz, poses.json), for the side-by-side figure in BENCHMAR
 
 Open3D registers point clouds, so the plan is sampled into a dense cloud with normals (the
 approach of the paper's own code); planloc projects onto the triangles themselves.
+`registration_icp` builds a k-d tree of the map inside every call; planloc builds its plan
+index once per building. `map_tree_ms` times that tree alone, and `median_ms_without_map_tree`
+is the call less it, the fairer figure next to planloc's per-scan time.
 
-Usage: python3 ops/bench/icp_open3d.py CASE_DIR
+Usage: python3 ops/bench/icp_open3d.py CASE_DIR [RUNS]
 """
 import json
 import statistics
@@ -34,16 +37,25 @@ def run():
     )
     return time.perf_counter() - begin, result
 
+runs = int(sys.argv[2]) if len(sys.argv) > 2 else 10
 times, result = [], None
-for _ in range(10):
+for _ in range(runs):
     seconds, result = run()
     times.append(seconds * 1e3)
+tree_times = []
+for _ in range(runs):
+    begin = time.perf_counter()
+    o3d.geometry.KDTreeFlann(plan)
+    tree_times.append((time.perf_counter() - begin) * 1e3)
 error = np.linalg.inv(truth) @ result.transformation
 angle = np.degrees(np.arccos(np.clip((np.trace(error[:3, :3]) - 1) / 2, -1, 1)))
 print(json.dumps({
     "open3d_version": o3d.__version__,
     "scan_points": len(scan.points),
+    "runs": runs,
     "median_ms": statistics.median(times),
+    "map_tree_ms": statistics.median(tree_times),
+    "median_ms_without_map_tree": statistics.median(times) - statistics.median(tree_times),
     "error_mm": float(np.linalg.norm(error[:3, 3]) * 1e3),
     "error_deg": float(angle),
     "fitness": result.fitness,

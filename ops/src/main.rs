@@ -7,6 +7,7 @@ mod localise_cmd;
 mod node_cmd;
 mod plot;
 mod pseudolabel_cmd;
+mod sequence;
 mod sim_cmd;
 mod train_cmd;
 

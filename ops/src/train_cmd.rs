@@ -104,19 +104,38 @@ pub fn parse_size(s: &str) -> Result<(usize, usize), String> {
 /// early stopping on its loss (the best epoch's weights are kept), lr halved on plateaus,
 /// flip/brightness/hue augmentation. The best weights so far are written to --out after every
 /// improving epoch, so a stopped run leaves usable weights.
+///
+/// With --sequence instead of --data: continual learning over a sequence of buildings, scored
+/// after every stage on every task (the paper's forgetting table), e.g.
+/// `planloc train --sequence source,garage,office --strategy replay --quick --json report.json`.
 #[derive(Debug, Args)]
 pub struct TrainArgs {
+    /// Labelled images: a `planloc sim` folder (world.json), a bag with ground-truth labels
+    /// (folder or .mcap), a `planloc pseudolabel` folder (pseudolabels.jsonl) or a folder in
+    /// NYU-Depth v2's layout (images/, labels/, classes.json or class_map.txt). Repeat for more;
+    /// the kind is found by content.
+    #[arg(long = "data", value_name = "PATH", required_unless_present = "sequence", conflicts_with = "sequence")]
+    data: Vec<PathBuf>,
+    /// Keep every n-th frame (per camera) of the datasets read from disk.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    every_nth: u64,
+    /// NYU folders: a class name that is background besides wall, floor and ceiling (repeatable).
+    #[arg(long = "background-class", value_name = "NAME")]
+    background_class: Vec<String>,
     #[command(flatten)]
-    data: DataArgs,
-    // Issue 7 adds `--sequence source,garage,office --strategy ...` as the alternative to --data.
-    /// Write the weights here (planloc weight file).
-    #[arg(long)]
-    out: PathBuf,
+    sequence: Box<crate::sequence::SequenceArgs>,
+    /// Write the weights here (planloc weight file); with --sequence, the last stage's weights
+    /// (optional: every stage's are in --work).
+    #[arg(long, required_unless_present = "sequence")]
+    out: Option<PathBuf>,
     /// Start from these weights instead of a fresh network (adaptation; the default learning
-    /// rate is then the adaptation rate, 1e-5).
+    /// rate is then the adaptation rate, 1e-5). With --sequence: instead of pretraining on the
+    /// first task.
     #[arg(long, value_name = "WEIGHTS")]
     init: Option<PathBuf>,
     /// Cloud config whose [training] section gives the defaults (default: the paper's values).
+    /// With --sequence its [continual] section too; sizes, epochs and learning rates then come
+    /// from the preset (--quick or the default) and the flags.
     #[arg(long)]
     config: Option<PathBuf>,
     /// Network input HEIGHTxWIDTH, multiples of 32; frames are resized to it (default: the
@@ -145,14 +164,41 @@ pub struct TrainArgs {
     #[arg(long)]
     no_augment: bool,
     /// Pseudolabel folders: train on the pseudolabels or the ground truth.
-    #[arg(long, value_enum, default_value = "pseudo")]
+    #[arg(long, value_enum, default_value = "pseudo", conflicts_with = "sequence")]
     labels: LabelsArg,
     /// Also write every epoch's weights here as epoch-NNNN.plnw.
-    #[arg(long, value_name = "DIR")]
+    #[arg(long, value_name = "DIR", conflicts_with = "sequence")]
     checkpoint_dir: Option<PathBuf>,
-    /// Write the report (epochs, losses, mIoU, stop reason, duration_secs) as JSON here.
+    /// Write the report (epochs, losses, mIoU, stop reason, duration_secs) as JSON here. With
+    /// --sequence: `{"strategy", "stages": [{"trained_on": [..], "miou": {TASK: {"gt", "pseudo"}}}]}`
+    /// and more (hold-out sizes, pseudolabel quality, timings).
     #[arg(long)]
     json: Option<PathBuf>,
+}
+
+impl TrainArgs {
+    fn data_args(&self) -> DataArgs {
+        DataArgs { data: self.data.clone(), every_nth: self.every_nth, background_class: self.background_class.clone() }
+    }
+
+    fn shared_flags(&self) -> crate::sequence::SharedFlags {
+        crate::sequence::SharedFlags {
+            size: self.size,
+            epochs: self.epochs,
+            batch_size: self.batch_size,
+            lr: self.lr,
+            seed: self.seed,
+            patience: self.patience,
+            validation_fraction: self.validation_fraction,
+            no_augment: self.no_augment,
+            init: self.init.clone(),
+            out: self.out.clone(),
+            json: self.json.clone(),
+            config: self.config.clone(),
+            every_nth: self.every_nth as usize,
+            background_class: self.background_class.clone(),
+        }
+    }
 }
 
 /// The training recipe from the config file (or defaults) and the flags.
@@ -210,12 +256,16 @@ fn epoch_json(e: &EpochStats) -> serde_json::Value {
 }
 
 pub fn run(args: TrainArgs) -> Result<()> {
+    if !args.sequence.sequence.is_empty() {
+        return crate::sequence::run(&args.sequence, &args.shared_flags());
+    }
+    let Some(out) = args.out.clone() else { bail!("--out is required with --data") };
     let start = Instant::now();
     let (config, (mut height, mut width)) = train_config(&args)?;
     if let Some(dir) = &args.checkpoint_dir {
         std::fs::create_dir_all(dir).with_context(|| format!("creating --checkpoint-dir {}", dir.display()))?;
     }
-    if let Some(parent) = args.out.parent().filter(|p| !p.as_os_str().is_empty()) {
+    if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
     }
     let model = match &args.init {
@@ -234,7 +284,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
             .with_seed(config.seed)
             .init(&cpu_device()),
     };
-    let datasets = read_datasets(&args.data, (height, width), args.labels.into())?;
+    let datasets = read_datasets(&args.data_args(), (height, width), args.labels.into())?;
     let samples: Vec<&planloc_model::Sample> = datasets.iter().flat_map(|d| d.samples()).collect();
     if samples.is_empty() {
         bail!("no frames to train on");
@@ -269,7 +319,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         }
         let mut saved = Ok(());
         if stats.improved {
-            saved = save_atomic(model, &args.out);
+            saved = save_atomic(model, &out);
         }
         if let (Ok(()), Some(dir)) = (&saved, &args.checkpoint_dir) {
             saved = save_atomic(model, &dir.join(format!("epoch-{:04}.plnw", stats.epoch)));
@@ -285,9 +335,9 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let (best, report) = planloc_model::train_observing(model, &samples, &config, &no_extra_loss, &mut progress)?;
     bar.finish_and_clear();
     if let Some(e) = checkpoint_error {
-        return Err(e.context(format!("writing a checkpoint to {}", args.out.display())));
+        return Err(e.context(format!("writing a checkpoint to {}", out.display())));
     }
-    save_atomic(&best, &args.out).with_context(|| format!("writing --out {}", args.out.display()))?;
+    save_atomic(&best, &out).with_context(|| format!("writing --out {}", out.display()))?;
 
     let best_stats = report.history.iter().find(|e| e.epoch == report.best_epoch);
     let last = report.history.last();
@@ -300,11 +350,11 @@ pub fn run(args: TrainArgs) -> Result<()> {
         report.best_val_loss,
         best_stats.and_then(|e| e.val_miou).map_or("-".to_string(), |m| format!("{m:.3}")),
         duration_secs,
-        args.out.display()
+        out.display()
     );
     if let Some(path) = &args.json {
         let report_json = json!({
-            "out": args.out,
+            "out": out,
             "init": args.init,
             "size": [height, width],
             "datasets": datasets.iter().map(dataset_json).collect::<Vec<_>>(),

@@ -203,6 +203,42 @@ fn closest_point_on_many_triangles_matches_brute_force() {
 }
 
 #[test]
+fn closest_point_grid_gives_the_bvh_answers() {
+    let mut rng = StdRng::seed_from_u64(12);
+    // Scattered triangles, and a room whose walls meet at edges and corners.
+    let mut scattered = TriangleMesh::default();
+    for _ in 0..300 {
+        let c = random_point(&mut rng, 10.0);
+        let t: Vec<_> = (0..3).map(|_| c + random_point(&mut rng, 1.5).coords).collect();
+        scattered.append(&TriangleMesh::new(t, vec![[0, 1, 2]]).unwrap());
+    }
+    for (mesh, cell_m) in [(scattered, 0.3), (box_room(Vector3::new(10.0, 8.0, 3.0), 3), 0.2)] {
+        let plain = MeshIndex::new(&mesh).unwrap();
+        let gridded = MeshIndex::new(&mesh).unwrap().with_closest_point_grid(cell_m, 2.0);
+        assert!(format!("{gridded:?}").contains("cells of"), "{gridded:?}");
+        for _ in 0..20_000 {
+            let p = random_point(&mut rng, 14.0) + Vector3::new(5.0, 4.0, 1.5);
+            let limit = [0.05, 0.5, 2.0, 3.0][rng.random_range(0..4)];
+            let (a, b) = (plain.closest_point_within(&p, limit), gridded.closest_point_within(&p, limit));
+            match (a, b) {
+                (Some(a), Some(b)) => {
+                    assert!((a.distance_m - b.distance_m).abs() < 1e-9, "{p} {limit}: {a:?} vs {b:?}");
+                    let t = mesh.triangle(b.triangle as usize);
+                    assert!((reference_closest(&p, &t) - b.point).norm() < 1e-9);
+                    assert_eq!(b.normal, mesh.triangle_normal(b.triangle as usize));
+                }
+                (None, None) => {}
+                // f32 in the BVH may put a point at the limit on either side of it.
+                (a, b) => {
+                    let d = plain.distance_m(&p);
+                    assert!((d - limit).abs() < 1e-5, "{p} {limit}: {a:?} vs {b:?}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
 fn closest_point_within_returns_none_beyond_the_limit() {
     let index = MeshIndex::new(&quad(0.0)).unwrap();
     let p = Point3::new(0.5, 0.5, 3.0);
