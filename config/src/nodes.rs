@@ -110,7 +110,8 @@ impl Default for OutboxConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct ModelGateConfig {
     pub enabled: bool,
-    /// Recent pseudolabelled frames the two models are compared on.
+    /// Recent pseudolabelled camera images the two models are compared on (the newest ones;
+    /// three per scan with three cameras).
     pub frames: usize,
     /// The new model's mIoU may be at most this much below the current one's.
     pub max_miou_drop: f64,

@@ -13,12 +13,13 @@ use crate::outbox::{Outbox, OutboxError, Pushed};
 use crate::pseudolabel::{gray_png, rgb_png};
 use crate::segmenter::ModelSegmenter;
 use crate::sensors::BagSensors;
-use crate::update::{Installed, ModelSlot, Refused, check_manifest, load_bundle, read_public_key};
+use crate::update::{GateFrame, Installed, ModelSlot, Refused, check_manifest, gate, load_bundle, read_public_key};
 use ed25519_dalek::VerifyingKey;
-use planloc_config::EdgeConfig;
+use planloc_config::{EdgeConfig, ModelGateConfig};
 use planloc_protocol::{
     Ack, Key, LocalisationHealth, ModelManifest, Pose, PseudolabelFrame, RobotStatus, WIRE_SCHEMA, decode, encode,
 };
+use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
@@ -76,6 +77,9 @@ struct Shared {
     outbox: Mutex<Outbox>,
     models: ModelSlot,
     events: Mutex<Vec<ModelEvent>>,
+    gate: ModelGateConfig,
+    /// The last `gate.frames` pseudolabelled images, when the gate is on.
+    recent: Mutex<VecDeque<GateFrame>>,
     stop: AtomicBool,
 }
 
@@ -116,6 +120,8 @@ impl EdgeNode {
             outbox: Mutex::new(outbox),
             models: ModelSlot::new(initial),
             events: Mutex::new(Vec::new()),
+            gate: config.model_gate.clone(),
+            recent: Mutex::new(VecDeque::new()),
             stop: AtomicBool::new(false),
         });
         let (fleet, robot) = (shared.fleet.clone(), shared.robot.clone());
@@ -158,10 +164,9 @@ impl EdgeNode {
             .map_err(zenoh_error)?;
 
         let updater_shared = Arc::clone(&shared);
-        let gate = config.model_gate.clone();
         let updater = std::thread::Builder::new()
             .name(format!("{robot}-updater"))
-            .spawn(move || run_updater(&updater_shared, cloud_key, manifest_rx, gate.enabled))
+            .spawn(move || run_updater(&updater_shared, cloud_key, manifest_rx))
             .map_err(|e| EdgeError::Zenoh(format!("cannot start the updater thread: {e}")))?;
 
         // A robot that starts after a version was announced asks for it.
@@ -240,6 +245,13 @@ impl EdgeNode {
     /// Queues one labelled image in the outbox and sends it; false if it was dropped.
     fn send_labelled(&self, camera: LabelledCamera<'_>) -> bool {
         let (image, label) = (camera.image, camera.label);
+        if self.shared.gate.enabled {
+            let mut recent = lock(&self.shared.recent);
+            recent.push_back(GateFrame { image: image.clone(), labels: label.labels.labels().to_vec() });
+            while recent.len() > self.shared.gate.frames {
+                recent.pop_front();
+            }
+        }
         let (Ok(rgb), Ok(labels), Ok(fov)) = (
             rgb_png(&image.rgb, image.width, image.height),
             gray_png(label.labels.labels(), image.width, image.height),
@@ -411,12 +423,7 @@ fn fetch_weights(session: &zenoh::Session, fleet: &str, version: u64) -> Result<
 }
 
 /// Takes manifests as they come, newest wins: checks, fetches, loads and swaps in.
-fn run_updater(
-    shared: &Shared,
-    cloud_key: Option<VerifyingKey>,
-    manifests: mpsc::Receiver<(ModelManifest, f64)>,
-    _gate_enabled: bool,
-) {
+fn run_updater(shared: &Shared, cloud_key: Option<VerifyingKey>, manifests: mpsc::Receiver<(ModelManifest, f64)>) {
     while !shared.stop.load(Ordering::Relaxed) {
         let Ok((mut manifest, mut announced_secs)) = manifests.recv_timeout(Duration::from_millis(100)) else {
             continue;
@@ -436,6 +443,27 @@ fn run_updater(
             check_manifest(&manifest, key).map_err(|e| e.to_string())?;
             let weights = fetch_weights(&shared.session, &shared.fleet, manifest.version)?;
             let segmenter = load_bundle(&manifest, &weights).map_err(|e: Refused| e.to_string())?;
+            if shared.gate.enabled {
+                let recent: Vec<GateFrame> = lock(&shared.recent).iter().cloned().collect();
+                let current = shared.models.current();
+                let scores = gate(
+                    manifest.version,
+                    &segmenter,
+                    current.as_ref().map(|m| m.segmenter.as_ref()),
+                    &recent,
+                    shared.gate.max_miou_drop,
+                )
+                .map_err(|e| e.to_string())?;
+                if let Some((new, current)) = scores {
+                    tracing::info!(
+                        "{}: model gate: version {} scores mIoU {new:.3} on {} recent pseudolabels, the running \
+                         model {current:.3}",
+                        shared.robot,
+                        manifest.version,
+                        recent.len()
+                    );
+                }
+            }
             shared.models.install(Installed { version: Some(manifest.version), segmenter: Arc::new(segmenter) });
             Ok(())
         })();

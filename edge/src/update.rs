@@ -3,7 +3,9 @@
 //! this build's and every tensor is finite. The slot keeps the model before it for rollback.
 
 use crate::segmenter::ModelSegmenter;
+use crate::sensors::CameraImage;
 use ed25519_dalek::{Signature, VerifyingKey};
+use planloc_model::{IouAccumulator, ModelError};
 use planloc_protocol::ModelManifest;
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
@@ -76,6 +78,50 @@ pub fn load_bundle(manifest: &ModelManifest, weights: &[u8]) -> Result<ModelSegm
     }
     // from_bytes checks the architecture in the file, the record hash and finite tensors.
     ModelSegmenter::from_bytes(weights).map_err(|source| Refused::Weights { version, source })
+}
+
+/// One of the robot's own recent pseudolabelled images, kept for the model gate.
+#[derive(Debug, Clone)]
+pub struct GateFrame {
+    pub image: CameraImage,
+    /// 0 background, 1 foreground, 255 ignore, at the image's size.
+    pub labels: Vec<u8>,
+}
+
+/// mIoU of `segmenter` against the pseudolabels of `frames` (pixels labelled 255 do not count);
+/// `None` if no pixel is labelled. The images run in batches of three, as the cameras do.
+pub fn miou_on_frames(segmenter: &ModelSegmenter, frames: &[GateFrame]) -> Result<Option<f64>, ModelError> {
+    let mut iou = IouAccumulator::new(2);
+    for batch in frames.chunks(3) {
+        let images: Vec<Option<CameraImage>> = batch.iter().map(|f| Some(f.image.clone())).collect();
+        for (mask, frame) in segmenter.segment(&images)?.into_iter().zip(batch) {
+            if let Some(mask) = mask
+                && mask.len() == frame.labels.len()
+            {
+                iou.update(&mask, &frame.labels, None);
+            }
+        }
+    }
+    Ok(iou.miou())
+}
+
+/// The model gate: refuses `new` if its mIoU on the robot's recent pseudolabels is more than
+/// `max_miou_drop` below the running model's. Nothing to compare (no running model, no
+/// labelled pixels) lets it through. Returns both scores when it compared.
+pub fn gate(
+    version: u64,
+    new: &ModelSegmenter,
+    current: Option<&ModelSegmenter>,
+    frames: &[GateFrame],
+    max_miou_drop: f64,
+) -> Result<Option<(f64, f64)>, Refused> {
+    let Some(current) = current else { return Ok(None) };
+    let score = |s: &ModelSegmenter| miou_on_frames(s, frames).map_err(|source| Refused::Weights { version, source });
+    let (Some(new), Some(current)) = (score(new)?, score(current)?) else { return Ok(None) };
+    if new < current - max_miou_drop {
+        return Err(Refused::Gate { version, new, current });
+    }
+    Ok(Some((new, current)))
 }
 
 /// A model the robot runs: the cloud's version number, or `None` for its initial local model.

@@ -263,3 +263,93 @@ fn a_python_zenoh_subscriber_receives_and_decodes_a_robots_frames() {
         );
     }
 }
+
+#[test]
+fn the_model_gate_refuses_a_version_that_does_worse_on_the_robots_own_pseudolabels() {
+    use planloc_protocol::{Key, ModelManifest, WIRE_SCHEMA, encode};
+    use zenoh::Wait;
+    let dir = tempfile::tempdir().unwrap();
+    let garage = dir.path().join("garage");
+    let world = simulate_small(Style::Garage, 13, 6, &garage);
+    // The robot's running model knows this building (trained on its ground truth); the
+    // candidate is an untrained network.
+    let size = (INPUT.0 as usize, INPUT.1 as usize);
+    let options = planloc_data::ReadOptions { size: Some(size), ..Default::default() };
+    let frames = planloc_data::read_dataset(&garage, &options).unwrap();
+    let samples: Vec<_> = frames.samples().collect();
+    let untrained = FastScnnConfig::new().with_input_height(size.0).with_input_width(size.1).init(&cpu_device());
+    let config = planloc_model::TrainConfig::new().with_learning_rate(3e-3).with_max_epochs(15).with_batch_size(6);
+    let (trained, _) =
+        planloc_model::train(untrained.clone(), &samples, &config, &planloc_model::no_extra_loss, &mut |_| {
+            std::ops::ControlFlow::Continue(())
+        })
+        .unwrap();
+    let (good, bad) = (planloc_model::to_bytes(&trained).unwrap(), planloc_model::to_bytes(&untrained).unwrap());
+    let initial = dir.path().join("initial.plnw");
+    std::fs::write(&initial, &good).unwrap();
+
+    let endpoint = free_loopback_endpoint().unwrap();
+    let cloud_key = planloc_cloud::CloudKey::from_secret([7; 32]);
+    let key_file = dir.path().join("cloud.pub");
+    std::fs::write(&key_file, cloud_key.public_hex()).unwrap();
+    let mut config = robot_config(dir.path(), "r1", &garage.join("floorplan.ply"), &endpoint, &key_file);
+    config.segmentation.initial_model = Some(initial);
+    config.model_gate.enabled = true;
+    let robot = EdgeNode::start(config).unwrap_or_else(|e| panic!("{e}"));
+    // Its own pseudolabels, from a first mission.
+    let mission = robot.run_mission(&garage.join(&world.trajectories[0].bag), Pace::Fastest).unwrap();
+    assert!(mission.frames_queued >= 6, "{mission:?}");
+
+    // A hand-made cloud: version 1 is the untrained network, version 2 the robot's own model.
+    let mut fleet = planloc_config::FleetConfig { name: "test".into(), ..Default::default() };
+    fleet.zenoh.listen = vec![endpoint.clone()];
+    let session = planloc_config::session::open_session_blocking(&fleet).unwrap();
+    let served = [bad.clone(), good.clone()];
+    let _queryable = session
+        .declare_queryable(planloc_protocol::keys::all_weights("test"))
+        .callback(move |query| {
+            let version = query.key_expr().as_str().rsplit('/').next().and_then(|v| v.parse::<usize>().ok());
+            if let Some(bytes) = version.and_then(|v| served.get(v.wrapping_sub(1))) {
+                let _ = query.reply(query.key_expr().clone(), bytes.clone()).wait();
+            }
+        })
+        .wait()
+        .unwrap();
+    let manifest = |version: u64, weights: &[u8]| {
+        use sha2::Digest;
+        let mut m = ModelManifest {
+            schema: WIRE_SCHEMA,
+            version,
+            parent: None,
+            created_ns: 1,
+            architecture: planloc_model::ARCHITECTURE.into(),
+            input_height: INPUT.0,
+            input_width: INPUT.1,
+            parameter_count: 0,
+            weights_sha256: hex::encode(sha2::Sha256::digest(weights)),
+            weights_bytes: weights.len() as u64,
+            floorplans: Vec::new(),
+            strategy: "replay".into(),
+            metrics: Default::default(),
+            signature: vec![0; 64],
+        };
+        m.signature = cloud_key.sign(&m.signed_bytes()).to_bytes().to_vec();
+        m
+    };
+    let key = Key::Manifest { fleet: "test".into() }.to_string();
+    for (version, weights) in [(1, &bad), (2, &good)] {
+        let m = manifest(version, weights);
+        wait_until("the robot has decided on the manifest", Duration::from_secs(60), || {
+            session.put(&key, encode(&m).unwrap()).wait().unwrap();
+            std::thread::sleep(Duration::from_millis(300));
+            robot.model_events().iter().any(|e| e.version == version)
+        });
+        if version == 1 {
+            let refused = robot.model_events()[0].outcome.clone().unwrap_err();
+            assert!(refused.contains("mIoU"), "{refused}");
+            assert_eq!(robot.model_version(), None, "the untrained network was swapped in");
+        }
+    }
+    // As good as the running model: taken.
+    assert_eq!(robot.model_version(), Some(2), "{:?}", robot.model_events());
+}
