@@ -43,6 +43,10 @@ pub struct ZenohConfig {
     pub multicast_scouting: bool,
     /// Mutual TLS for `tls/` endpoints; leave out for plain TCP on loopback.
     pub tls: Option<TlsConfig>,
+    /// Zenoh access-control rules (a JSON5 file holding Zenoh's `access_control` object, e.g.
+    /// ops/config/acl-cloud.json5), matched against peers' certificate names: with mutual TLS
+    /// only. Leave out to allow every peer everything.
+    pub access_control: Option<PathBuf>,
 }
 
 impl Default for ZenohConfig {
@@ -53,6 +57,7 @@ impl Default for ZenohConfig {
             connect: Vec::new(),
             multicast_scouting: false,
             tls: None,
+            access_control: None,
         }
     }
 }
@@ -101,6 +106,15 @@ impl Validate for FleetConfig {
             }
             None => {}
         }
+        if let Some(rules) = &z.access_control {
+            require_file("fleet.zenoh.access_control", rules)?;
+            if z.tls.is_none() {
+                return Err(Problem::new(
+                    "fleet.zenoh.access_control",
+                    "names peers by their certificates: it needs fleet.zenoh.tls",
+                ));
+            }
+        }
         Ok(())
     }
 }
@@ -111,6 +125,9 @@ impl ResolvePaths for FleetConfig {
             resolve(&mut tls.root_ca_certificate, base_dir);
             resolve(&mut tls.certificate, base_dir);
             resolve(&mut tls.private_key, base_dir);
+        }
+        if let Some(rules) = &mut self.zenoh.access_control {
+            resolve(rules, base_dir);
         }
     }
 }

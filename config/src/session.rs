@@ -39,6 +39,14 @@ pub fn zenoh_config(fleet: &FleetConfig) -> Result<zenoh::Config, SessionError> 
         set("transport/link/tls/connect_private_key", path(private_key))?;
         set("transport/link/tls/enable_mtls", serde_json::json!(mutual))?;
     }
+    if let Some(path) = &z.access_control {
+        let key = "access_control";
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| SessionError::Config { key: key.into(), reason: format!("{}: {e}", path.display()) })?;
+        config
+            .insert_json5(key, &text)
+            .map_err(|e| SessionError::Config { key: key.into(), reason: format!("{}: {e}", path.display()) })?;
+    }
     Ok(config)
 }
 

@@ -88,6 +88,23 @@ fn invalid_values_say_what_is_wrong() {
 }
 
 #[test]
+fn access_rules_need_tls_and_an_existing_file() {
+    let rules = Path::new(env!("CARGO_MANIFEST_DIR")).join("../ops/config/acl-robot.json5");
+    let text = format!("[fleet.zenoh]\naccess_control = {:?}\n", rules.display().to_string());
+    match parse_edge(&text) {
+        Err(ConfigError::Invalid { key, reason, .. }) => {
+            assert_eq!(key, "fleet.zenoh.access_control");
+            assert!(reason.contains("fleet.zenoh.tls"), "{reason}");
+        }
+        other => panic!("{other:?}"),
+    }
+    match parse_edge("[fleet.zenoh]\naccess_control = \"no-such-rules.json5\"\n") {
+        Err(ConfigError::MissingFile { key, .. }) => assert_eq!(key, "fleet.zenoh.access_control"),
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
 fn a_missing_file_is_named() {
     match parse_edge("[robot]\nfloorplan = \"no-such-plan.ply\"\n") {
         Err(ConfigError::MissingFile { key, file, .. }) => {

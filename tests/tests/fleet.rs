@@ -353,3 +353,134 @@ fn the_model_gate_refuses_a_version_that_does_worse_on_the_robots_own_pseudolabe
     // As good as the running model: taken.
     assert_eq!(robot.model_version(), Some(2), "{:?}", robot.model_events());
 }
+
+/// Certificates from the deployment script, for `names`, under `dir` (its own CA).
+fn make_certs(dir: &Path, names: &[&str]) {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../ops/tls/make-certs.sh");
+    let out = std::process::Command::new("bash").arg(&script).arg(dir).args(names).output().expect("bash");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+fn tls(certs: &Path, name: &str) -> planloc_config::TlsConfig {
+    planloc_config::TlsConfig {
+        root_ca_certificate: certs.join("ca.pem"),
+        certificate: certs.join(format!("{name}.pem")),
+        private_key: certs.join(format!("{name}.key")),
+        mutual: true,
+    }
+}
+
+fn tls_endpoint() -> String {
+    free_loopback_endpoint().unwrap().replacen("tcp/", "tls/", 1)
+}
+
+/// A bare session on the fleet's TLS network as `name`, connected to `connect`.
+fn tls_session(certs: &Path, name: &str, connect: &[&str]) -> zenoh::Session {
+    let mut fleet = planloc_config::FleetConfig { name: "test".into(), ..Default::default() };
+    fleet.zenoh.listen = Vec::new();
+    fleet.zenoh.connect = connect.iter().map(|e| e.to_string()).collect();
+    fleet.zenoh.tls = Some(tls(certs, name));
+    planloc_config::session::open_session_blocking(&fleet).unwrap_or_else(|e| panic!("{e}"))
+}
+
+#[test]
+fn over_mutual_tls_with_the_access_rules_only_fleet_members_connect_and_no_robot_speaks_for_another() {
+    use planloc_protocol::{Key, Pose, PseudolabelFrame, WIRE_SCHEMA, encode};
+    use zenoh::Wait;
+    let dir = tempfile::tempdir().unwrap();
+    let (certs, stranger_certs) = (dir.path().join("certs"), dir.path().join("stranger"));
+    make_certs(&certs, &["cloud", "robot-1", "robot-2"]);
+    // Someone else's CA, and a certificate from it that claims to be robot-1.
+    make_certs(&stranger_certs, &["robot-1"]);
+    let acl = |file: &str| Path::new(env!("CARGO_MANIFEST_DIR")).join("../ops/config").join(file);
+    let (cloud_endpoint, robot_endpoint) = (tls_endpoint(), tls_endpoint());
+
+    let mut config = cloud_config(dir.path(), &cloud_endpoint);
+    config.fleet.zenoh.tls = Some(tls(&certs, "cloud"));
+    config.fleet.zenoh.access_control = Some(acl("acl-cloud.json5"));
+    let initial = FastScnnConfig::new().with_input_height(INPUT.0 as usize).with_input_width(INPUT.1 as usize);
+    let cloud = CloudNode::start(config, Vec::new(), Some(initial.init(&cpu_device())), false).unwrap();
+    let key = public_key_file(&cloud, dir.path());
+    let garage = dir.path().join("garage");
+    let world = simulate_small(Style::Garage, 14, 3, &garage);
+    let mut config = robot_config(dir.path(), "robot-1", &garage.join("floorplan.ply"), &cloud_endpoint, &key);
+    config.fleet.zenoh.listen = vec![robot_endpoint.clone()];
+    config.fleet.zenoh.tls = Some(tls(&certs, "robot-1"));
+    config.fleet.zenoh.access_control = Some(acl("acl-robot.json5"));
+    let robot = EdgeNode::start(config).unwrap_or_else(|e| panic!("{e}"));
+
+    // The loop works over TLS: frames in and acked, a version out.
+    robot.run_mission(&garage.join(&world.trajectories[0].bag), Pace::Fastest).unwrap();
+    assert!(robot.flush(Duration::from_secs(20)), "robot-1's frames were not acked over TLS");
+    let task = cloud.frames_per_task()[0].clone();
+    cloud.train_round(&task.0).unwrap();
+    wait_until("robot-1 runs version 1", Duration::from_secs(30), || robot.model_version() == Some(1));
+
+    // robot-2 (a fleet certificate) connects to both; the stranger to nobody.
+    let robot_2 = tls_session(&certs, "robot-2", &[&cloud_endpoint, &robot_endpoint]);
+    let stranger = tls_session(&stranger_certs, "robot-1", &[&cloud_endpoint, &robot_endpoint]);
+    wait_until("robot-2 is connected to the cloud and robot-1", Duration::from_secs(10), || {
+        robot_2.info().peers_zid().wait().count() == 2
+    });
+    assert_eq!(stranger.info().peers_zid().wait().count(), 0, "a certificate of another CA got a session");
+
+    let png = |rgb: bool| {
+        let (w, h) = (8, 8);
+        if rgb {
+            planloc_edge::pseudolabel::rgb_png(&[90; 8 * 8 * 3], w, h)
+        } else {
+            planloc_edge::pseudolabel::gray_png(&[0; 64], w, h)
+        }
+        .unwrap()
+    };
+    let frame = |robot: &str, seq: u64| {
+        let frame = PseudolabelFrame {
+            schema: WIRE_SCHEMA,
+            robot: robot.into(),
+            seq,
+            floorplan: task.0.clone(),
+            stamp_ns: 1,
+            camera: "cam0".into(),
+            map_from_camera: Pose::from_isometry(&nalgebra::Isometry3::identity()),
+            model_version: None,
+            rgb_png: png(true),
+            label_png: png(false),
+            fov_mask_png: png(false),
+        };
+        let key = Key::Pseudolabel { fleet: "test".into(), floorplan: task.0.clone(), robot: robot.into(), seq };
+        (key.to_string(), encode(&frame).unwrap())
+    };
+    // Frames in robot-1's name from robot-2 and from the stranger, then robot-2's own.
+    let stored_before = cloud.frames_per_task()[0].1;
+    for (session, (key, bytes)) in [(&robot_2, frame("robot-1", 1000)), (&stranger, frame("robot-1", 1001))] {
+        session.put(key, bytes).wait().unwrap();
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    let (key, bytes) = frame("robot-2", 1);
+    robot_2.put(key, bytes).wait().unwrap();
+    wait_until("robot-2's own frame is stored", Duration::from_secs(10), || {
+        cloud.frames_per_task()[0].1 > stored_before
+    });
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(cloud.frames_per_task()[0].1, stored_before + 1, "a frame in another robot's name was stored");
+
+    // A manifest from robot-2 never reaches robot-1; the same from the cloud's certificate does
+    // (and is refused there for its signature: nobody but the cloud holds the key).
+    let stranger_key = planloc_cloud::CloudKey::from_secret([9; 32]);
+    let mut manifest = cloud.latest().unwrap();
+    manifest.version = 99;
+    manifest.signature = stranger_key.sign(&manifest.signed_bytes()).to_bytes().to_vec();
+    let manifest_key = Key::Manifest { fleet: "test".into() }.to_string();
+    for _ in 0..5 {
+        robot_2.put(&manifest_key, encode(&manifest).unwrap()).wait().unwrap();
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    assert!(robot.model_events().iter().all(|e| e.version != 99), "robot-2 announced a model to robot-1");
+    let as_cloud = tls_session(&certs, "cloud", &[&robot_endpoint]);
+    wait_until("robot-1 hears a manifest from the cloud's certificate", Duration::from_secs(20), || {
+        as_cloud.put(&manifest_key, encode(&manifest).unwrap()).wait().unwrap();
+        std::thread::sleep(Duration::from_millis(200));
+        robot.model_events().iter().any(|e| e.version == 99)
+    });
+    assert_eq!(robot.model_version(), Some(1));
+}
