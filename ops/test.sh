@@ -10,6 +10,12 @@ export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-never}"
 
 step() { printf '\n== %s (%s)\n' "$*" "$(date +%H:%M:%S)"; }
 
+step "system packages"
+# openssl: the TLS fleet test makes its certificates with ops/tls/make-certs.sh.
+if ! command -v openssl >/dev/null; then
+    apt-get update -qq && apt-get install -y -qq openssl
+fi
+
 step "python packages for the foreign-peer tests"
 python3 -m pip install --quiet --disable-pip-version-check --root-user-action=ignore -r tests/python/requirements.txt
 
