@@ -111,7 +111,53 @@ fn bench_icp(c: &mut Criterion) {
     let subsample =
         median_time(21, || drop(black_box(subsample_by_density(&points, config.max_density_points_per_m3))));
     let normals = median_time(21, || drop(black_box(estimate_normals(&subsampled, config.normal_neighbours))));
-    eprintln!("subsampling {:.2} ms, normals {:.2} ms", subsample.as_secs_f64() * 1e3, normals.as_secs_f64() * 1e3);
+    let one_thread = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
+    let normals_one = one_thread
+        .install(|| median_time(21, || drop(black_box(estimate_normals(&subsampled, config.normal_neighbours)))));
+    eprintln!(
+        "subsampling {:.2} ms, normals {:.2} ms ({:.2} ms on one thread)",
+        subsample.as_secs_f64() * 1e3,
+        normals.as_secs_f64() * 1e3,
+        normals_one.as_secs_f64() * 1e3
+    );
+    let tree_build = median_time(21, || drop(black_box(planloc_edge::kdtree::KdTree::new(&subsampled))));
+    let tree = planloc_edge::kdtree::KdTree::new(&subsampled);
+    let mut found = Vec::new();
+    let knn = median_time(21, || {
+        for p in &subsampled {
+            tree.nearest(p, config.normal_neighbours, &mut found);
+            black_box(&found);
+        }
+    });
+    let knn40 = median_time(5, || {
+        for p in &subsampled {
+            tree.nearest(p, 4 * config.normal_neighbours, &mut found);
+            black_box(&found);
+        }
+    });
+    eprintln!(
+        "k-d tree build {:.2} ms, 10-NN of every point {:.2} ms, 40-NN {:.2} ms (one thread)",
+        tree_build.as_secs_f64() * 1e3,
+        knn.as_secs_f64() * 1e3,
+        knn40.as_secs_f64() * 1e3
+    );
+    // As normal estimation asks: each query in scan order started from the last answer.
+    let chained = |k: usize, runs: usize| {
+        let mut found = Vec::new();
+        median_time(runs, || {
+            let mut chain = planloc_edge::kdtree::ChainedQueries::default();
+            for p in &subsampled {
+                chain.nearest(&tree, p, k, &mut found);
+                black_box(&found);
+            }
+        })
+    };
+    let (chained10, chained40) = (chained(config.normal_neighbours, 21), chained(4 * config.normal_neighbours, 5));
+    eprintln!(
+        "chained in scan order: 10-NN of every point {:.2} ms, 40-NN {:.2} ms (one thread)",
+        chained10.as_secs_f64() * 1e3,
+        chained40.as_secs_f64() * 1e3
+    );
 
     let mut group = c.benchmark_group("icp_16x1024");
     group.sample_size(20);

@@ -178,13 +178,23 @@ pub fn estimate_normals(points: &[Point3<f64>], k: usize) -> Vec<Option<Vector3<
     points
         .par_iter()
         .map_init(
-            || (Vec::new(), ChainedQueries::default(), ChainedQueries::default()),
-            |(neighbours, chain, wide_chain), p| {
-                chain.nearest(&tree, p, k, neighbours);
-                let n = plane_normal(points, neighbours).or_else(|| {
-                    wide_chain.nearest(&tree, p, 4 * k, neighbours);
-                    plane_normal(points, neighbours)
-                })?;
+            || (Vec::new(), ChainedQueries::default(), false),
+            |(neighbours, chain, wide), p| {
+                let n = if *wide {
+                    // The previous point needed `4 k`: along a ring this one likely does too,
+                    // so ask for them at once. Their first `k` are the `k` nearest.
+                    chain.nearest(&tree, p, 4 * k, neighbours);
+                    let narrow = plane_normal(points, &neighbours[..k.min(neighbours.len())]);
+                    *wide = narrow.is_none();
+                    narrow.or_else(|| plane_normal(points, neighbours))
+                } else {
+                    chain.nearest(&tree, p, k, neighbours);
+                    plane_normal(points, neighbours).or_else(|| {
+                        *wide = true;
+                        chain.nearest(&tree, p, 4 * k, neighbours);
+                        plane_normal(points, neighbours)
+                    })
+                }?;
                 Some(if n.dot(&-p.coords) < 0.0 { -n } else { n })
             },
         )
@@ -523,6 +533,44 @@ mod tests {
             }
         }
         assert!(checked > 500, "{checked}");
+    }
+
+    #[test]
+    fn normals_match_a_brute_force_reference_along_sparse_rings() {
+        // A 16-beam scan: near walls the 10 nearest lie on one ring, in runs along it, so
+        // the wide neighbourhood is asked for first (predicted from the previous point) as
+        // well as after the narrow one.
+        let plan = office_plan();
+        let truth = Isometry3::from_parts(
+            Translation3::new(6.0, 7.0, 1.0),
+            UnitQuaternion::from_euler_angles(0.01, -0.02, 0.4),
+        );
+        let config = IcpConfig::default();
+        let points = subsample_by_density(&scan_of(&plan, &truth), config.max_density_points_per_m3);
+        let k = config.normal_neighbours;
+        let nearest = |p: &Point3<f64>, k: usize| {
+            let mut all: Vec<(f64, u32)> =
+                points.iter().enumerate().map(|(i, q)| ((q - p).norm_squared(), i as u32)).collect();
+            let order = |a: &(f64, u32), b: &(f64, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+            all.select_nth_unstable_by(k - 1, order);
+            all.truncate(k);
+            all.sort_by(order);
+            all
+        };
+        let narrow: Vec<Option<Vector3<f64>>> = points.iter().map(|p| plane_normal(&points, &nearest(p, k))).collect();
+        let runs = narrow.windows(2).filter(|w| w[0].is_none() && w[1].is_none()).count();
+        let ends = narrow.windows(2).filter(|w| w[0].is_none() && w[1].is_some()).count();
+        assert!(runs > 1000 && ends > 100, "{runs} {ends}");
+        let estimated = estimate_normals(&points, k);
+        for (i, p) in points.iter().enumerate() {
+            let expected = narrow[i]
+                .or_else(|| plane_normal(&points, &nearest(p, 4 * k)))
+                .map(|n| if n.dot(&-p.coords) < 0.0 { -n } else { n });
+            match (estimated[i], expected) {
+                (Some(a), Some(b)) => assert!((a - b).norm() < 1e-9, "point {i}: {a:?} {b:?}"),
+                (a, b) => assert_eq!(a, b, "point {i}"),
+            }
+        }
     }
 
     #[test]

@@ -3,19 +3,21 @@
 use nalgebra::Point3;
 
 /// Subtrees of at most this many points are leaves, scanned linearly: cheaper than descending
-/// to single points, and the points of a leaf are contiguous in memory.
-const LEAF_POINTS: usize = 16;
+/// to single points, and the points of a leaf are contiguous in memory (32 measured faster
+/// than 16 and 64 on a 16x1024 scan).
+const LEAF_POINTS: usize = 32;
+const _: () = assert!(LEAF_POINTS <= 64, "a leaf's mask is a u64");
 
 /// Subtrees of at least this many points are built in parallel (a scan has some 15k).
 const PARALLEL_POINTS: usize = 4096;
 
 /// A copy of the points reordered into a balanced tree: every subtree is a contiguous range
-/// `lo..hi` of `points`; an internal node splits it at `mid = (lo + hi) / 2` on the axis of
-/// largest spread, `points[lo..mid]` at or below the split value and `points[mid..hi]` at or
-/// above it.
+/// `lo..hi` of the tree positions; an internal node splits it at `mid = (lo + hi) / 2` on the
+/// axis of largest spread, `lo..mid` at or below the split value and `mid..hi` at or above it.
 pub struct KdTree {
-    points: Vec<Point3<f64>>,
-    /// `index[i]` is the position of `points[i]` in the input.
+    /// Coordinates in tree order, one array per axis, so that a leaf's distances vectorise.
+    coords: [Vec<f64>; 3],
+    /// `index[i]` is the position in the input of the point at tree position `i`.
     index: Vec<u32>,
     /// Split axis and value of the internal node whose middle is `i` (each middle belongs to
     /// one node).
@@ -24,14 +26,19 @@ pub struct KdTree {
 
 impl KdTree {
     pub fn new(points: &[Point3<f64>]) -> KdTree {
-        let mut order: Vec<u32> = (0..points.len() as u32).collect();
+        // The points themselves are partitioned, not indices into them: memory read in order.
+        let mut items: Vec<([f64; 3], u32)> =
+            points.iter().enumerate().map(|(i, p)| (p.coords.into(), i as u32)).collect();
         let mut splits = vec![(0, 0.0); points.len()];
-        build(points, &mut order, &mut splits, 0);
-        KdTree { points: order.iter().map(|&i| points[i as usize]).collect(), index: order, splits }
+        build(&mut items, &mut splits, 0);
+        let coords = std::array::from_fn(|a| items.iter().map(|item| item.0[a]).collect());
+        KdTree { coords, index: items.iter().map(|item| item.1).collect(), splits }
     }
 
     /// Indices of the `k` points nearest to `query` (the query itself included if it is one of
-    /// the points) with their squared distances, nearest first.
+    /// the points) with their squared distances, nearest first. Equal distances are ordered
+    /// by the tree's own order of the points, so the answer depends on the query alone, and
+    /// the first `j` of the `k` nearest are the `j` nearest.
     pub fn nearest(&self, query: &Point3<f64>, k: usize, out: &mut Vec<(f64, u32)>) {
         self.nearest_within(query, k, f64::INFINITY, out);
     }
@@ -40,37 +47,41 @@ impl KdTree {
     /// if there are not so many): a bound known beforehand prunes from the first leaf on.
     pub fn nearest_within(&self, query: &Point3<f64>, k: usize, max_d2: f64, out: &mut Vec<(f64, u32)>) {
         out.clear();
-        if k == 0 || self.points.is_empty() {
-            return;
+        if k > 0 && !self.is_empty() {
+            let mut best = Best { found: out, k, worst: (max_d2, 0), members: None };
+            self.search(0, self.len(), &query.coords.into(), &mut [0.0; 3], 0.0, &mut best);
         }
-        let mut best = Best { found: out, k, worst: max_d2 };
-        self.search(0, self.points.len(), query, &mut [0.0; 3], 0.0, &mut best);
-        for found in out.iter_mut() {
+        self.to_input_indices(out);
+    }
+
+    pub fn len(&self) -> usize {
+        self.index.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.index.is_empty()
+    }
+
+    fn to_input_indices(&self, found: &mut [(f64, u32)]) {
+        for found in found {
             found.1 = self.index[found.1 as usize];
         }
     }
 
-    pub fn len(&self) -> usize {
-        self.points.len()
+    /// Squared distance from `query` to the point at tree position `i`, bit for bit as the
+    /// leaf scan computes it (a seed met again in its leaf must compare equal).
+    fn distance2(&self, query: &[f64; 3], i: usize) -> f64 {
+        let [xs, ys, zs] = &self.coords;
+        squared_distance(xs[i] - query[0], ys[i] - query[1], zs[i] - query[2])
     }
 
-    pub fn is_empty(&self) -> bool {
-        self.points.is_empty()
-    }
-
-    /// Adds the points of `lo..hi` nearer than the current `k`-th to `best` (positions in
-    /// `points`; `nearest` maps them to input indices at the end). `offsets` is the query's
-    /// distance to this subtree's cell per axis, and `cell_d2` their squared sum: a far child
-    /// is skipped when its cell is farther than the `k`-th neighbour (Arya and Mount's
-    /// incremental distance, which prunes more than the splitting plane alone).
-    fn search(&self, lo: usize, hi: usize, query: &Point3<f64>, offsets: &mut [f64; 3], cell_d2: f64, best: &mut Best) {
+    /// Adds the points of `lo..hi` that beat the current `k`-th to `best`. `offsets` is the
+    /// query's distance to this subtree's cell per axis, and `cell_d2` their squared sum: a
+    /// far child is skipped when its cell is farther than the `k`-th neighbour (Arya and
+    /// Mount's incremental distance, which prunes more than the splitting plane alone).
+    fn search(&self, lo: usize, hi: usize, query: &[f64; 3], offsets: &mut [f64; 3], cell_d2: f64, best: &mut Best) {
         if hi - lo <= LEAF_POINTS {
-            for (i, point) in self.points[lo..hi].iter().enumerate() {
-                let d2 = (point - query).norm_squared();
-                if d2 < best.worst {
-                    best.insert(d2, (lo + i) as u32);
-                }
-            }
+            self.scan_leaf(lo, hi, query, best);
             return;
         }
         let mid = (lo + hi) / 2;
@@ -81,99 +92,223 @@ impl KdTree {
         self.search(near.0, near.1, query, offsets, cell_d2, best);
         let old = offsets[axis];
         let far_d2 = cell_d2 - old * old + delta * delta;
-        if far_d2 < best.worst {
+        // Visited at an equal distance too (it may hold a point that wins the tie), and a
+        // little beyond: the incremental sum rounds, and a point exactly on the cell's
+        // boundary must not be pruned by its rounding, or ties would depend on the bound.
+        if far_d2 <= best.worst.0 * (1.0 + 1e-12) {
             offsets[axis] = delta;
             self.search(far.0, far.1, query, offsets, far_d2, best);
             offsets[axis] = old;
         }
     }
+
+    /// All distances of the leaf first, then a mask of the points that beat the `k`-th and are
+    /// not in yet (loops that vectorise), then the few in the mask.
+    fn scan_leaf(&self, lo: usize, hi: usize, query: &[f64; 3], best: &mut Best) {
+        let n = hi - lo;
+        let [xs, ys, zs] = &self.coords;
+        let (xs, ys, zs) = (&xs[lo..hi], &ys[lo..hi], &zs[lo..hi]);
+        let mut d2 = [0.0; LEAF_POINTS];
+        for (i, d2) in d2[..n].iter_mut().enumerate() {
+            *d2 = squared_distance(xs[i] - query[0], ys[i] - query[1], zs[i] - query[2]);
+        }
+        let worst = best.worst.0;
+        let mut mask = 0u64;
+        for (i, &d2) in d2[..n].iter().enumerate() {
+            mask |= u64::from(d2 <= worst) << i;
+        }
+        if let Some(members) = &best.members {
+            mask &= !members.get(lo, n);
+        }
+        while mask != 0 {
+            let i = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            best.offer(d2[i], (lo + i) as u32);
+        }
+    }
 }
 
-/// k-nearest-neighbour queries in a row of nearby points (a scan in scan order), each bounded
-/// from the last: if the previous query `q` had its `k`-th neighbour at `r`, the `k` points
-/// within `r` of `q` are within `r + |p - q|` of `p`, which bounds the search for `p` from the
-/// start instead of after the first leaves. The answers are those of [`KdTree::nearest`].
+fn squared_distance(dx: f64, dy: f64, dz: f64) -> f64 {
+    dx * dx + dy * dy + dz * dz
+}
+
+/// k-nearest-neighbour queries in a row of nearby points (a scan in scan order), each started
+/// from the last answer: the previous query's `k` nearest, at their distances from this
+/// query, are `k` candidates that bound the search from the start, and as neighbourhoods of
+/// successive points overlap most of them stay, so the search only inserts the few points
+/// that come in (a plain search inserts every one of the `k`, which for 40 is most of its
+/// time). The answers are those of [`KdTree::nearest`].
+///
+/// One chain serves several `k`: it keeps each `k`'s last answer, and an answer for `k` also
+/// replaces those of smaller `k` (the 40 nearest of a point start its successor's 10).
 #[derive(Default)]
 pub struct ChainedQueries {
-    previous: Option<(Point3<f64>, f64)>,
+    last: Vec<Neighbourhood>,
+}
+
+/// The last answer for one `k`, in tree positions, with its members as a bit set (to skip
+/// them when their leaf is scanned).
+struct Neighbourhood {
+    k: usize,
+    found: Vec<(f64, u32)>,
+    members: Members,
 }
 
 impl ChainedQueries {
     pub fn nearest(&mut self, tree: &KdTree, query: &Point3<f64>, k: usize, out: &mut Vec<(f64, u32)>) {
-        let bound = self.previous.map_or(f64::INFINITY, |(q, r)| {
-            let r = r + (query - q).norm();
-            // Loosened for rounding; an exact tie at the bound still gets in.
-            r * r * (1.0 + 1e-9) + f64::MIN_POSITIVE
-        });
-        tree.nearest_within(query, k, bound, out);
-        if out.len() < k.min(tree.len()) {
-            tree.nearest(query, k, out); // Only if rounding beat the slack.
+        if !query.coords.iter().all(|c| c.is_finite()) {
+            // Its distances would be NaN, and the last answer would stay as if it were near.
+            return tree.nearest(query, k, out);
         }
-        self.previous = out.last().map(|&(d2, _)| (*query, d2.sqrt()));
+        out.clear();
+        if k == 0 || tree.is_empty() {
+            return;
+        }
+        let at = match self.last.iter().position(|last| last.k == k) {
+            Some(at) => at,
+            None => {
+                let members = Members(vec![0; tree.len().div_ceil(64)]);
+                self.last.push(Neighbourhood { k, found: Vec::with_capacity(k), members });
+                self.last.len() - 1
+            }
+        };
+        let q = query.coords.into();
+        let Neighbourhood { found, members, .. } = &mut self.last[at];
+        for candidate in found.iter_mut() {
+            candidate.0 = tree.distance2(&q, candidate.1 as usize);
+        }
+        // Nearly sorted already: the order of the last query's distances.
+        insertion_sort(found);
+        let worst = if found.len() == k { found[k - 1] } else { (f64::INFINITY, 0) };
+        let mut best = Best { found, k, worst, members: Some(members) };
+        tree.search(0, tree.len(), &q, &mut [0.0; 3], 0.0, &mut best);
+        out.extend_from_slice(found);
+        for last in &mut self.last {
+            if last.k < k && last.k <= out.len() {
+                for &(_, i) in &last.found {
+                    last.members.set(i as usize, false);
+                }
+                last.found.clear();
+                last.found.extend_from_slice(&out[..last.k]);
+                for &(_, i) in &last.found {
+                    last.members.set(i as usize, true);
+                }
+            }
+        }
+        tree.to_input_indices(out);
     }
 }
 
-/// The `k` nearest so far, sorted nearest first, and the distance a point must beat to join:
-/// the `k`-th's once there are `k`, infinity before.
-struct Best<'a> {
-    found: &'a mut Vec<(f64, u32)>,
-    k: usize,
-    worst: f64,
-}
-
-impl Best<'_> {
-    /// Inserts after any equal distance, the worst dropping out when full. An insertion step
-    /// by hand: `k` is small.
-    fn insert(&mut self, d2: f64, i: u32) {
-        let found = &mut *self.found;
-        if found.len() == self.k {
-            found.pop();
-        }
-        found.push((d2, i));
-        let mut at = found.len() - 1;
-        while at > 0 && found[at - 1].0 > d2 {
+fn insertion_sort(found: &mut [(f64, u32)]) {
+    for i in 1..found.len() {
+        let key = found[i];
+        let mut at = i;
+        while at > 0 && before(key, found[at - 1]) {
             found[at] = found[at - 1];
             at -= 1;
         }
-        found[at] = (d2, i);
+        found[at] = key;
+    }
+}
+
+/// The order of neighbours: by distance, then by tree position.
+fn before(a: (f64, u32), b: (f64, u32)) -> bool {
+    a.0 < b.0 || (a.0 == b.0 && a.1 < b.1)
+}
+
+/// A set of tree positions.
+struct Members(Vec<u64>);
+
+impl Members {
+    fn set(&mut self, i: usize, member: bool) {
+        let bit = 1 << (i % 64);
+        if member { self.0[i / 64] |= bit } else { self.0[i / 64] &= !bit }
+    }
+
+    /// Bit `j` is set if `lo + j` is a member, for `j < n <= 64`.
+    fn get(&self, lo: usize, n: usize) -> u64 {
+        let (word, shift) = (lo / 64, lo % 64);
+        let mut bits = self.0[word] >> shift;
+        if shift + n > 64 {
+            bits |= self.0[word + 1] << (64 - shift);
+        }
+        bits & (u64::MAX >> (64 - n))
+    }
+}
+
+/// The `k` nearest so far, sorted nearest first by `(distance, tree position)` (see
+/// [`before`]), and the key a point must beat to join: the `k`-th's once there are `k`, a
+/// given bound before; with the set of their positions where some were in from the start.
+struct Best<'a> {
+    found: &'a mut Vec<(f64, u32)>,
+    k: usize,
+    worst: (f64, u32),
+    members: Option<&'a mut Members>,
+}
+
+impl Best<'_> {
+    /// Inserts the point at tree position `position` if it beats the worst, which drops out
+    /// when full. An insertion step by hand: `k` is small.
+    fn offer(&mut self, d2: f64, position: u32) {
+        let key = (d2, position);
+        if !before(key, self.worst) {
+            return;
+        }
+        if self.found.len() == self.k {
+            let (_, out) = self.found.pop().expect("k > 0");
+            if let Some(members) = &mut self.members {
+                members.set(out as usize, false);
+            }
+        }
+        if let Some(members) = &mut self.members {
+            members.set(position as usize, true);
+        }
+        self.found.push(key);
+        let found = self.found.as_mut_slice();
+        let mut at = found.len() - 1;
+        while at > 0 && before(key, found[at - 1]) {
+            found[at] = found[at - 1];
+            at -= 1;
+        }
+        found[at] = key;
         if found.len() == self.k {
-            self.worst = found[self.k - 1].0;
+            self.worst = found[self.k - 1];
         }
     }
 }
 
-fn build(points: &[Point3<f64>], order: &mut [u32], splits: &mut [(u8, f64)], depth: usize) {
-    if order.len() <= LEAF_POINTS {
+fn build(items: &mut [([f64; 3], u32)], splits: &mut [(u8, f64)], depth: usize) {
+    if items.len() <= LEAF_POINTS {
         return;
     }
     // Split on the axis with the largest spread: scans are flat in z, long in x and y.
     let mut lo = [f64::INFINITY; 3];
     let mut hi = [f64::NEG_INFINITY; 3];
-    for &i in order.iter() {
-        let p = &points[i as usize];
+    for (p, _) in items.iter() {
         for a in 0..3 {
             lo[a] = lo[a].min(p[a]);
             hi[a] = hi[a].max(p[a]);
         }
     }
     let axis = (0..3).max_by(|&a, &b| (hi[a] - lo[a]).total_cmp(&(hi[b] - lo[b]))).unwrap_or(depth % 3);
-    let mid = order.len() / 2;
-    order.select_nth_unstable_by(mid, |&a, &b| points[a as usize][axis].total_cmp(&points[b as usize][axis]));
-    splits[mid] = (axis as u8, points[order[mid] as usize][axis]);
-    let parallel = order.len() >= PARALLEL_POINTS;
-    let (left, right) = order.split_at_mut(mid);
+    let mid = items.len() / 2;
+    items.select_nth_unstable_by(mid, |a, b| a.0[axis].total_cmp(&b.0[axis]));
+    splits[mid] = (axis as u8, items[mid].0[axis]);
+    let parallel = items.len() >= PARALLEL_POINTS;
+    let (left, right) = items.split_at_mut(mid);
     let (left_splits, right_splits) = splits.split_at_mut(mid);
     if parallel {
-        rayon::join(|| build(points, left, left_splits, depth + 1), || build(points, right, right_splits, depth + 1));
+        rayon::join(|| build(left, left_splits, depth + 1), || build(right, right_splits, depth + 1));
     } else {
-        build(points, left, left_splits, depth + 1);
-        build(points, right, right_splits, depth + 1);
+        build(left, left_splits, depth + 1);
+        build(right, right_splits, depth + 1);
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Vector3;
     use rand::{Rng, SeedableRng};
 
     fn brute_force(points: &[Point3<f64>], q: &Point3<f64>, k: usize) -> Vec<f64> {
@@ -230,6 +365,38 @@ mod tests {
                 assert_eq!(chained, plain);
             }
         }
+    }
+
+    #[test]
+    fn chained_queries_of_mixed_k_give_the_plain_answers_among_ties() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        // A regular grid: many equal distances, and points on the splitting planes.
+        let points: Vec<Point3<f64>> = (0..1500)
+            .map(|i| Point3::new((i % 15) as f64 * 0.1, (i / 15 % 10) as f64 * 0.1, (i / 150) as f64 * 0.1))
+            .collect();
+        let tree = KdTree::new(&points);
+        let (mut chained, mut plain) = (Vec::new(), Vec::new());
+        let mut chain = ChainedQueries::default();
+        // One chain for several k, as normal estimation uses it: in order, then jumps.
+        let queries = (0..points.len()).chain((0..500).map(|_| rng.random_range(0..points.len())));
+        for (step, i) in queries.enumerate() {
+            let k = [10, 40, 40, 10, 3, 64][step % 6];
+            let q = if step % 7 == 0 { points[i] + Vector3::new(0.03, -0.02, 0.01) } else { points[i] };
+            chain.nearest(&tree, &q, k, &mut chained);
+            tree.nearest(&q, k, &mut plain);
+            assert_eq!(chained, plain, "query {step}");
+            let got: Vec<f64> = chained.iter().map(|f| f.0).collect();
+            assert_eq!(got, brute_force(&points, &q, k));
+            for &(d2, i) in &chained {
+                assert_eq!(d2, (points[i as usize] - q).norm_squared());
+            }
+        }
+        // A query that is not a point at all leaves the chain usable.
+        chain.nearest(&tree, &Point3::new(f64::NAN, 0.0, 0.0), 10, &mut chained);
+        assert!(chained.is_empty());
+        chain.nearest(&tree, &points[7], 10, &mut chained);
+        tree.nearest(&points[7], 10, &mut plain);
+        assert_eq!(chained, plain);
     }
 
     #[test]
