@@ -8,7 +8,7 @@ prints one table. Run from the repository root:
     pip install scikit-image
     python3 ops/bench/slic_skimage.py [--runs 5] [--ours-runs 20]
 
-Our labels and time come from `cargo run --release -p planloc-edge --example slic_labels --
+Our labels and time come from `cargo run --release --example slic_labels --
 IN.png OUT.u32 --runs N` (one little-endian u32 a pixel; the example prints the median of N
 in-process runs after a warm-up). skimage's time is the median of --runs calls of
 `skimage.segmentation.slic(img, n_segments=400, compactness=10, sigma=0.2, start_label=0)`.
@@ -153,7 +153,7 @@ def synthetic(width=640, height=480, noise=8.0, seed=1):
 
 
 def ours(png, out, runs):
-    cmd = ["cargo", "run", "--release", "-q", "-p", "planloc-edge", "--example", "slic_labels", "--", png, out, "--runs", str(runs)]
+    cmd = ["cargo", "run", "--release", "-q", "--example", "slic_labels", "--", png, out, "--runs", str(runs)]
     result = subprocess.run(cmd, cwd=REPO, check=True, capture_output=True, text=True)
     info = json.loads(result.stdout.strip().splitlines()[-1])
     labels = np.fromfile(out, dtype="<u4").reshape(info["height"], info["width"])
