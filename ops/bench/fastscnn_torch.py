@@ -2,7 +2,7 @@
 """Fast-SCNN with group norm: planloc-model (burn, flex CPU backend) against PyTorch on the CPU.
 
 The same network (1,775,110 parameters, layer for layer as model/src/model.rs), the same inputs
-and the same cases as `cargo bench -p planloc-model --bench peer`: a forward pass of three
+and the same cases as `cargo bench --workspace --bench peer`: a forward pass of three
 camera images, and one training step (forward, cross-entropy ignoring label 255, backward,
 Adam) at batch 10, at 480x640 and 96x128. PyTorch runs with 2 threads (the machine's cores) and
 with 1 (burn's flex backend here is single-threaded). Run from the repository root:
@@ -194,7 +194,7 @@ def main():
     ours = {}
     if not args.no_cargo:
         env = dict(os.environ, PLANLOC_BENCH_REPS=str(args.reps), PLANLOC_BENCH_SIZES=args.sizes)
-        out = subprocess.run(["cargo", "bench", "-p", "planloc-model", "--bench", "peer"],
+        out = subprocess.run(["cargo", "bench", "--workspace", "--bench", "peer"],
                              env=env, capture_output=True, text=True, check=True).stdout
         for line in out.splitlines():
             if line.startswith("{"):
