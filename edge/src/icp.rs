@@ -289,6 +289,9 @@ fn solve_step(associations: &[Association], center: &Point3<f64>, dof: Dof) -> O
     }
 }
 
+/// Share of associations the coarse iterations keep (see [`register`]).
+const COARSE_TRIMMED_RATIO: f64 = 0.95;
+
 /// Registers a prepared scan against the plan, starting from `map_from_lidar_prior` (the
 /// previous pose or a prediction from it).
 pub fn register(
@@ -313,14 +316,18 @@ pub fn register(
     let mut pose = *map_from_lidar_prior;
     let (mut last_step_m, mut last_step_rad) = (f64::INFINITY, f64::INFINITY);
     // Coarse to fine: trimming drops the farthest associations, which far from the solution are
-    // the ones that say where to go (a wall 20 cm off), so first converge on all associations
-    // within the maximum distance, then refine with the configured trimming.
+    // the ones that say where to go (a wall 20 cm off), so first converge on nearly all
+    // associations within the maximum distance, then refine with the configured trimming.
+    // "Nearly": the farthest 5 % are clutter up to 2 m from the plan, whose pull on the floor
+    // sinks a scan by decimetres (a cluttered garage: z 0.26 m low with every association, true
+    // to a centimetre without them).
+    let coarse_ratio = COARSE_TRIMMED_RATIO.max(config.trimmed_ratio);
     let coarse_iterations = if config.trimmed_ratio < 1.0 { config.max_iterations / 2 } else { 0 };
     let mut coarse = coarse_iterations > 0;
     let mut associations = Vec::with_capacity(scan.points_lidar.len());
     for iteration in 1..=config.max_iterations {
         result.iterations = iteration;
-        let ratio = if coarse { 1.0 } else { config.trimmed_ratio };
+        let ratio = if coarse { coarse_ratio } else { config.trimmed_ratio };
         associate(plan, scan, &pose, config, &mut associations);
         trim(&mut associations, ratio);
         result.associations = associations.len();

@@ -73,9 +73,7 @@ fn pseudolabel_writes_image_label_pairs_a_jsonl_index_and_a_report() {
     }
 
     // Poses from a localisation CSV, and localising in the same run, label the same scans the
-    // same way. (Both localise without segmentation: in this small cluttered garage, seen by a
-    // 16x360 LiDAR, parked cars pull some scans' height by up to 30 cm, so their labels are
-    // close to, not equal to, those at the ground-truth poses.)
+    // same way, and nearly as the ground-truth poses do (both localise without segmentation).
     let csv = dir.path().join("poses.csv");
     ok(planloc(&["localise", "--floorplan", floorplan, "--bag", bag, "--poses", csv.to_str().unwrap()]));
     let mut mious = Vec::new();
@@ -86,7 +84,7 @@ fn pseudolabel_writes_image_label_pairs_a_jsonl_index_and_a_report() {
         let r = self::report(&out);
         assert_eq!(r["frames"], 3, "{poses}: {r}");
         let miou = r["pseudolabel_miou"].as_f64().unwrap();
-        assert!((miou - report["pseudolabel_miou"].as_f64().unwrap()).abs() < 0.15, "{poses}: {r}");
+        assert!((miou - report["pseudolabel_miou"].as_f64().unwrap()).abs() < 0.05, "{poses}: {r}");
         mious.push(miou);
     }
     assert!((mious[0] - mious[1]).abs() < 1e-6, "CSV poses and localising here differ: {mious:?}");

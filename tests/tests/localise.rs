@@ -52,6 +52,39 @@ fn localisation_converges_from_a_start_0_3_m_and_5_degrees_off() {
     assert!(error.median < 30.0, "median x-y error {} mm after a 0.3 m / 5 degree start offset", error.median);
 }
 
+/// The height too: a sparse 16x360 LiDAR in a cluttered garage, where parked cars within 2 m of
+/// the floor once pulled scans 0.2 to 0.33 m down (x-y stayed at millimetres, so only the
+/// pseudolabels showed it). Every scan within 3 cm of the true height, with and without
+/// segmentation.
+#[test]
+fn the_height_holds_in_a_cluttered_garage_seen_by_a_sparse_lidar() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = SimConfig {
+        style: Style::Garage,
+        seed: 5,
+        trajectories: 1,
+        frames: 6,
+        image_height: 48,
+        image_width: 64,
+        ..SimConfig::default()
+    };
+    config.lidar.steps_per_revolution = 360;
+    planloc_sim::simulate(&config, dir.path(), &|_, _| {}).expect("simulate");
+    let plan = Floorplan::load(&dir.path().join("floorplan.ply")).unwrap();
+    let sensors = BagSensors::open(&dir.path().join("drive-0"), &SensorTopics::default()).unwrap();
+    for segmentation in [Segmentation::None, Segmentation::GroundTruth] {
+        let name = segmentation.name();
+        let options = LocaliseOptions { icp: IcpConfig::default(), segmentation, initial_map_from_lidar: None };
+        let (poses, _) = localise_bag(&plan, &sensors, &options, |_| {}).unwrap();
+        assert_eq!(poses.len(), 6);
+        for pose in &poses {
+            let truth = pose.gt_map_from_lidar.unwrap();
+            let dz = pose.map_from_lidar.translation.z - truth.translation.z;
+            assert!(dz.abs() < 0.03, "{name}, scan {}: height {dz:+.3} m off", pose.index);
+        }
+    }
+}
+
 #[test]
 fn in_a_cluttered_building_no_segmentation_is_worse_than_oracle_segmentation() {
     let dir = tempfile::tempdir().unwrap();
