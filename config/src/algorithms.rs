@@ -261,6 +261,18 @@ impl Strategy {
     }
 }
 
+/// Parses a [`Strategy::name`]; the error lists the names (command-line flags use it).
+impl std::str::FromStr for Strategy {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Strategy, String> {
+        Strategy::from_name(s).ok_or_else(|| {
+            let names: Vec<&str> = Strategy::ALL.iter().map(|s| s.name()).collect();
+            format!("{s:?} is not a strategy ({})", names.join(", "))
+        })
+    }
+}
+
 /// Continual learning across buildings (paper section 4 and its ablation).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

@@ -40,15 +40,9 @@ impl KdTree {
     /// by the tree's own order of the points, so the answer depends on the query alone, and
     /// the first `j` of the `k` nearest are the `j` nearest.
     pub fn nearest(&self, query: &Point3<f64>, k: usize, out: &mut Vec<(f64, u32)>) {
-        self.nearest_within(query, k, f64::INFINITY, out);
-    }
-
-    /// [`KdTree::nearest`] among the points nearer than `sqrt(max_d2)` only (fewer than `k`
-    /// if there are not so many): a bound known beforehand prunes from the first leaf on.
-    pub fn nearest_within(&self, query: &Point3<f64>, k: usize, max_d2: f64, out: &mut Vec<(f64, u32)>) {
         out.clear();
         if k > 0 && !self.is_empty() {
-            let mut best = Best { found: out, k, worst: (max_d2, 0), members: None };
+            let mut best = Best { found: out, k, worst: (f64::INFINITY, 0), members: None };
             self.search(0, self.len(), &query.coords.into(), &mut [0.0; 3], 0.0, &mut best);
         }
         self.to_input_indices(out);

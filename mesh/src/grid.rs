@@ -19,6 +19,7 @@ use std::collections::HashMap;
 use nalgebra::{Point3, Vector3};
 
 use crate::geometry::closest_point_on_triangle;
+use crate::index::ClosestPoint;
 use crate::mesh::triangle_normal;
 
 /// More cells than this and the cell edge is doubled (4 bytes per cell, plus the lists).
@@ -66,8 +67,8 @@ pub(crate) enum GridAnswer {
     Unknown,
     /// Nothing within the reach.
     Nothing,
-    /// The closest point, its distance, and the triangle's input index and unit normal.
-    Closest { point: Point3<f64>, distance_m: f64, triangle: u32, normal: Vector3<f64> },
+    /// The closest point (its triangle as the input mesh numbers it).
+    Closest(ClosestPoint),
 }
 
 /// Lists found while building: the block of cells `lo..hi` (indices) gets `lists[start..end]`.
@@ -275,7 +276,7 @@ impl ClosestPointGrid {
         }
         match best {
             Some((t, point, d2)) => {
-                GridAnswer::Closest { point, distance_m: d2.sqrt(), triangle: t.input, normal: t.normal }
+                GridAnswer::Closest(ClosestPoint { point, distance_m: d2.sqrt(), triangle: t.input, normal: t.normal })
             }
             None => GridAnswer::Nothing,
         }

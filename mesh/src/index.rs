@@ -201,14 +201,7 @@ impl MeshIndex {
             && max_distance_m <= grid.reach_m
         {
             match grid.closest(p) {
-                GridAnswer::Closest { point, distance_m, triangle, normal } => {
-                    return (distance_m <= max_distance_m).then_some(ClosestPoint {
-                        point,
-                        distance_m,
-                        triangle,
-                        normal,
-                    });
-                }
+                GridAnswer::Closest(closest) => return (closest.distance_m <= max_distance_m).then_some(closest),
                 GridAnswer::Nothing => return None,
                 GridAnswer::Unknown => {}
             }

@@ -23,6 +23,7 @@ use planloc_sim::{SimConfig, Style, WorldInfo};
 use serde_json::json;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
+use std::str::FromStr;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -39,18 +40,11 @@ pub struct DemoArgs {
     #[arg(long)]
     quick: bool,
     /// Continual-learning strategy of the cloud.
-    #[arg(long, default_value = "replay", value_parser = parse_strategy)]
+    #[arg(long, default_value = "replay", value_parser = Strategy::from_str)]
     strategy: Strategy,
     /// Seed of the buildings and of training.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-}
-
-fn parse_strategy(s: &str) -> Result<Strategy, String> {
-    Strategy::from_name(s).ok_or_else(|| {
-        let names: Vec<&str> = Strategy::ALL.iter().map(|s| s.name()).collect();
-        format!("{s:?} is not a strategy ({})", names.join(", "))
-    })
 }
 
 /// The sizes of a demo run.

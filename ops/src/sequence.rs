@@ -17,6 +17,7 @@
 use std::collections::BTreeMap;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
+use std::str::FromStr;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -39,7 +40,7 @@ use planloc_sim::{SimConfig, Style, WorldInfo};
 use serde::Serialize;
 use serde_json::json;
 
-use crate::train_cmd::{save_atomic, write_json};
+use crate::train_cmd::{TrainArgs, save_atomic, write_json};
 
 /// Where the scans of a building were when it is pseudolabelled.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
@@ -72,7 +73,7 @@ pub struct SequenceArgs {
     /// Continual-learning strategy of the stages after pretraining: finetune, replay,
     /// replay-ratio, output-distillation, feature-distillation or ewc (default: the --config's
     /// continual.strategy, replay).
-    #[arg(long, value_parser = parse_strategy, conflicts_with = "data")]
+    #[arg(long, value_parser = Strategy::from_str, conflicts_with = "data")]
     pub strategy: Option<Strategy>,
     /// A small run of a few minutes on 2 cores: 64x96 images, short drives, few epochs.
     #[arg(long, conflicts_with = "data")]
@@ -115,32 +116,6 @@ pub struct SequenceArgs {
     /// paper's values).
     #[arg(long, value_name = "FILE", conflicts_with = "data")]
     pub edge_config: Option<PathBuf>,
-}
-
-fn parse_strategy(s: &str) -> Result<Strategy, String> {
-    Strategy::from_name(s).ok_or_else(|| {
-        let names: Vec<&str> = Strategy::ALL.iter().map(|s| s.name()).collect();
-        format!("{s:?} is not a strategy ({})", names.join(", "))
-    })
-}
-
-/// The flags of `planloc train` that both modes share.
-#[derive(Debug, Clone, Default)]
-pub struct SharedFlags {
-    pub size: Option<(usize, usize)>,
-    pub epochs: Option<usize>,
-    pub batch_size: Option<usize>,
-    pub lr: Option<f64>,
-    pub seed: Option<u64>,
-    pub patience: Option<usize>,
-    pub validation_fraction: Option<f64>,
-    pub no_augment: bool,
-    pub init: Option<PathBuf>,
-    pub out: Option<PathBuf>,
-    pub json: Option<PathBuf>,
-    pub config: Option<PathBuf>,
-    pub every_nth: usize,
-    pub background_class: Vec<String>,
 }
 
 /// The sizes and schedule of a run: `--quick` or the default, each flag overriding its part.
@@ -202,8 +177,8 @@ const FULL: Preset = Preset {
 };
 
 impl Preset {
-    fn with_flags(mut self, args: &SequenceArgs, shared: &SharedFlags) -> Preset {
-        if let Some(size) = shared.size {
+    fn with_flags(mut self, args: &SequenceArgs, train: &TrainArgs) -> Preset {
+        if let Some(size) = train.size {
             self.network = size;
             self.image = size;
         }
@@ -214,10 +189,10 @@ impl Preset {
         self.pseudolabel_every = args.pseudolabel_every.unwrap_or(self.pseudolabel_every);
         self.pretrain_epochs = args.pretrain_epochs.unwrap_or(self.pretrain_epochs);
         self.pretrain_lr = args.pretrain_lr.unwrap_or(self.pretrain_lr);
-        self.epochs = shared.epochs.unwrap_or(self.epochs);
-        self.lr = shared.lr.unwrap_or(self.lr);
-        self.patience = shared.patience.unwrap_or(self.patience);
-        self.validation_fraction = shared.validation_fraction.unwrap_or(self.validation_fraction);
+        self.epochs = train.epochs.unwrap_or(self.epochs);
+        self.lr = train.lr.unwrap_or(self.lr);
+        self.patience = train.patience.unwrap_or(self.patience);
+        self.validation_fraction = train.validation_fraction.unwrap_or(self.validation_fraction);
         self
     }
 }
@@ -464,16 +439,16 @@ fn resolve(spec: &TaskSpec, first: bool, seed: u64, preset: &Preset, work: &Path
 }
 
 /// The first task's frames with their ground truth.
-fn read_source(source: &Source, size: (usize, usize), shared: &SharedFlags) -> Result<(Vec<Frame>, serde_json::Value)> {
+fn read_source(source: &Source, size: (usize, usize), train: &TrainArgs) -> Result<(Vec<Frame>, serde_json::Value)> {
     let (path, generated) = match source {
         Source::Sim { dir, generated, .. } => (dir.as_path(), *generated),
         Source::Dataset { path, .. } => (path.as_path(), false),
     };
     let options = ReadOptions {
         size: Some(size),
-        every_nth: shared.every_nth,
+        every_nth: train.every_nth as usize,
         labels: LabelChoice::GroundTruth,
-        extra_background_classes: shared.background_class.clone(),
+        extra_background_classes: train.background_class.clone(),
     };
     let dataset = read_dataset(path, &options).with_context(|| format!("reading {}", path.display()))?;
     let info = json!({
@@ -492,11 +467,11 @@ fn read_source(source: &Source, size: (usize, usize), shared: &SharedFlags) -> R
 fn read_pseudolabel_folder(
     path: &Path,
     size: (usize, usize),
-    shared: &SharedFlags,
+    train: &TrainArgs,
 ) -> Result<(Vec<Frame>, serde_json::Value)> {
     let options = |labels| ReadOptions {
         size: Some(size),
-        every_nth: shared.every_nth,
+        every_nth: train.every_nth as usize,
         labels,
         extra_background_classes: Vec::new(),
     };
@@ -711,9 +686,10 @@ struct StageRow {
     extra: serde_json::Value,
 }
 
-pub fn run(args: &SequenceArgs, shared: &SharedFlags) -> Result<()> {
+pub fn run(train: &TrainArgs) -> Result<()> {
+    let args = &*train.sequence;
     let started = Instant::now();
-    let cloud = match &shared.config {
+    let cloud = match &train.config {
         Some(path) => planloc_config::load_cloud(path)?,
         None => CloudConfig::default(),
     };
@@ -721,7 +697,7 @@ pub fn run(args: &SequenceArgs, shared: &SharedFlags) -> Result<()> {
         Some(path) => planloc_config::load_edge(path)?,
         None => EdgeConfig::default(),
     };
-    let preset = if args.quick { QUICK } else { FULL }.with_flags(args, shared);
+    let preset = if args.quick { QUICK } else { FULL }.with_flags(args, train);
     edge.pseudolabel.every_nth_frame = preset.pseudolabel_every;
     if let Err(problem) = edge.pseudolabel.validate() {
         bail!("`{}` {}", problem.key, problem.reason);
@@ -736,9 +712,9 @@ pub fn run(args: &SequenceArgs, shared: &SharedFlags) -> Result<()> {
     if let Err(problem) = continual.validate() {
         bail!("`{}` {}", problem.key, problem.reason);
     }
-    let seed = shared.seed.unwrap_or(cloud.training.seed);
+    let seed = train.seed.unwrap_or(cloud.training.seed);
     let training = TrainingConfig {
-        batch_size: shared.batch_size.unwrap_or(cloud.training.batch_size),
+        batch_size: train.batch_size.unwrap_or(cloud.training.batch_size),
         pretrain_learning_rate: preset.pretrain_lr,
         adapt_learning_rate: preset.lr,
         max_epochs: preset.epochs,
@@ -746,9 +722,9 @@ pub fn run(args: &SequenceArgs, shared: &SharedFlags) -> Result<()> {
         validation_fraction: preset.validation_fraction,
         input_height: preset.network.0 as u32,
         input_width: preset.network.1 as u32,
-        flip: cloud.training.flip && !shared.no_augment,
-        brightness_jitter: if shared.no_augment { 0.0 } else { cloud.training.brightness_jitter },
-        hue_jitter: if shared.no_augment { 0.0 } else { cloud.training.hue_jitter },
+        flip: cloud.training.flip && !train.no_augment,
+        brightness_jitter: if train.no_augment { 0.0 } else { cloud.training.brightness_jitter },
+        hue_jitter: if train.no_augment { 0.0 } else { cloud.training.hue_jitter },
         seed,
         ..cloud.training.clone()
     };
@@ -795,7 +771,7 @@ pub fn run(args: &SequenceArgs, shared: &SharedFlags) -> Result<()> {
     // Buildings first (generated or reused), then the source set and the pretrained model.
     let sources: Vec<Source> =
         specs.iter().enumerate().map(|(i, spec)| resolve(spec, i == 0, seed, &preset, &work)).collect::<Result<_>>()?;
-    let (source_frames, source_info) = read_source(&sources[0], size, shared)?;
+    let (source_frames, source_info) = read_source(&sources[0], size, train)?;
     let source_all: Vec<Sample> = source_frames.iter().map(|f| f.labelled.clone()).collect();
     // The source's hold-out is exactly the validation split `planloc_model::train` makes of
     // `source_all` with the same fraction and seed.
@@ -807,7 +783,7 @@ pub fn run(args: &SequenceArgs, shared: &SharedFlags) -> Result<()> {
         pretrain.validation_fraction,
         pretrain.seed,
     )?;
-    let (model, pretrain_info) = match &shared.init {
+    let (model, pretrain_info) = match &train.init {
         Some(path) => {
             let model = planloc_model::load(path, &cpu_device())
                 .with_context(|| format!("loading --init {}", path.display()))?;
@@ -824,7 +800,7 @@ pub fn run(args: &SequenceArgs, shared: &SharedFlags) -> Result<()> {
         let name = &names[i];
         let (frames, info) = match source {
             Source::Sim { dir, world, generated } => pseudolabel_sim(name, dir, world, *generated, &labelling)?,
-            Source::Dataset { path, .. } => read_pseudolabel_folder(path, size, shared)?,
+            Source::Dataset { path, .. } => read_pseudolabel_folder(path, size, train)?,
         };
         let task_seed = fnv1a(seed ^ FNV_OFFSET, name.as_bytes());
         tasks.push(Task::from_frames(name.clone(), info, frames, true, training.validation_fraction, task_seed)?);
@@ -897,7 +873,7 @@ pub fn run(args: &SequenceArgs, shared: &SharedFlags) -> Result<()> {
             }),
         });
     }
-    if let Some(out) = &shared.out {
+    if let Some(out) = &train.out {
         if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
             std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
         }
@@ -937,7 +913,7 @@ pub fn run(args: &SequenceArgs, shared: &SharedFlags) -> Result<()> {
         "work": work,
         "duration_secs": duration_secs,
     });
-    if let Some(path) = &shared.json {
+    if let Some(path) = &train.json {
         write_json(path, &report)?;
     }
     Ok(())

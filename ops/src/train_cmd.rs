@@ -118,51 +118,51 @@ pub struct TrainArgs {
     data: Vec<PathBuf>,
     /// Keep every n-th frame (per camera) of the datasets read from disk.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
-    every_nth: u64,
+    pub(crate) every_nth: u64,
     /// NYU folders: a class name that is background besides wall, floor and ceiling (repeatable).
     #[arg(long = "background-class", value_name = "NAME")]
-    background_class: Vec<String>,
+    pub(crate) background_class: Vec<String>,
     #[command(flatten)]
-    sequence: Box<crate::sequence::SequenceArgs>,
+    pub(crate) sequence: Box<crate::sequence::SequenceArgs>,
     /// Write the weights here (planloc weight file); with --sequence, the last stage's weights
     /// (optional: every stage's are in --work).
     #[arg(long, required_unless_present = "sequence")]
-    out: Option<PathBuf>,
+    pub(crate) out: Option<PathBuf>,
     /// Start from these weights instead of a fresh network (adaptation; the default learning
     /// rate is then the adaptation rate, 1e-5). With --sequence: instead of pretraining on the
     /// first task.
     #[arg(long, value_name = "WEIGHTS")]
-    init: Option<PathBuf>,
+    pub(crate) init: Option<PathBuf>,
     /// Cloud config whose [training] section gives the defaults (default: the paper's values).
     /// With --sequence its [continual] section too; sizes, epochs and learning rates then come
     /// from the preset (--quick or the default) and the flags.
     #[arg(long)]
-    config: Option<PathBuf>,
+    pub(crate) config: Option<PathBuf>,
     /// Network input HEIGHTxWIDTH, multiples of 32; frames are resized to it (default: the
     /// --init weights' size, else the config's, 480x640).
     #[arg(long, value_parser = parse_size)]
-    size: Option<(usize, usize)>,
+    pub(crate) size: Option<(usize, usize)>,
     /// Most epochs (default 100).
     #[arg(long)]
-    epochs: Option<usize>,
+    pub(crate) epochs: Option<usize>,
     /// Frames per Adam step (default 10).
     #[arg(long)]
-    batch_size: Option<usize>,
+    pub(crate) batch_size: Option<usize>,
     /// Initial learning rate (default 1e-4, or 1e-5 with --init).
     #[arg(long)]
-    lr: Option<f64>,
+    pub(crate) lr: Option<f64>,
     /// Seed of the initial weights, the hold-out split, shuffling and augmentation.
     #[arg(long)]
-    seed: Option<u64>,
+    pub(crate) seed: Option<u64>,
     /// Stop after this many epochs without a lower validation loss (default 20).
     #[arg(long)]
-    patience: Option<usize>,
+    pub(crate) patience: Option<usize>,
     /// Share of frames held out for validation (default 0.1).
     #[arg(long)]
-    validation_fraction: Option<f64>,
+    pub(crate) validation_fraction: Option<f64>,
     /// Turn augmentation (flip, brightness, hue) off.
     #[arg(long)]
-    no_augment: bool,
+    pub(crate) no_augment: bool,
     /// Pseudolabel folders: train on the pseudolabels or the ground truth.
     #[arg(long, value_enum, default_value = "pseudo", conflicts_with = "sequence")]
     labels: LabelsArg,
@@ -173,31 +173,12 @@ pub struct TrainArgs {
     /// --sequence: `{"strategy", "stages": [{"trained_on": [..], "miou": {TASK: {"gt", "pseudo"}}}]}`
     /// and more (hold-out sizes, pseudolabel quality, timings).
     #[arg(long)]
-    json: Option<PathBuf>,
+    pub(crate) json: Option<PathBuf>,
 }
 
 impl TrainArgs {
     fn data_args(&self) -> DataArgs {
         DataArgs { data: self.data.clone(), every_nth: self.every_nth, background_class: self.background_class.clone() }
-    }
-
-    fn shared_flags(&self) -> crate::sequence::SharedFlags {
-        crate::sequence::SharedFlags {
-            size: self.size,
-            epochs: self.epochs,
-            batch_size: self.batch_size,
-            lr: self.lr,
-            seed: self.seed,
-            patience: self.patience,
-            validation_fraction: self.validation_fraction,
-            no_augment: self.no_augment,
-            init: self.init.clone(),
-            out: self.out.clone(),
-            json: self.json.clone(),
-            config: self.config.clone(),
-            every_nth: self.every_nth as usize,
-            background_class: self.background_class.clone(),
-        }
     }
 }
 
@@ -257,7 +238,7 @@ fn epoch_json(e: &EpochStats) -> serde_json::Value {
 
 pub fn run(args: TrainArgs) -> Result<()> {
     if !args.sequence.sequence.is_empty() {
-        return crate::sequence::run(&args.sequence, &args.shared_flags());
+        return crate::sequence::run(&args);
     }
     let Some(out) = args.out.clone() else { bail!("--out is required with --data") };
     let start = Instant::now();

@@ -60,6 +60,46 @@ fn public_key_file(cloud: &CloudNode, dir: &Path) -> std::path::PathBuf {
     path
 }
 
+/// A manifest of `version` for weights of `weights_bytes` bytes hashing to `weights_sha256`,
+/// signed by `signer`: what a cloud (or a forger) announces.
+fn signed_manifest(
+    version: u64,
+    weights_sha256: String,
+    weights_bytes: usize,
+    signer: &planloc_cloud::CloudKey,
+) -> planloc_protocol::ModelManifest {
+    let mut m = planloc_protocol::ModelManifest {
+        schema: planloc_protocol::WIRE_SCHEMA,
+        version,
+        parent: None,
+        created_ns: 1,
+        architecture: planloc_model::ARCHITECTURE.into(),
+        input_height: INPUT.0,
+        input_width: INPUT.1,
+        parameter_count: 0,
+        weights_sha256,
+        weights_bytes: weights_bytes as u64,
+        floorplans: Vec::new(),
+        strategy: "replay".into(),
+        metrics: Default::default(),
+        signature: vec![0; 64],
+    };
+    m.signature = signer.sign(&m.signed_bytes()).to_bytes().to_vec();
+    m
+}
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    hex::encode(sha2::Sha256::digest(bytes))
+}
+
+/// A bare session of fleet "test" listening on `endpoint` (a hand-made cloud).
+fn listening_session(endpoint: &str) -> zenoh::Session {
+    let mut fleet = planloc_config::FleetConfig { name: "test".into(), ..Default::default() };
+    fleet.zenoh.listen = vec![endpoint.into()];
+    planloc_config::session::open_session_blocking(&fleet).unwrap()
+}
+
 #[test]
 fn two_robots_in_one_building_make_one_task_and_both_run_the_new_version() {
     let dir = tempfile::tempdir().unwrap();
@@ -109,7 +149,7 @@ fn two_robots_in_one_building_make_one_task_and_both_run_the_new_version() {
 
 #[test]
 fn a_robot_refuses_a_bundle_that_is_not_what_the_cloud_signed_and_keeps_its_model() {
-    use planloc_protocol::{Key, ModelManifest, WIRE_SCHEMA, encode};
+    use planloc_protocol::{Key, encode};
     use zenoh::Wait;
     let dir = tempfile::tempdir().unwrap();
     let garage = dir.path().join("garage");
@@ -125,9 +165,7 @@ fn a_robot_refuses_a_bundle_that_is_not_what_the_cloud_signed_and_keeps_its_mode
 
     // A hand-made "cloud" that serves good weights under a manifest whose hash is wrong (tampered
     // bundle), then a manifest signed by the stranger.
-    let mut fleet = planloc_config::FleetConfig { name: "test".into(), ..Default::default() };
-    fleet.zenoh.listen = vec![endpoint.clone()];
-    let session = planloc_config::session::open_session_blocking(&fleet).unwrap();
+    let session = listening_session(&endpoint);
     let model = FastScnnConfig::new().with_input_height(64).with_input_width(64).init(&cpu_device());
     let weights = planloc_model::to_bytes(&model).unwrap();
     let served = weights.clone();
@@ -139,27 +177,9 @@ fn a_robot_refuses_a_bundle_that_is_not_what_the_cloud_signed_and_keeps_its_mode
         .wait()
         .unwrap();
     let manifest = |version: u64, sha: String, signer: &planloc_cloud::CloudKey| {
-        let mut m = ModelManifest {
-            schema: WIRE_SCHEMA,
-            version,
-            parent: None,
-            created_ns: 1,
-            architecture: planloc_model::ARCHITECTURE.into(),
-            input_height: 64,
-            input_width: 64,
-            parameter_count: 0,
-            weights_sha256: sha,
-            weights_bytes: weights.len() as u64,
-            floorplans: Vec::new(),
-            strategy: "replay".into(),
-            metrics: Default::default(),
-            signature: vec![0; 64],
-        };
-        m.signature = signer.sign(&m.signed_bytes()).to_bytes().to_vec();
-        m
+        signed_manifest(version, sha, weights.len(), signer)
     };
-    use sha2::Digest;
-    let good_sha = hex::encode(sha2::Sha256::digest(&weights));
+    let good_sha = sha256_hex(&weights);
     let tampered = manifest(1, "ab".repeat(32), &cloud_key);
     let forged = manifest(2, good_sha.clone(), &stranger);
     let key = Key::Manifest { fleet: "test".into() }.to_string();
@@ -266,7 +286,7 @@ fn a_python_zenoh_subscriber_receives_and_decodes_a_robots_frames() {
 
 #[test]
 fn the_model_gate_refuses_a_version_that_does_worse_on_the_robots_own_pseudolabels() {
-    use planloc_protocol::{Key, ModelManifest, WIRE_SCHEMA, encode};
+    use planloc_protocol::{Key, encode};
     use zenoh::Wait;
     let dir = tempfile::tempdir().unwrap();
     let garage = dir.path().join("garage");
@@ -301,9 +321,7 @@ fn the_model_gate_refuses_a_version_that_does_worse_on_the_robots_own_pseudolabe
     assert!(mission.frames_queued >= 6, "{mission:?}");
 
     // A hand-made cloud: version 1 is the untrained network, version 2 the robot's own model.
-    let mut fleet = planloc_config::FleetConfig { name: "test".into(), ..Default::default() };
-    fleet.zenoh.listen = vec![endpoint.clone()];
-    let session = planloc_config::session::open_session_blocking(&fleet).unwrap();
+    let session = listening_session(&endpoint);
     let served = [bad.clone(), good.clone()];
     let _queryable = session
         .declare_queryable(planloc_protocol::keys::all_weights("test"))
@@ -315,27 +333,8 @@ fn the_model_gate_refuses_a_version_that_does_worse_on_the_robots_own_pseudolabe
         })
         .wait()
         .unwrap();
-    let manifest = |version: u64, weights: &[u8]| {
-        use sha2::Digest;
-        let mut m = ModelManifest {
-            schema: WIRE_SCHEMA,
-            version,
-            parent: None,
-            created_ns: 1,
-            architecture: planloc_model::ARCHITECTURE.into(),
-            input_height: INPUT.0,
-            input_width: INPUT.1,
-            parameter_count: 0,
-            weights_sha256: hex::encode(sha2::Sha256::digest(weights)),
-            weights_bytes: weights.len() as u64,
-            floorplans: Vec::new(),
-            strategy: "replay".into(),
-            metrics: Default::default(),
-            signature: vec![0; 64],
-        };
-        m.signature = cloud_key.sign(&m.signed_bytes()).to_bytes().to_vec();
-        m
-    };
+    let manifest =
+        |version: u64, weights: &[u8]| signed_manifest(version, sha256_hex(weights), weights.len(), &cloud_key);
     let key = Key::Manifest { fleet: "test".into() }.to_string();
     for (version, weights) in [(1, &bad), (2, &good)] {
         let m = manifest(version, weights);
