@@ -26,7 +26,9 @@
 
 pub mod backend;
 pub mod error;
+pub mod fast_ops;
 pub mod inference;
+pub mod kernels;
 pub mod loss;
 pub mod metrics;
 pub mod model;

@@ -28,9 +28,9 @@ use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{GroupNorm, GroupNormConfig, PaddingConfig2d};
 use burn::prelude::*;
-use burn::tensor::activation::relu;
-use burn::tensor::module::{adaptive_avg_pool2d, interpolate};
-use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
+use burn::tensor::module::adaptive_avg_pool2d;
+
+use crate::fast_ops::{conv2d, group_norm, resize_bilinear};
 
 use crate::rng::SplitMix64;
 
@@ -280,8 +280,7 @@ pub struct ConvGn {
 
 impl ConvGn {
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let x = self.norm.forward(self.conv.forward(x));
-        if self.relu { relu(x) } else { x }
+        group_norm(&self.norm, conv2d(&self.conv, x), self.relu)
     }
 }
 
@@ -296,8 +295,7 @@ pub struct DsConvGn {
 
 impl DsConvGn {
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let x = self.norm.forward(self.pointwise.forward(self.depthwise.forward(x)));
-        if self.relu { relu(x) } else { x }
+        group_norm(&self.norm, conv2d(&self.pointwise, conv2d(&self.depthwise, x)), self.relu)
     }
 }
 
@@ -314,7 +312,7 @@ pub struct Bottleneck {
 impl Bottleneck {
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let y = self.expand.forward(x.clone());
-        let y = relu(self.depthwise_norm.forward(self.depthwise.forward(y)));
+        let y = group_norm(&self.depthwise_norm, conv2d(&self.depthwise, y), true);
         let y = self.project.forward(y);
         if self.residual { y + x } else { y }
     }
@@ -332,7 +330,7 @@ impl PyramidPooling {
         let [_, _, height, width] = x.dims();
         let mut parts = vec![x.clone()];
         for (conv, &bin) in self.convs.iter().zip(&self.bins) {
-            let pooled = conv.forward(adaptive_avg_pool2d(x.clone(), [bin, bin]));
+            let pooled = conv2d(conv, adaptive_avg_pool2d(x.clone(), [bin, bin]));
             parts.push(upsample(pooled, [height, width]));
         }
         Tensor::cat(parts, 1)
@@ -422,9 +420,9 @@ impl FastScnn {
         let f = &self.fusion;
         let [_, _, high_h, high_w] = high.dims();
         let low = upsample(global, [high_h, high_w]);
-        let low = relu(f.low_res_norm.forward(f.low_res_pointwise.forward(f.low_res_depthwise.forward(low))));
-        let low = f.low_res_out.forward(low);
-        let features = relu(f.norm.forward(f.high_res.forward(high) + low));
+        let low = conv2d(&f.low_res_pointwise, conv2d(&f.low_res_depthwise, low));
+        let low = conv2d(&f.low_res_out, group_norm(&f.low_res_norm, low, true));
+        let features = group_norm(&f.norm, f.high_res.forward(high) + low, true);
 
         let c = &self.classifier;
         let scores = c.out.forward(c.dsconv2.forward(c.dsconv1.forward(features.clone())));
@@ -466,5 +464,5 @@ fn upsample(x: Tensor<4>, size: [usize; 2]) -> Tensor<4> {
     if [h, w] == size {
         return x;
     }
-    interpolate(x, InterpolateOptions::new(InterpolateMode::Bilinear).with_align_corners(false).with_output_size(size))
+    resize_bilinear(x, size)
 }

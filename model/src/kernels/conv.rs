@@ -1,0 +1,605 @@
+//! 2-D convolution over NCHW tensors, forward and backward, in three ways chosen by shape:
+//! 1x1 convolutions as one matrix product per image, depthwise convolutions (one filter per
+//! channel) directly on each channel plane, and other dense convolutions through im2col.
+//!
+//! burn's default backward pass for a grouped convolution runs one convolution per group (640
+//! for the fusion layer) and its weight gradient convolves with the whole output as a kernel;
+//! here each is one pass over the data.
+
+use rayon::prelude::*;
+
+use super::matmul::{MatRef, SharedMut, matmul, matmul_raw};
+
+/// Shapes and hyper-parameters of one convolution (NCHW input, OIHW weight, symmetric padding).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ConvShape {
+    pub batch: usize,
+    pub channels_in: usize,
+    pub height_in: usize,
+    pub width_in: usize,
+    pub channels_out: usize,
+    /// Kernel height and width.
+    pub kernel: [usize; 2],
+    pub stride: [usize; 2],
+    /// Zero padding on each side (top and bottom, left and right).
+    pub padding: [usize; 2],
+    pub dilation: [usize; 2],
+    pub groups: usize,
+}
+
+/// How [`conv_forward`] computes a convolution of a given [`ConvShape`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConvMethod {
+    /// 1x1, stride 1, no padding, one group: a matrix product per image.
+    Pointwise,
+    /// One filter per channel (`groups == channels_in == channels_out`).
+    Depthwise,
+    /// Any other convolution with one group: im2col and a matrix product.
+    Im2col,
+}
+
+impl ConvShape {
+    /// Output height and width (0 where the kernel does not fit).
+    pub fn output_size(&self) -> [usize; 2] {
+        let size = |input: usize, i: usize| {
+            let span = self.dilation[i] * (self.kernel[i] - 1) + 1;
+            let padded = input + 2 * self.padding[i];
+            if padded < span { 0 } else { (padded - span) / self.stride[i] + 1 }
+        };
+        [size(self.height_in, 0), size(self.width_in, 1)]
+    }
+
+    /// The method for this shape, or `None` for grouped convolutions that are not depthwise
+    /// (and degenerate shapes), which these kernels do not handle.
+    pub fn method(&self) -> Option<ConvMethod> {
+        let positive = [self.channels_in, self.channels_out, self.groups, self.kernel[0], self.kernel[1]]
+            .iter()
+            .chain(&self.stride)
+            .chain(&self.dilation)
+            .all(|&v| v > 0);
+        if !positive {
+            return None;
+        }
+        if self.groups == 1 {
+            let pointwise = self.kernel == [1, 1] && self.stride == [1, 1] && self.padding == [0, 0];
+            Some(if pointwise { ConvMethod::Pointwise } else { ConvMethod::Im2col })
+        } else if self.groups == self.channels_in && self.groups == self.channels_out {
+            Some(ConvMethod::Depthwise)
+        } else {
+            None
+        }
+    }
+
+    fn input_len(&self) -> usize {
+        self.batch * self.channels_in * self.height_in * self.width_in
+    }
+
+    fn output_len(&self) -> usize {
+        let [ho, wo] = self.output_size();
+        self.batch * self.channels_out * ho * wo
+    }
+
+    fn weight_len(&self) -> usize {
+        self.channels_out * (self.channels_in / self.groups) * self.kernel[0] * self.kernel[1]
+    }
+
+    fn check(&self, x: &[f32], weight: &[f32]) -> ConvMethod {
+        let method = self.method().unwrap_or_else(|| panic!("unsupported convolution {self:?}"));
+        assert_eq!(x.len(), self.input_len(), "input length for {self:?}");
+        assert_eq!(weight.len(), self.weight_len(), "weight length for {self:?}");
+        method
+    }
+}
+
+/// Gradients of a convolution with respect to its inputs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ConvGrads {
+    /// Input gradient (NCHW), if asked for.
+    pub x: Option<Vec<f32>>,
+    /// Weight gradient (OIHW).
+    pub weight: Vec<f32>,
+    /// Bias gradient (one per output channel).
+    pub bias: Vec<f32>,
+}
+
+/// Valid output positions `lo..hi` along one axis for kernel tap `tap`: those whose input
+/// position `o * stride + tap * dilation - padding` lies in `0..input`.
+fn valid_range(
+    input: usize,
+    output: usize,
+    tap: usize,
+    stride: usize,
+    padding: usize,
+    dilation: usize,
+) -> (usize, usize) {
+    let offset = tap * dilation;
+    let lo = if padding > offset { (padding - offset).div_ceil(stride) } else { 0 };
+    let hi = if input + padding > offset { ((input - 1 + padding - offset) / stride + 1).min(output) } else { 0 };
+    (lo.min(hi), hi)
+}
+
+/// Number of row bands per image so that there are a few tasks per thread.
+fn bands_per_image(batch: usize, rows: usize) -> usize {
+    let tasks = 4 * rayon::current_num_threads();
+    tasks.div_ceil(batch.max(1)).clamp(1, rows.max(1))
+}
+
+/// `(image, first row, row count)` for each band of every image.
+fn row_bands(batch: usize, rows: usize) -> Vec<(usize, usize, usize)> {
+    let bands = bands_per_image(batch, rows);
+    let per_band = rows.div_ceil(bands).max(1);
+    (0..batch).flat_map(|n| (0..rows).step_by(per_band).map(move |r| (n, r, per_band.min(rows - r)))).collect()
+}
+
+/// Adds partial sums (each of `len` values) in task order.
+fn sum_partials(partials: Vec<Vec<f32>>, len: usize) -> Vec<f32> {
+    let mut total = vec![0.0f32; len];
+    for partial in partials {
+        for (t, p) in total.iter_mut().zip(partial) {
+            *t += p;
+        }
+    }
+    total
+}
+
+/// The convolution of `x` (NCHW) with `weight` (OIHW) plus `bias`; NCHW output.
+///
+/// # Panics
+///
+/// If `shape.method()` is `None` or the slices do not have the lengths `shape` implies.
+pub fn conv_forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, shape: &ConvShape) -> Vec<f32> {
+    let method = shape.check(x, weight);
+    if let Some(bias) = bias {
+        assert_eq!(bias.len(), shape.channels_out, "bias length");
+    }
+    let mut out = vec![0.0f32; shape.output_len()];
+    match method {
+        ConvMethod::Pointwise => pointwise_forward(x, weight, &mut out, shape),
+        ConvMethod::Depthwise => depthwise_forward(x, weight, &mut out, shape),
+        ConvMethod::Im2col => im2col_forward(x, weight, &mut out, shape),
+    }
+    if let Some(bias) = bias {
+        let [ho, wo] = shape.output_size();
+        let plane = ho * wo;
+        if plane > 0 {
+            out.par_chunks_mut(plane).enumerate().for_each(|(i, p)| {
+                let b = bias[i % shape.channels_out];
+                p.iter_mut().for_each(|v| *v += b);
+            });
+        }
+    }
+    out
+}
+
+/// Gradients of [`conv_forward`] given the output gradient `grad_out` (NCHW); the input
+/// gradient only when `need_x`.
+pub fn conv_backward(x: &[f32], weight: &[f32], grad_out: &[f32], shape: &ConvShape, need_x: bool) -> ConvGrads {
+    let method = shape.check(x, weight);
+    assert_eq!(grad_out.len(), shape.output_len(), "output gradient length for {shape:?}");
+    let [ho, wo] = shape.output_size();
+    let plane = ho * wo;
+    let bias = if plane == 0 {
+        vec![0.0; shape.channels_out]
+    } else {
+        let per_plane: Vec<f32> = grad_out.par_chunks(plane).map(|p| p.iter().sum::<f32>()).collect();
+        let mut bias = vec![0.0f32; shape.channels_out];
+        for (i, s) in per_plane.iter().enumerate() {
+            bias[i % shape.channels_out] += s;
+        }
+        bias
+    };
+    let (x_grad, weight_grad) = match method {
+        ConvMethod::Pointwise => pointwise_backward(x, weight, grad_out, shape, need_x),
+        ConvMethod::Depthwise => depthwise_backward(x, weight, grad_out, shape, need_x),
+        ConvMethod::Im2col => im2col_backward(x, weight, grad_out, shape, need_x),
+    };
+    ConvGrads { x: x_grad, weight: weight_grad, bias }
+}
+
+// ---- 1x1 convolutions: Y_n = W · X_n with X_n a (channels_in x pixels) matrix ----
+
+fn pointwise_forward(x: &[f32], weight: &[f32], out: &mut [f32], s: &ConvShape) {
+    let pixels = s.height_in * s.width_in;
+    let (ci, co) = (s.channels_in, s.channels_out);
+    let w = MatRef::row_major(weight, co, ci);
+    let out_ptr = SharedMut(out.as_mut_ptr());
+    row_bands(s.batch, pixels).into_par_iter().for_each(|(n, start, count)| {
+        let x_n = MatRef::row_major(&x[n * ci * pixels..(n + 1) * ci * pixels], ci, pixels).cols(start, count);
+        // SAFETY: each task writes columns start..start+count of image n's output only.
+        unsafe { matmul_raw(out_ptr.at(n * co * pixels + start), pixels, w, x_n, false) };
+    });
+}
+
+fn pointwise_backward(
+    x: &[f32],
+    weight: &[f32],
+    grad_out: &[f32],
+    s: &ConvShape,
+    need_x: bool,
+) -> (Option<Vec<f32>>, Vec<f32>) {
+    let pixels = s.height_in * s.width_in;
+    let (ci, co) = (s.channels_in, s.channels_out);
+    let w = MatRef::row_major(weight, co, ci);
+    let bands = row_bands(s.batch, pixels);
+    let x_grad = need_x.then(|| {
+        let mut x_grad = vec![0.0f32; x.len()];
+        let ptr = SharedMut(x_grad.as_mut_ptr());
+        bands.par_iter().for_each(|&(n, start, count)| {
+            let g = MatRef::row_major(&grad_out[n * co * pixels..(n + 1) * co * pixels], co, pixels).cols(start, count);
+            // SAFETY: each task writes columns start..start+count of image n's input gradient.
+            unsafe { matmul_raw(ptr.at(n * ci * pixels + start), pixels, w.t(), g, false) };
+        });
+        x_grad
+    });
+    let partials: Vec<Vec<f32>> = bands
+        .par_iter()
+        .map(|&(n, start, count)| {
+            let g = MatRef::row_major(&grad_out[n * co * pixels..(n + 1) * co * pixels], co, pixels).cols(start, count);
+            let x_n = MatRef::row_major(&x[n * ci * pixels..(n + 1) * ci * pixels], ci, pixels).cols(start, count);
+            let mut partial = vec![0.0f32; co * ci];
+            matmul(&mut partial, g, x_n.t(), false);
+            partial
+        })
+        .collect();
+    (x_grad, sum_partials(partials, co * ci))
+}
+
+// ---- depthwise convolutions: one filter per channel plane ----
+
+fn depthwise_forward(x: &[f32], weight: &[f32], out: &mut [f32], s: &ConvShape) {
+    let (h, w) = (s.height_in, s.width_in);
+    let [ho, wo] = s.output_size();
+    let [kh, kw] = s.kernel;
+    if ho * wo == 0 {
+        return;
+    }
+    out.par_chunks_mut(ho * wo).enumerate().for_each(|(plane, out_plane)| {
+        let c = plane % s.channels_in;
+        let x_plane = &x[plane * h * w..(plane + 1) * h * w];
+        let filter = &weight[c * kh * kw..(c + 1) * kh * kw];
+        for ky in 0..kh {
+            let (y0, y1) = valid_range(h, ho, ky, s.stride[0], s.padding[0], s.dilation[0]);
+            for kx in 0..kw {
+                let (x0, x1) = valid_range(w, wo, kx, s.stride[1], s.padding[1], s.dilation[1]);
+                let tap = filter[ky * kw + kx];
+                if x0 >= x1 {
+                    continue;
+                }
+                let ix0 = x0 * s.stride[1] + kx * s.dilation[1] - s.padding[1];
+                for oy in y0..y1 {
+                    let iy = oy * s.stride[0] + ky * s.dilation[0] - s.padding[0];
+                    let out_row = &mut out_plane[oy * wo + x0..oy * wo + x1];
+                    let in_row = &x_plane[iy * w + ix0..];
+                    if s.stride[1] == 1 {
+                        for (o, i) in out_row.iter_mut().zip(in_row) {
+                            *o += tap * i;
+                        }
+                    } else {
+                        for (o, i) in out_row.iter_mut().zip(in_row.iter().step_by(s.stride[1])) {
+                            *o += tap * i;
+                        }
+                    }
+                }
+            }
+        }
+    });
+}
+
+fn depthwise_backward(
+    x: &[f32],
+    weight: &[f32],
+    grad_out: &[f32],
+    s: &ConvShape,
+    need_x: bool,
+) -> (Option<Vec<f32>>, Vec<f32>) {
+    let (h, w) = (s.height_in, s.width_in);
+    let [ho, wo] = s.output_size();
+    let [kh, kw] = s.kernel;
+    let taps = kh * kw;
+    let planes = s.batch * s.channels_in;
+    // One task per channel plane: its share of the filter gradient, and its input gradient.
+    let plane_task = |plane: usize, x_grad_plane: Option<&mut [f32]>| -> Vec<f32> {
+        let c = plane % s.channels_in;
+        let x_plane = &x[plane * h * w..(plane + 1) * h * w];
+        let g_plane = &grad_out[plane * ho * wo..(plane + 1) * ho * wo];
+        let filter = &weight[c * taps..(c + 1) * taps];
+        let mut filter_grad = vec![0.0f32; taps];
+        let mut x_grad_plane = x_grad_plane;
+        for ky in 0..kh {
+            let (y0, y1) = valid_range(h, ho, ky, s.stride[0], s.padding[0], s.dilation[0]);
+            for kx in 0..kw {
+                let (x0, x1) = valid_range(w, wo, kx, s.stride[1], s.padding[1], s.dilation[1]);
+                if x0 >= x1 {
+                    continue;
+                }
+                let ix0 = x0 * s.stride[1] + kx * s.dilation[1] - s.padding[1];
+                let tap = filter[ky * kw + kx];
+                let mut sum = 0.0f32;
+                for oy in y0..y1 {
+                    let iy = oy * s.stride[0] + ky * s.dilation[0] - s.padding[0];
+                    let g_row = &g_plane[oy * wo + x0..oy * wo + x1];
+                    let in_row = &x_plane[iy * w + ix0..];
+                    if s.stride[1] == 1 {
+                        sum += g_row.iter().zip(in_row).map(|(g, i)| g * i).sum::<f32>();
+                    } else {
+                        sum += g_row.iter().zip(in_row.iter().step_by(s.stride[1])).map(|(g, i)| g * i).sum::<f32>();
+                    }
+                    if let Some(xg) = x_grad_plane.as_deref_mut() {
+                        let xg_row = &mut xg[iy * w + ix0..];
+                        if s.stride[1] == 1 {
+                            for (d, g) in xg_row.iter_mut().zip(g_row) {
+                                *d += tap * g;
+                            }
+                        } else {
+                            for (d, g) in xg_row.iter_mut().step_by(s.stride[1]).zip(g_row) {
+                                *d += tap * g;
+                            }
+                        }
+                    }
+                }
+                filter_grad[ky * kw + kx] = sum;
+            }
+        }
+        filter_grad
+    };
+    let (x_grad, per_plane): (Option<Vec<f32>>, Vec<Vec<f32>>) = if need_x {
+        let mut x_grad = vec![0.0f32; x.len()];
+        let per_plane = if h * w == 0 {
+            vec![vec![0.0; taps]; planes]
+        } else {
+            x_grad.par_chunks_mut(h * w).enumerate().map(|(plane, xg)| plane_task(plane, Some(xg))).collect()
+        };
+        (Some(x_grad), per_plane)
+    } else {
+        (None, (0..planes).into_par_iter().map(|plane| plane_task(plane, None)).collect())
+    };
+    let mut weight_grad = vec![0.0f32; s.channels_in * taps];
+    for (plane, filter_grad) in per_plane.iter().enumerate() {
+        let c = plane % s.channels_in;
+        for (t, g) in weight_grad[c * taps..(c + 1) * taps].iter_mut().zip(filter_grad) {
+            *t += g;
+        }
+    }
+    (x_grad, weight_grad)
+}
+
+// ---- other dense convolutions: im2col, then W · columns ----
+
+/// The im2col rows of output rows `row0..row0 + rows` of image `n`: for each input channel and
+/// kernel tap a row of `rows * width_out` input values (0 in the padding).
+fn im2col(x: &[f32], n: usize, row0: usize, rows: usize, s: &ConvShape) -> Vec<f32> {
+    let (h, w) = (s.height_in, s.width_in);
+    let [_, wo] = s.output_size();
+    let [kh, kw] = s.kernel;
+    let len = rows * wo;
+    let mut cols = vec![0.0f32; s.channels_in * kh * kw * len];
+    for c in 0..s.channels_in {
+        let x_plane = &x[(n * s.channels_in + c) * h * w..(n * s.channels_in + c + 1) * h * w];
+        for ky in 0..kh {
+            let (y0, y1) = valid_range(h, row0 + rows, ky, s.stride[0], s.padding[0], s.dilation[0]);
+            for kx in 0..kw {
+                let (x0, x1) = valid_range(w, wo, kx, s.stride[1], s.padding[1], s.dilation[1]);
+                if x0 >= x1 {
+                    continue;
+                }
+                let ix0 = x0 * s.stride[1] + kx * s.dilation[1] - s.padding[1];
+                let row = &mut cols[((c * kh + ky) * kw + kx) * len..][..len];
+                for oy in y0.max(row0)..y1 {
+                    let iy = oy * s.stride[0] + ky * s.dilation[0] - s.padding[0];
+                    let dst = &mut row[(oy - row0) * wo + x0..(oy - row0) * wo + x1];
+                    for (d, v) in dst.iter_mut().zip(x_plane[iy * w + ix0..].iter().step_by(s.stride[1])) {
+                        *d = *v;
+                    }
+                }
+            }
+        }
+    }
+    cols
+}
+
+fn im2col_forward(x: &[f32], weight: &[f32], out: &mut [f32], s: &ConvShape) {
+    let [ho, wo] = s.output_size();
+    let k = s.channels_in * s.kernel[0] * s.kernel[1];
+    let co = s.channels_out;
+    let w = MatRef::row_major(weight, co, k);
+    let out_ptr = SharedMut(out.as_mut_ptr());
+    row_bands(s.batch, ho).into_par_iter().for_each(|(n, row0, rows)| {
+        let cols = im2col(x, n, row0, rows, s);
+        let cols = MatRef::row_major(&cols, k, rows * wo);
+        // SAFETY: each task writes output rows row0..row0+rows of every channel of image n.
+        unsafe { matmul_raw(out_ptr.at(n * co * ho * wo + row0 * wo), ho * wo, w, cols, false) };
+    });
+}
+
+fn im2col_backward(
+    x: &[f32],
+    weight: &[f32],
+    grad_out: &[f32],
+    s: &ConvShape,
+    need_x: bool,
+) -> (Option<Vec<f32>>, Vec<f32>) {
+    let [ho, wo] = s.output_size();
+    let (h, w) = (s.height_in, s.width_in);
+    let [kh, kw] = s.kernel;
+    let k = s.channels_in * kh * kw;
+    let co = s.channels_out;
+    let grad_image = |n: usize| MatRef::row_major(&grad_out[n * co * ho * wo..(n + 1) * co * ho * wo], co, ho * wo);
+    let partials: Vec<Vec<f32>> = row_bands(s.batch, ho)
+        .into_par_iter()
+        .map(|(n, row0, rows)| {
+            let cols = im2col(x, n, row0, rows, s);
+            let cols = MatRef::row_major(&cols, k, rows * wo);
+            let mut partial = vec![0.0f32; co * k];
+            matmul(&mut partial, grad_image(n).cols(row0 * wo, rows * wo), cols.t(), false);
+            partial
+        })
+        .collect();
+    let weight_grad = sum_partials(partials, co * k);
+    let x_grad = need_x.then(|| {
+        let mut x_grad = vec![0.0f32; x.len()];
+        let image_len = s.channels_in * h * w;
+        if image_len > 0 {
+            let wm = MatRef::row_major(weight, co, k);
+            x_grad.par_chunks_mut(image_len).enumerate().for_each(|(n, xg)| {
+                // Column gradients W^T · G_n, then col2im: each column value back to its pixel.
+                let mut cols = vec![0.0f32; k * ho * wo];
+                matmul(&mut cols, wm.t(), grad_image(n), false);
+                for c in 0..s.channels_in {
+                    let xg_plane = &mut xg[c * h * w..(c + 1) * h * w];
+                    for ky in 0..kh {
+                        let (y0, y1) = valid_range(h, ho, ky, s.stride[0], s.padding[0], s.dilation[0]);
+                        for kx in 0..kw {
+                            let (x0, x1) = valid_range(w, wo, kx, s.stride[1], s.padding[1], s.dilation[1]);
+                            if x0 >= x1 {
+                                continue;
+                            }
+                            let ix0 = x0 * s.stride[1] + kx * s.dilation[1] - s.padding[1];
+                            let row = &cols[((c * kh + ky) * kw + kx) * ho * wo..][..ho * wo];
+                            for oy in y0..y1 {
+                                let iy = oy * s.stride[0] + ky * s.dilation[0] - s.padding[0];
+                                let src = &row[oy * wo + x0..oy * wo + x1];
+                                for (d, v) in xg_plane[iy * w + ix0..].iter_mut().step_by(s.stride[1]).zip(src) {
+                                    *d += v;
+                                }
+                            }
+                        }
+                    }
+                }
+            });
+        }
+        x_grad
+    });
+    (x_grad, weight_grad)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The definition, one output element at a time, for any group count.
+    fn naive_forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, s: &ConvShape) -> Vec<f32> {
+        let [ho, wo] = s.output_size();
+        let (cig, cog) = (s.channels_in / s.groups, s.channels_out / s.groups);
+        let mut out = vec![0.0; s.batch * s.channels_out * ho * wo];
+        for n in 0..s.batch {
+            for o in 0..s.channels_out {
+                let g = o / cog;
+                for oy in 0..ho {
+                    for ox in 0..wo {
+                        let mut acc = bias.map_or(0.0, |b| b[o]) as f64;
+                        for ic in 0..cig {
+                            let c = g * cig + ic;
+                            for ky in 0..s.kernel[0] {
+                                for kx in 0..s.kernel[1] {
+                                    let iy = (oy * s.stride[0] + ky * s.dilation[0]) as isize - s.padding[0] as isize;
+                                    let ix = (ox * s.stride[1] + kx * s.dilation[1]) as isize - s.padding[1] as isize;
+                                    if iy < 0 || ix < 0 || iy >= s.height_in as isize || ix >= s.width_in as isize {
+                                        continue;
+                                    }
+                                    let xv = x[((n * s.channels_in + c) * s.height_in + iy as usize) * s.width_in
+                                        + ix as usize];
+                                    let wv = weight[((o * cig + ic) * s.kernel[0] + ky) * s.kernel[1] + kx];
+                                    acc += (xv * wv) as f64;
+                                }
+                            }
+                        }
+                        out[((n * s.channels_out + o) * ho + oy) * wo + ox] = acc as f32;
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    fn values(len: usize, seed: f32) -> Vec<f32> {
+        (0..len).map(|i| ((i as f32 + seed) * 0.618).sin()).collect()
+    }
+
+    fn close(a: &[f32], b: &[f32], what: &str) {
+        assert_eq!(a.len(), b.len(), "{what}: length");
+        for (i, (x, y)) in a.iter().zip(b).enumerate() {
+            assert!((x - y).abs() <= 1e-3 * (1.0 + y.abs()), "{what}[{i}]: {x} vs {y}");
+        }
+    }
+
+    fn shapes() -> Vec<ConvShape> {
+        let base = ConvShape {
+            batch: 2,
+            channels_in: 3,
+            height_in: 9,
+            width_in: 11,
+            channels_out: 4,
+            kernel: [3, 3],
+            stride: [1, 1],
+            padding: [1, 1],
+            dilation: [1, 1],
+            groups: 1,
+        };
+        vec![
+            ConvShape { kernel: [1, 1], padding: [0, 0], ..base },
+            base,
+            ConvShape { stride: [2, 2], ..base },
+            ConvShape { kernel: [3, 2], stride: [2, 1], padding: [2, 0], dilation: [2, 1], ..base },
+            ConvShape { channels_out: 3, groups: 3, ..base },
+            ConvShape { channels_out: 3, groups: 3, stride: [2, 2], ..base },
+            ConvShape { channels_out: 3, groups: 3, padding: [4, 4], dilation: [4, 4], ..base },
+            ConvShape {
+                channels_out: 3,
+                groups: 3,
+                height_in: 2,
+                width_in: 3,
+                padding: [2, 2],
+                dilation: [2, 2],
+                ..base
+            },
+        ]
+    }
+
+    #[test]
+    fn every_method_computes_the_definition() {
+        for s in shapes() {
+            let x = values(s.input_len(), 0.0);
+            let w = values(s.weight_len(), 3.0);
+            let b = values(s.channels_out, 7.0);
+            close(&conv_forward(&x, &w, Some(&b), &s), &naive_forward(&x, &w, Some(&b), &s), &format!("{s:?}"));
+        }
+    }
+
+    #[test]
+    fn gradients_are_the_transpose_of_the_forward_map() {
+        // The forward map is linear in x and in w: <grad_out, conv(x', w)> = <grad_x, x'> for
+        // every x', and likewise for w; checked with basis-free random directions.
+        for s in shapes() {
+            let x = values(s.input_len(), 0.5);
+            let w = values(s.weight_len(), 1.5);
+            let g = values(s.output_len(), 2.5);
+            let grads = conv_backward(&x, &w, &g, &s, true);
+            let dot = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(p, q)| (p * q) as f64).sum::<f64>();
+            let dx = values(s.input_len(), 9.0);
+            let lhs = dot(&g, &naive_forward(&dx, &w, None, &s));
+            let rhs = dot(grads.x.as_ref().unwrap(), &dx);
+            assert!((lhs - rhs).abs() < 1e-3 * (1.0 + lhs.abs()), "x gradient {s:?}: {lhs} vs {rhs}");
+            let dw = values(s.weight_len(), 11.0);
+            let lhs = dot(&g, &naive_forward(&x, &dw, None, &s));
+            let rhs = dot(&grads.weight, &dw);
+            assert!((lhs - rhs).abs() < 1e-3 * (1.0 + lhs.abs()), "weight gradient {s:?}: {lhs} vs {rhs}");
+            let [ho, wo] = s.output_size();
+            for (o, gb) in grads.bias.iter().enumerate() {
+                let expected: f32 =
+                    (0..s.batch).flat_map(|n| g[(n * s.channels_out + o) * ho * wo..][..ho * wo].iter()).sum();
+                assert!((gb - expected).abs() < 1e-3, "bias gradient {s:?}");
+            }
+            let without_x = conv_backward(&x, &w, &g, &s, false);
+            assert!(without_x.x.is_none());
+            assert_eq!(without_x.weight, grads.weight);
+        }
+    }
+
+    #[test]
+    fn grouped_convolutions_that_are_not_depthwise_are_left_to_burn() {
+        let s = ConvShape { channels_in: 4, channels_out: 4, groups: 2, ..shapes()[1] };
+        assert_eq!(s.method(), None);
+        assert_eq!(shapes()[0].method(), Some(ConvMethod::Pointwise));
+        assert_eq!(shapes()[4].method(), Some(ConvMethod::Depthwise));
+    }
+}
