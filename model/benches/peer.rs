@@ -54,6 +54,7 @@ fn report(
 }
 
 fn main() {
+    planloc_model::retain_freed_memory();
     let reps: usize = std::env::var("PLANLOC_BENCH_REPS").ok().and_then(|r| r.parse().ok()).unwrap_or(3).max(1);
     let sizes = std::env::var("PLANLOC_BENCH_SIZES").unwrap_or_else(|_| "96x128,480x640".into());
     let device = cpu_device();

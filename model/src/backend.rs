@@ -20,6 +20,25 @@ pub fn cpu_autodiff_device() -> Device {
     cpu_device().autodiff()
 }
 
+/// Makes the C allocator keep freed memory for reuse instead of handing it back to the system.
+///
+/// The network's activations are tens of megabytes (a 480x640 batch of ten: up to 100 MB per
+/// tensor). glibc serves blocks above its largest mmap threshold (32 MB) with fresh mappings
+/// and unmaps them on free, so every such tensor paid one page fault per 4 KiB page when first
+/// written: a 640-channel 60x80 depthwise convolution of three images took 57 ms, 25 ms with
+/// this (`BENCHMARKS.md`). After this call large blocks come from the heap and freed memory
+/// stays there, so a process's footprint stays at its peak. Process-wide; call it once at the
+/// start of a program that runs the network (the planloc binary and the benches do); a no-op
+/// where the C library is not glibc.
+pub fn retain_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator settings; it is called before heavy allocation.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_MAX, 0);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, libc::c_int::MAX);
+    }
+}
+
 /// The GPU device (wgpu: Vulkan, Metal, DirectX or WebGPU, whichever the machine offers; the
 /// best adapter it finds, or the one `CUBECL_WGPU_DEFAULT_DEVICE` names).
 #[cfg(feature = "wgpu")]

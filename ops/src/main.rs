@@ -52,6 +52,7 @@ fn main() -> ExitCode {
         Err(err) => return usage_error(err),
     };
     init_logging();
+    planloc_model::retain_freed_memory();
     let result = match cli.command {
         Command::Demo(args) => demo_cmd::run(args),
         Command::Config(command) => config_cmd::run(command),

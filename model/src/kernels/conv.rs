@@ -9,6 +9,7 @@
 use rayon::prelude::*;
 
 use super::matmul::{MatRef, SharedMut, matmul, matmul_raw};
+use super::{dot, sum};
 
 /// Shapes and hyper-parameters of one convolution (NCHW input, OIHW weight, symmetric padding).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -181,12 +182,12 @@ pub fn conv_backward(x: &[f32], weight: &[f32], grad_out: &[f32], shape: &ConvSh
     let bias = if plane == 0 {
         vec![0.0; shape.channels_out]
     } else {
-        let per_plane: Vec<f32> = grad_out.par_chunks(plane).map(|p| p.iter().sum::<f32>()).collect();
-        let mut bias = vec![0.0f32; shape.channels_out];
+        let per_plane: Vec<f64> = grad_out.par_chunks(plane).map(sum).collect();
+        let mut bias = vec![0.0f64; shape.channels_out];
         for (i, s) in per_plane.iter().enumerate() {
             bias[i % shape.channels_out] += s;
         }
-        bias
+        bias.into_iter().map(|b| b as f32).collect()
     };
     let (x_grad, weight_grad) = match method {
         ConvMethod::Pointwise => pointwise_backward(x, weight, grad_out, shape, need_x),
@@ -246,6 +247,58 @@ fn pointwise_backward(
 
 // ---- depthwise convolutions: one filter per channel plane ----
 
+/// A channel plane with each row split by column phase for a column stride: phase `r` of a row
+/// holds its columns `r, r + stride, r + 2 stride, ...`. A tap of a strided convolution then
+/// reads consecutive values for consecutive outputs (stride 1 is the plane itself).
+struct PhasedPlane<'a> {
+    data: std::borrow::Cow<'a, [f32]>,
+    /// Values per phase (`width.div_ceil(stride)`).
+    len: usize,
+    stride: usize,
+}
+
+impl<'a> PhasedPlane<'a> {
+    fn new(plane: &'a [f32], width: usize, stride: usize) -> Self {
+        if stride == 1 {
+            return PhasedPlane { data: std::borrow::Cow::Borrowed(plane), len: width, stride };
+        }
+        let len = width.div_ceil(stride);
+        let mut data = vec![0.0f32; plane.len() / width.max(1) * stride * len];
+        for (row, phased) in plane.chunks(width).zip(data.chunks_mut(stride * len)) {
+            for (r, phase) in phased.chunks_mut(len).enumerate() {
+                for (d, v) in phase.iter_mut().zip(row[r.min(row.len())..].iter().step_by(stride)) {
+                    *d = *v;
+                }
+            }
+        }
+        PhasedPlane { data: std::borrow::Cow::Owned(data), len, stride }
+    }
+
+    /// Row `y`'s phase `r`.
+    fn phase(&self, y: usize, r: usize) -> &[f32] {
+        &self.data[(y * self.stride + r) * self.len..][..self.len]
+    }
+}
+
+/// Phase `r` and shift `q` of a tap whose input column is `stride * o + offset`:
+/// `offset = q * stride + r`, so output `o` reads phase `r` at `o + q`.
+fn tap_phase(offset: isize, stride: usize) -> (usize, isize) {
+    let stride = stride as isize;
+    (offset.rem_euclid(stride) as usize, offset.div_euclid(stride))
+}
+
+/// Per kernel column: the valid output columns and where the tap reads (phase, shift).
+fn column_taps(s: &ConvShape) -> Vec<(usize, usize, usize, isize)> {
+    let [_, wo] = s.output_size();
+    (0..s.kernel[1])
+        .map(|kx| {
+            let (x0, x1) = valid_range(s.width_in, wo, kx, s.stride[1], s.padding[1], s.dilation[1]);
+            let (r, q) = tap_phase((kx * s.dilation[1]) as isize - s.padding[1] as isize, s.stride[1]);
+            (x0, x1, r, q)
+        })
+        .collect()
+}
+
 fn depthwise_forward(x: &[f32], weight: &[f32], out: &mut [f32], s: &ConvShape) {
     let (h, w) = (s.height_in, s.width_in);
     let [ho, wo] = s.output_size();
@@ -253,31 +306,45 @@ fn depthwise_forward(x: &[f32], weight: &[f32], out: &mut [f32], s: &ConvShape) 
     if ho * wo == 0 {
         return;
     }
+    let row_taps: Vec<(usize, usize)> =
+        (0..kh).map(|ky| valid_range(h, ho, ky, s.stride[0], s.padding[0], s.dilation[0])).collect();
+    let col_taps = column_taps(s);
+    // Output columns where every tap of a row lies inside the input.
+    let a = col_taps.iter().map(|t| t.0).max().unwrap_or(0);
+    let b = col_taps.iter().map(|t| t.1).min().unwrap_or(0);
+    let fused = kw == 3 && a < b;
     out.par_chunks_mut(ho * wo).enumerate().for_each(|(plane, out_plane)| {
         let c = plane % s.channels_in;
-        let x_plane = &x[plane * h * w..(plane + 1) * h * w];
+        let input = PhasedPlane::new(&x[plane * h * w..(plane + 1) * h * w], w, s.stride[1]);
         let filter = &weight[c * kh * kw..(c + 1) * kh * kw];
-        for ky in 0..kh {
-            let (y0, y1) = valid_range(h, ho, ky, s.stride[0], s.padding[0], s.dilation[0]);
-            for kx in 0..kw {
-                let (x0, x1) = valid_range(w, wo, kx, s.stride[1], s.padding[1], s.dilation[1]);
-                let tap = filter[ky * kw + kx];
-                if x0 >= x1 {
+        // Output row by output row, so the row stays in L1 while all taps add into it.
+        for (oy, out_row) in out_plane.chunks_mut(wo).enumerate() {
+            for (ky, &(y0, y1)) in row_taps.iter().enumerate() {
+                if oy < y0 || oy >= y1 {
                     continue;
                 }
-                let ix0 = x0 * s.stride[1] + kx * s.dilation[1] - s.padding[1];
-                for oy in y0..y1 {
-                    let iy = oy * s.stride[0] + ky * s.dilation[0] - s.padding[0];
-                    let out_row = &mut out_plane[oy * wo + x0..oy * wo + x1];
-                    let in_row = &x_plane[iy * w + ix0..];
-                    if s.stride[1] == 1 {
-                        for (o, i) in out_row.iter_mut().zip(in_row) {
-                            *o += tap * i;
+                let iy = oy * s.stride[0] + ky * s.dilation[0] - s.padding[0];
+                let taps = &filter[ky * kw..(ky + 1) * kw];
+                let source = |kx: usize, from: usize| {
+                    let (_, _, r, q) = col_taps[kx];
+                    &input.phase(iy, r)[(from as isize + q) as usize..]
+                };
+                for (kx, &(x0, x1, _, _)) in col_taps.iter().enumerate() {
+                    // With three taps the interior is done below in one pass; here the edges.
+                    let ranges = if fused { [(x0, a.max(x0)), (b.min(x1).max(x0), x1)] } else { [(x0, x1), (0, 0)] };
+                    for (lo, hi) in ranges {
+                        if lo < hi {
+                            for (o, i) in out_row[lo..hi].iter_mut().zip(source(kx, lo)) {
+                                *o += taps[kx] * i;
+                            }
                         }
-                    } else {
-                        for (o, i) in out_row.iter_mut().zip(in_row.iter().step_by(s.stride[1])) {
-                            *o += tap * i;
-                        }
+                    }
+                }
+                if fused {
+                    let (t0, t1, t2) = (taps[0], taps[1], taps[2]);
+                    let (p0, p1, p2) = (source(0, a), source(1, a), source(2, a));
+                    for (((o, u), v), z) in out_row[a..b].iter_mut().zip(p0).zip(p1).zip(p2) {
+                        *o += t0 * u + t1 * v + t2 * z;
                     }
                 }
             }
@@ -297,50 +364,53 @@ fn depthwise_backward(
     let [kh, kw] = s.kernel;
     let taps = kh * kw;
     let planes = s.batch * s.channels_in;
+    let row_taps: Vec<(usize, usize)> =
+        (0..kh).map(|ky| valid_range(h, ho, ky, s.stride[0], s.padding[0], s.dilation[0])).collect();
+    let col_taps = column_taps(s);
+    let stride = s.stride[1];
     // One task per channel plane: its share of the filter gradient, and its input gradient.
     let plane_task = |plane: usize, x_grad_plane: Option<&mut [f32]>| -> Vec<f32> {
         let c = plane % s.channels_in;
-        let x_plane = &x[plane * h * w..(plane + 1) * h * w];
+        let input = PhasedPlane::new(&x[plane * h * w..(plane + 1) * h * w], w, stride);
         let g_plane = &grad_out[plane * ho * wo..(plane + 1) * ho * wo];
         let filter = &weight[c * taps..(c + 1) * taps];
-        let mut filter_grad = vec![0.0f32; taps];
-        let mut x_grad_plane = x_grad_plane;
-        for ky in 0..kh {
-            let (y0, y1) = valid_range(h, ho, ky, s.stride[0], s.padding[0], s.dilation[0]);
-            for kx in 0..kw {
-                let (x0, x1) = valid_range(w, wo, kx, s.stride[1], s.padding[1], s.dilation[1]);
-                if x0 >= x1 {
+        let mut sums = vec![0.0f64; taps];
+        // The input gradient in the phase layout of `input` (merged back at the end).
+        let pitch = stride * input.len;
+        let mut x_grad_phased = x_grad_plane.as_ref().map(|_| vec![0.0f32; h * pitch]);
+        for (oy, g_row) in g_plane.chunks(wo.max(1)).enumerate() {
+            for (ky, &(y0, y1)) in row_taps.iter().enumerate() {
+                if oy < y0 || oy >= y1 {
                     continue;
                 }
-                let ix0 = x0 * s.stride[1] + kx * s.dilation[1] - s.padding[1];
-                let tap = filter[ky * kw + kx];
-                let mut sum = 0.0f32;
-                for oy in y0..y1 {
-                    let iy = oy * s.stride[0] + ky * s.dilation[0] - s.padding[0];
-                    let g_row = &g_plane[oy * wo + x0..oy * wo + x1];
-                    let in_row = &x_plane[iy * w + ix0..];
-                    if s.stride[1] == 1 {
-                        sum += g_row.iter().zip(in_row).map(|(g, i)| g * i).sum::<f32>();
-                    } else {
-                        sum += g_row.iter().zip(in_row.iter().step_by(s.stride[1])).map(|(g, i)| g * i).sum::<f32>();
+                let iy = oy * s.stride[0] + ky * s.dilation[0] - s.padding[0];
+                for (kx, &(x0, x1, r, q)) in col_taps.iter().enumerate() {
+                    if x0 >= x1 {
+                        continue;
                     }
-                    if let Some(xg) = x_grad_plane.as_deref_mut() {
-                        let xg_row = &mut xg[iy * w + ix0..];
-                        if s.stride[1] == 1 {
-                            for (d, g) in xg_row.iter_mut().zip(g_row) {
-                                *d += tap * g;
-                            }
-                        } else {
-                            for (d, g) in xg_row.iter_mut().step_by(s.stride[1]).zip(g_row) {
-                                *d += tap * g;
-                            }
+                    let from = (x0 as isize + q) as usize;
+                    let g = &g_row[x0..x1];
+                    sums[ky * kw + kx] += dot(g, &input.phase(iy, r)[from..]);
+                    if let Some(phased) = x_grad_phased.as_mut() {
+                        let tap = filter[ky * kw + kx];
+                        let dst = &mut phased[(iy * stride + r) * input.len + from..];
+                        for (d, g) in dst.iter_mut().zip(g) {
+                            *d += tap * g;
                         }
                     }
                 }
-                filter_grad[ky * kw + kx] = sum;
             }
         }
-        filter_grad
+        if let (Some(xg), Some(phased)) = (x_grad_plane, x_grad_phased) {
+            for (row, phased) in xg.chunks_mut(w).zip(phased.chunks(pitch)) {
+                for (r, phase) in phased.chunks(input.len).enumerate() {
+                    for (d, v) in row[r.min(w)..].iter_mut().step_by(stride).zip(phase) {
+                        *d = *v;
+                    }
+                }
+            }
+        }
+        sums.into_iter().map(|v| v as f32).collect()
     };
     let (x_grad, per_plane): (Option<Vec<f32>>, Vec<Vec<f32>>) = if need_x {
         let mut x_grad = vec![0.0f32; x.len()];

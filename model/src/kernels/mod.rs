@@ -14,3 +14,78 @@ pub mod norm;
 pub mod resize;
 
 mod matmul;
+
+/// Independent accumulators per sum, so the compiler can vectorise the loops (a plain `sum` of
+/// floats is one long dependency chain: reordering is not allowed).
+const LANES: usize = 16;
+
+/// Values per f32 partial sum before it is added into the f64 total.
+const BLOCK: usize = 4096;
+
+/// `sum_i a[i] * b[i]` over the common length, accurate to f32 rounding over 4096 terms.
+pub(crate) fn dot(a: &[f32], b: &[f32]) -> f64 {
+    let n = a.len().min(b.len());
+    let mut total = 0f64;
+    for (a, b) in a[..n].chunks(BLOCK).zip(b[..n].chunks(BLOCK)) {
+        let mut lanes = [0f32; LANES];
+        let (mut a_chunks, mut b_chunks) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+        for (x, y) in (&mut a_chunks).zip(&mut b_chunks) {
+            for l in 0..LANES {
+                lanes[l] += x[l] * y[l];
+            }
+        }
+        let tail: f32 = a_chunks.remainder().iter().zip(b_chunks.remainder()).map(|(x, y)| x * y).sum();
+        total += (lanes.iter().sum::<f32>() + tail) as f64;
+    }
+    total
+}
+
+/// `sum_i a[i]`.
+pub(crate) fn sum(a: &[f32]) -> f64 {
+    let mut total = 0f64;
+    for a in a.chunks(BLOCK) {
+        let mut lanes = [0f32; LANES];
+        let mut chunks = a.chunks_exact(LANES);
+        for x in &mut chunks {
+            for l in 0..LANES {
+                lanes[l] += x[l];
+            }
+        }
+        total += (lanes.iter().sum::<f32>() + chunks.remainder().iter().sum::<f32>()) as f64;
+    }
+    total
+}
+
+/// `sum_i (a[i] - center)^2`.
+pub(crate) fn squared_deviations(a: &[f32], center: f32) -> f64 {
+    let mut total = 0f64;
+    for a in a.chunks(BLOCK) {
+        let mut lanes = [0f32; LANES];
+        let mut chunks = a.chunks_exact(LANES);
+        for x in &mut chunks {
+            for l in 0..LANES {
+                let d = x[l] - center;
+                lanes[l] += d * d;
+            }
+        }
+        let tail: f32 = chunks.remainder().iter().map(|x| (x - center) * (x - center)).sum();
+        total += (lanes.iter().sum::<f32>() + tail) as f64;
+    }
+    total
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn blocked_sums_agree_with_f64_sums() {
+        let a: Vec<f32> = (0..10_007).map(|i| (i as f32 * 0.37).sin()).collect();
+        let b: Vec<f32> = (0..10_007).map(|i| (i as f32 * 0.11).cos()).collect();
+        let exact_dot: f64 = a.iter().zip(&b).map(|(x, y)| *x as f64 * *y as f64).sum();
+        let exact_sum: f64 = a.iter().map(|x| *x as f64).sum();
+        let exact_sq: f64 = a.iter().map(|x| (*x as f64 - 0.25).powi(2)).sum();
+        assert!((super::dot(&a, &b) - exact_dot).abs() < 1e-3);
+        assert!((super::sum(&a) - exact_sum).abs() < 1e-3);
+        assert!((super::squared_deviations(&a, 0.25) - exact_sq).abs() < 1e-3);
+        assert_eq!(super::dot(&a[..5], &b), super::dot(&a[..5], &b[..5]));
+    }
+}

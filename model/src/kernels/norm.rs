@@ -4,6 +4,8 @@
 
 use rayon::prelude::*;
 
+use super::{dot, squared_deviations, sum};
+
 /// Shapes and settings of one group normalisation.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct GroupNormShape {
@@ -37,9 +39,9 @@ fn block_statistics(block: &[f32], epsilon: f64) -> (f32, f32) {
         return (0.0, (1.0 / epsilon.sqrt()) as f32);
     }
     let count = block.len() as f64;
-    let mean = block.iter().map(|&v| v as f64).sum::<f64>() / count;
-    let variance = block.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / count;
-    (mean as f32, (1.0 / (variance + epsilon).sqrt()) as f32)
+    let mean = (sum(block) / count) as f32;
+    let variance = squared_deviations(block, mean) / count;
+    (mean, (1.0 / (variance + epsilon).sqrt()) as f32)
 }
 
 /// `y = gamma * (x - mean) / sqrt(var + epsilon) + beta` per group, then ReLU if `shape.relu`.
@@ -108,14 +110,17 @@ pub fn group_norm_backward(
                 let c = first_channel + i;
                 let scale = gamma[c] * inv_std;
                 let shift = beta[c] - mean * scale;
-                let (mut sum_dy_xhat, mut sum_dy) = (0.0f64, 0.0f64);
-                for ((d, &v), &g) in dy.iter_mut().zip(x).zip(g) {
-                    let g = if shape.relu && v * scale + shift <= 0.0 { 0.0 } else { g };
-                    *d = g;
-                    sum_dy += g as f64;
-                    sum_dy_xhat += (g * (v - mean)) as f64;
+                if shape.relu {
+                    for ((d, &v), &g) in dy.iter_mut().zip(x).zip(g) {
+                        *d = if v * scale + shift > 0.0 { g } else { 0.0 };
+                    }
+                } else {
+                    dy.copy_from_slice(g);
                 }
-                sums.push(((sum_dy_xhat * inv_std as f64) as f32, sum_dy as f32));
+                // sum dy (x - mean) = sum dy x - mean sum dy.
+                let sum_dy = sum(dy);
+                let sum_dy_xhat = (dot(dy, x) - mean as f64 * sum_dy) * inv_std as f64;
+                sums.push((sum_dy_xhat as f32, sum_dy as f32));
             }
             // dx = inv_std * (gamma dy - mean(gamma dy) - x_hat mean(gamma dy x_hat)).
             let count = block_len as f64;
