@@ -9,7 +9,7 @@
 use rayon::prelude::*;
 
 use super::matmul::{MatRef, SharedMut, matmul, matmul_raw};
-use super::{dot, sum};
+use super::{planes_filled, sum};
 
 /// Shapes and hyper-parameters of one convolution (NCHW input, OIHW weight, symmetric padding).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -153,21 +153,14 @@ pub fn conv_forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, shape: &Con
     if let Some(bias) = bias {
         assert_eq!(bias.len(), shape.channels_out, "bias length");
     }
-    let mut out = vec![0.0f32; shape.output_len()];
+    // The output starts as the bias; each method adds the convolution to it.
+    let [ho, wo] = shape.output_size();
+    let channels = shape.channels_out;
+    let mut out = planes_filled(shape.output_len(), ho * wo, |plane| bias.map_or(0.0, |b| b[plane % channels]));
     match method {
         ConvMethod::Pointwise => pointwise_forward(x, weight, &mut out, shape),
         ConvMethod::Depthwise => depthwise_forward(x, weight, &mut out, shape),
         ConvMethod::Im2col => im2col_forward(x, weight, &mut out, shape),
-    }
-    if let Some(bias) = bias {
-        let [ho, wo] = shape.output_size();
-        let plane = ho * wo;
-        if plane > 0 {
-            out.par_chunks_mut(plane).enumerate().for_each(|(i, p)| {
-                let b = bias[i % shape.channels_out];
-                p.iter_mut().for_each(|v| *v += b);
-            });
-        }
     }
     out
 }
@@ -206,8 +199,8 @@ fn pointwise_forward(x: &[f32], weight: &[f32], out: &mut [f32], s: &ConvShape) 
     let out_ptr = SharedMut(out.as_mut_ptr());
     row_bands(s.batch, pixels).into_par_iter().for_each(|(n, start, count)| {
         let x_n = MatRef::row_major(&x[n * ci * pixels..(n + 1) * ci * pixels], ci, pixels).cols(start, count);
-        // SAFETY: each task writes columns start..start+count of image n's output only.
-        unsafe { matmul_raw(out_ptr.at(n * co * pixels + start), pixels, w, x_n, false) };
+        // SAFETY: each task adds to columns start..start+count of image n's output only.
+        unsafe { matmul_raw(out_ptr.at(n * co * pixels + start), pixels, w, x_n, true) };
     });
 }
 
@@ -223,29 +216,60 @@ fn pointwise_backward(
     let w = MatRef::row_major(weight, co, ci);
     let bands = row_bands(s.batch, pixels);
     let x_grad = need_x.then(|| {
-        let mut x_grad = vec![0.0f32; x.len()];
+        let mut x_grad: Vec<f32> = Vec::with_capacity(x.len());
         let ptr = SharedMut(x_grad.as_mut_ptr());
         bands.par_iter().for_each(|&(n, start, count)| {
             let g = MatRef::row_major(&grad_out[n * co * pixels..(n + 1) * co * pixels], co, pixels).cols(start, count);
             // SAFETY: each task writes columns start..start+count of image n's input gradient.
             unsafe { matmul_raw(ptr.at(n * ci * pixels + start), pixels, w.t(), g, false) };
         });
+        // SAFETY: the bands cover every column of every image, and each product wrote all of
+        // its rows (no accumulation), so every element is initialised.
+        unsafe { x_grad.set_len(x.len()) };
         x_grad
     });
-    let partials: Vec<Vec<f32>> = bands
-        .par_iter()
-        .map(|&(n, start, count)| {
-            let g = MatRef::row_major(&grad_out[n * co * pixels..(n + 1) * co * pixels], co, pixels).cols(start, count);
-            let x_n = MatRef::row_major(&x[n * ci * pixels..(n + 1) * ci * pixels], ci, pixels).cols(start, count);
-            let mut partial = vec![0.0f32; co * ci];
-            matmul(&mut partial, g, x_n.t(), false);
-            partial
-        })
-        .collect();
-    (x_grad, sum_partials(partials, co * ci))
+    // The weight gradient sum_n G_n X_n^T, split by output channel: each task owns a block of
+    // rows and adds every image's product into it, so no partial sums are needed.
+    let mut weight_grad = vec![0.0f32; co * ci];
+    let rows_per_task = co.div_ceil(2 * rayon::current_num_threads()).max(8);
+    weight_grad.par_chunks_mut(rows_per_task * ci).enumerate().for_each(|(task, block)| {
+        let (row0, rows) = (task * rows_per_task, block.len() / ci.max(1));
+        for n in 0..s.batch {
+            let g = MatRef::row_major(&grad_out[n * co * pixels..(n + 1) * co * pixels], co, pixels).rows(row0, rows);
+            let x_n = MatRef::row_major(&x[n * ci * pixels..(n + 1) * ci * pixels], ci, pixels);
+            matmul(block, g, x_n.t(), n > 0);
+        }
+    });
+    (x_grad, weight_grad)
 }
 
 // ---- depthwise convolutions: one filter per channel plane ----
+
+/// Lanes of the per-tap partial sums in [`depthwise_backward`].
+const DOT_LANES: usize = 8;
+
+/// One tap over one row: `lanes += g * inputs` lane-wise and, when asked, `grads += tap * g`
+/// (the input gradient), in one pass.
+#[inline]
+fn accumulate_tap(lanes: &mut [f32; DOT_LANES], g: &[f32], inputs: &[f32], grads: Option<(&mut [f32], f32)>) {
+    let n = g.len();
+    let whole = n / DOT_LANES * DOT_LANES;
+    let (g_head, g_tail) = g.split_at(whole);
+    let (i_head, i_tail) = inputs[..n].split_at(whole);
+    for (gc, ic) in g_head.chunks_exact(DOT_LANES).zip(i_head.chunks_exact(DOT_LANES)) {
+        for l in 0..DOT_LANES {
+            lanes[l] += gc[l] * ic[l];
+        }
+    }
+    for (l, (gv, iv)) in g_tail.iter().zip(i_tail).enumerate() {
+        lanes[l] += gv * iv;
+    }
+    if let Some((grads, tap)) = grads {
+        for (d, gv) in grads[..n].iter_mut().zip(g) {
+            *d += tap * gv;
+        }
+    }
+}
 
 /// A channel plane with each row split by column phase for a column stride: phase `r` of a row
 /// holds its columns `r, r + stride, r + 2 stride, ...`. A tap of a strided convolution then
@@ -374,10 +398,15 @@ fn depthwise_backward(
         let input = PhasedPlane::new(&x[plane * h * w..(plane + 1) * h * w], w, stride);
         let g_plane = &grad_out[plane * ho * wo..(plane + 1) * ho * wo];
         let filter = &weight[c * taps..(c + 1) * taps];
-        let mut sums = vec![0.0f64; taps];
-        // The input gradient in the phase layout of `input` (merged back at the end).
+        // Per tap, lane-wise partial sums over the whole plane (reduced once at the end).
+        let mut lanes = vec![[0.0f32; DOT_LANES]; taps];
+        // The input gradient, in the phase layout of `input` when strided (merged at the end).
         let pitch = stride * input.len;
-        let mut x_grad_phased = x_grad_plane.as_ref().map(|_| vec![0.0f32; h * pitch]);
+        let mut phased_grad = match (&x_grad_plane, stride) {
+            (Some(_), 2..) => Some(vec![0.0f32; h * pitch]),
+            _ => None,
+        };
+        let mut x_grad_plane = x_grad_plane;
         for (oy, g_row) in g_plane.chunks(wo.max(1)).enumerate() {
             for (ky, &(y0, y1)) in row_taps.iter().enumerate() {
                 if oy < y0 || oy >= y1 {
@@ -390,18 +419,18 @@ fn depthwise_backward(
                     }
                     let from = (x0 as isize + q) as usize;
                     let g = &g_row[x0..x1];
-                    sums[ky * kw + kx] += dot(g, &input.phase(iy, r)[from..]);
-                    if let Some(phased) = x_grad_phased.as_mut() {
-                        let tap = filter[ky * kw + kx];
-                        let dst = &mut phased[(iy * stride + r) * input.len + from..];
-                        for (d, g) in dst.iter_mut().zip(g) {
-                            *d += tap * g;
-                        }
-                    }
+                    let inputs = &input.phase(iy, r)[from..from + g.len()];
+                    let tap = ky * kw + kx;
+                    let grads = match (phased_grad.as_mut(), x_grad_plane.as_deref_mut()) {
+                        (Some(phased), _) => Some(&mut phased[(iy * stride + r) * input.len + from..][..g.len()]),
+                        (None, Some(xg)) => Some(&mut xg[iy * w + from..][..g.len()]),
+                        (None, None) => None,
+                    };
+                    accumulate_tap(&mut lanes[tap], g, inputs, grads.map(|d| (d, filter[tap])));
                 }
             }
         }
-        if let (Some(xg), Some(phased)) = (x_grad_plane, x_grad_phased) {
+        if let (Some(xg), Some(phased)) = (x_grad_plane, phased_grad) {
             for (row, phased) in xg.chunks_mut(w).zip(phased.chunks(pitch)) {
                 for (r, phase) in phased.chunks(input.len).enumerate() {
                     for (d, v) in row[r.min(w)..].iter_mut().step_by(stride).zip(phase) {
@@ -410,7 +439,7 @@ fn depthwise_backward(
                 }
             }
         }
-        sums.into_iter().map(|v| v as f32).collect()
+        lanes.iter().map(|l| l.iter().sum()).collect()
     };
     let (x_grad, per_plane): (Option<Vec<f32>>, Vec<Vec<f32>>) = if need_x {
         let mut x_grad = vec![0.0f32; x.len()];
@@ -476,8 +505,8 @@ fn im2col_forward(x: &[f32], weight: &[f32], out: &mut [f32], s: &ConvShape) {
     row_bands(s.batch, ho).into_par_iter().for_each(|(n, row0, rows)| {
         let cols = im2col(x, n, row0, rows, s);
         let cols = MatRef::row_major(&cols, k, rows * wo);
-        // SAFETY: each task writes output rows row0..row0+rows of every channel of image n.
-        unsafe { matmul_raw(out_ptr.at(n * co * ho * wo + row0 * wo), ho * wo, w, cols, false) };
+        // SAFETY: each task adds to output rows row0..row0+rows of every channel of image n.
+        unsafe { matmul_raw(out_ptr.at(n * co * ho * wo + row0 * wo), ho * wo, w, cols, true) };
     });
 }
 

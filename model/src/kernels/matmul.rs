@@ -22,6 +22,13 @@ impl<'a> MatRef<'a> {
         MatRef { rows: self.cols, cols: self.rows, row_stride: self.col_stride, col_stride: self.row_stride, ..self }
     }
 
+    /// Rows `start..start + count` (no copy).
+    pub fn rows(self, start: usize, count: usize) -> Self {
+        assert!(start + count <= self.rows, "row range out of bounds");
+        let offset = if count == 0 { 0 } else { start * self.row_stride };
+        MatRef { data: &self.data[offset.min(self.data.len())..], rows: count, ..self }
+    }
+
     /// Columns `start..start + count` (no copy).
     pub fn cols(self, start: usize, count: usize) -> Self {
         assert!(start + count <= self.cols, "column range out of bounds");

@@ -74,6 +74,34 @@ pub(crate) fn squared_deviations(a: &[f32], center: f32) -> f64 {
     total
 }
 
+/// A vector of `len` floats initialised in parallel, `chunk` values per task:
+/// `fill(task, values)` must write every element of its chunk (`MaybeUninit::write`), which
+/// spares the zeroing pass of `vec![0.0; len]` for outputs that are computed whole.
+pub(crate) fn par_filled(
+    len: usize,
+    chunk: usize,
+    fill: impl Fn(usize, &mut [std::mem::MaybeUninit<f32>]) + Sync + Send,
+) -> Vec<f32> {
+    use rayon::prelude::*;
+    let mut out: Vec<f32> = Vec::with_capacity(len);
+    if len > 0 {
+        out.spare_capacity_mut()[..len].par_chunks_mut(chunk.max(1)).enumerate().for_each(|(i, c)| fill(i, c));
+    }
+    // SAFETY: every chunk of the first `len` elements was written by `fill` (its contract).
+    unsafe { out.set_len(len) };
+    out
+}
+
+/// `len` floats, each plane of `plane` values set to `value(plane index)`.
+pub(crate) fn planes_filled(len: usize, plane: usize, value: impl Fn(usize) -> f32 + Sync + Send) -> Vec<f32> {
+    par_filled(len, plane, |i, chunk| {
+        let v = value(i);
+        chunk.iter_mut().for_each(|c| {
+            c.write(v);
+        });
+    })
+}
+
 #[cfg(test)]
 mod tests {
     #[test]

@@ -4,7 +4,7 @@
 
 use rayon::prelude::*;
 
-use super::{dot, squared_deviations, sum};
+use super::{dot, par_filled, squared_deviations, sum};
 
 /// Shapes and settings of one group normalisation.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -47,26 +47,24 @@ fn block_statistics(block: &[f32], epsilon: f64) -> (f32, f32) {
 /// `y = gamma * (x - mean) / sqrt(var + epsilon) + beta` per group, then ReLU if `shape.relu`.
 pub fn group_norm_forward(x: &[f32], gamma: &[f32], beta: &[f32], shape: &GroupNormShape) -> Vec<f32> {
     shape.check(x, gamma, beta);
-    let mut out = vec![0.0f32; x.len()];
     let block_len = shape.block_len();
     if block_len == 0 {
-        return out;
+        return vec![0.0; x.len()];
     }
     let per_group = shape.channels / shape.groups;
-    out.par_chunks_mut(block_len).zip(x.par_chunks(block_len)).enumerate().for_each(|(block, (out, x))| {
+    par_filled(x.len(), block_len, |block, out| {
+        let x = &x[block * block_len..(block + 1) * block_len];
         let (mean, inv_std) = block_statistics(x, shape.epsilon);
         let first_channel = (block % shape.groups) * per_group;
         for (i, (out, x)) in out.chunks_mut(shape.plane).zip(x.chunks(shape.plane)).enumerate() {
             let scale = gamma[first_channel + i] * inv_std;
             let shift = beta[first_channel + i] - mean * scale;
-            if shape.relu {
-                out.iter_mut().zip(x).for_each(|(o, &v)| *o = (v * scale + shift).max(0.0));
-            } else {
-                out.iter_mut().zip(x).for_each(|(o, &v)| *o = v * scale + shift);
+            let floor = if shape.relu { 0.0 } else { f32::NEG_INFINITY };
+            for (o, &v) in out.iter_mut().zip(x) {
+                o.write((v * scale + shift).max(floor));
             }
         }
-    });
-    out
+    })
 }
 
 /// Gradients of [`group_norm_forward`].

@@ -3,6 +3,8 @@
 
 use rayon::prelude::*;
 
+use super::par_filled;
+
 /// For each output position along one axis: the two input positions and the weight of the
 /// second (source coordinate `(o + 0.5) * input / output - 0.5`, clamped at 0).
 fn taps(input: usize, output: usize) -> Vec<(usize, usize, f32)> {
@@ -22,13 +24,13 @@ pub fn bilinear_forward(x: &[f32], planes: usize, input: [usize; 2], output: [us
     let [h, w] = input;
     let [ho, wo] = output;
     assert_eq!(x.len(), planes * h * w, "input length");
-    let mut out = vec![0.0f32; planes * ho * wo];
     if h * w == 0 || ho * wo == 0 {
-        return out;
+        return vec![0.0; planes * ho * wo];
     }
     let rows = taps(h, ho);
     let cols = taps(w, wo);
-    out.par_chunks_mut(ho * wo).zip(x.par_chunks(h * w)).for_each(|(out, x)| {
+    par_filled(planes * ho * wo, ho * wo, |plane, out| {
+        let x = &x[plane * h * w..(plane + 1) * h * w];
         let mut blended = vec![0.0f32; w];
         for (out_row, &(y0, y1, ly)) in out.chunks_mut(wo).zip(&rows) {
             let (r0, r1) = (&x[y0 * w..(y0 + 1) * w], &x[y1 * w..(y1 + 1) * w]);
@@ -36,11 +38,10 @@ pub fn bilinear_forward(x: &[f32], planes: usize, input: [usize; 2], output: [us
                 *b = a + ly * (c - a);
             }
             for (o, &(x0, x1, lx)) in out_row.iter_mut().zip(&cols) {
-                *o = blended[x0] + lx * (blended[x1] - blended[x0]);
+                o.write(blended[x0] + lx * (blended[x1] - blended[x0]));
             }
         }
-    });
-    out
+    })
 }
 
 /// The gradient of [`bilinear_forward`] with respect to its input, given the output gradient.
