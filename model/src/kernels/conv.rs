@@ -9,7 +9,7 @@
 use rayon::prelude::*;
 
 use super::matmul::{MatRef, SharedMut, matmul, matmul_raw};
-use super::{planes_filled, sum};
+use super::{dot, planes_filled, sum};
 
 /// Shapes and hyper-parameters of one convolution (NCHW input, OIHW weight, symmetric padding).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -244,83 +244,86 @@ fn pointwise_backward(
 }
 
 // ---- depthwise convolutions: one filter per channel plane ----
+//
+// Each plane is zero-padded and split by stride phase ("polyphase"): sub-plane (ry, rx) holds
+// rows ry, ry + sy, ... and columns rx, rx + sx, ... of the padded plane. A kernel tap then reads
+// one sub-plane at a fixed offset for every output, so with the outputs laid out at the
+// sub-planes' row pitch, a tap is one contiguous multiply-add over the whole plane: no edge
+// cases per row, and loops long enough to vectorise even on 3x4 planes. Output columns beyond
+// the real width are scratch (they read padding or the next row) and are dropped.
 
-/// Lanes of the per-tap partial sums in [`depthwise_backward`].
-const DOT_LANES: usize = 8;
-
-/// One tap over one row: `lanes += g * inputs` lane-wise and, when asked, `grads += tap * g`
-/// (the input gradient), in one pass.
-#[inline]
-fn accumulate_tap(lanes: &mut [f32; DOT_LANES], g: &[f32], inputs: &[f32], grads: Option<(&mut [f32], f32)>) {
-    let n = g.len();
-    let whole = n / DOT_LANES * DOT_LANES;
-    let (g_head, g_tail) = g.split_at(whole);
-    let (i_head, i_tail) = inputs[..n].split_at(whole);
-    for (gc, ic) in g_head.chunks_exact(DOT_LANES).zip(i_head.chunks_exact(DOT_LANES)) {
-        for l in 0..DOT_LANES {
-            lanes[l] += gc[l] * ic[l];
-        }
-    }
-    for (l, (gv, iv)) in g_tail.iter().zip(i_tail).enumerate() {
-        lanes[l] += gv * iv;
-    }
-    if let Some((grads, tap)) = grads {
-        for (d, gv) in grads[..n].iter_mut().zip(g) {
-            *d += tap * gv;
-        }
-    }
+/// The polyphase layout of one padded plane (geometry only).
+struct Polyphase {
+    /// Rows and columns of each sub-plane.
+    rows: usize,
+    cols: usize,
+    stride: [usize; 2],
+    padding: [usize; 2],
 }
 
-/// A channel plane with each row split by column phase for a column stride: phase `r` of a row
-/// holds its columns `r, r + stride, r + 2 stride, ...`. A tap of a strided convolution then
-/// reads consecutive values for consecutive outputs (stride 1 is the plane itself).
-struct PhasedPlane<'a> {
-    data: std::borrow::Cow<'a, [f32]>,
-    /// Values per phase (`width.div_ceil(stride)`).
-    len: usize,
-    stride: usize,
-}
+impl Polyphase {
+    fn new(s: &ConvShape) -> Self {
+        let rows = (s.height_in + 2 * s.padding[0]).div_ceil(s.stride[0]);
+        let cols = (s.width_in + 2 * s.padding[1]).div_ceil(s.stride[1]);
+        Polyphase { rows, cols, stride: s.stride, padding: s.padding }
+    }
 
-impl<'a> PhasedPlane<'a> {
-    fn new(plane: &'a [f32], width: usize, stride: usize) -> Self {
-        if stride == 1 {
-            return PhasedPlane { data: std::borrow::Cow::Borrowed(plane), len: width, stride };
-        }
-        let len = width.div_ceil(stride);
-        let mut data = vec![0.0f32; plane.len() / width.max(1) * stride * len];
-        for (row, phased) in plane.chunks(width).zip(data.chunks_mut(stride * len)) {
-            for (r, phase) in phased.chunks_mut(len).enumerate() {
-                for (d, v) in phase.iter_mut().zip(row[r.min(row.len())..].iter().step_by(stride)) {
-                    *d = *v;
+    /// Buffer length: every sub-plane, plus a row of slack for the scratch columns' reads.
+    fn len(&self) -> usize {
+        self.stride[0] * self.stride[1] * self.rows * self.cols + self.cols
+    }
+
+    /// Offset of the value tap (ky, kx) reads for output (0, 0); output (oy, ox) reads
+    /// `offset + oy * cols + ox`.
+    fn tap_offset(&self, s: &ConvShape, ky: usize, kx: usize) -> usize {
+        let (dy, dx) = (ky * s.dilation[0], kx * s.dilation[1]);
+        let (ry, qy) = (dy % self.stride[0], dy / self.stride[0]);
+        let (rx, qx) = (dx % self.stride[1], dx / self.stride[1]);
+        ((ry * self.stride[1] + rx) * self.rows + qy) * self.cols + qx
+    }
+
+    /// For input row `y`, phase `rx`: the first input column of that phase, and the position of
+    /// its value in `buf`.
+    fn row_phase(&self, y: usize, rx: usize) -> (usize, usize) {
+        let [sy, sx] = self.stride;
+        let (py, px) = (y + self.padding[0], self.padding[1]);
+        let first = (rx + sx - px % sx) % sx;
+        let sub = (py % sy) * sx + rx;
+        (first, (sub * self.rows + py / sy) * self.cols + (first + px) / sx)
+    }
+
+    /// Writes `plane` (`height x width`) into `buf`, whose padding must already be zero.
+    fn scatter(&self, plane: &[f32], width: usize, buf: &mut [f32]) {
+        for (y, row) in plane.chunks(width).enumerate() {
+            for rx in 0..self.stride[1] {
+                let (first, at) = self.row_phase(y, rx);
+                if first < width {
+                    for (d, v) in buf[at..].iter_mut().zip(row[first..].iter().step_by(self.stride[1])) {
+                        *d = *v;
+                    }
                 }
             }
         }
-        PhasedPlane { data: std::borrow::Cow::Owned(data), len, stride }
     }
 
-    /// Row `y`'s phase `r`.
-    fn phase(&self, y: usize, r: usize) -> &[f32] {
-        &self.data[(y * self.stride + r) * self.len..][..self.len]
+    /// Reads the real (unpadded) positions of `buf` into `plane`.
+    fn gather(&self, buf: &[f32], width: usize, plane: &mut [f32]) {
+        for (y, row) in plane.chunks_mut(width).enumerate() {
+            for rx in 0..self.stride[1] {
+                let (first, at) = self.row_phase(y, rx);
+                if first < width {
+                    for (d, v) in row[first..].iter_mut().step_by(self.stride[1]).zip(&buf[at..]) {
+                        *d = *v;
+                    }
+                }
+            }
+        }
     }
 }
 
-/// Phase `r` and shift `q` of a tap whose input column is `stride * o + offset`:
-/// `offset = q * stride + r`, so output `o` reads phase `r` at `o + q`.
-fn tap_phase(offset: isize, stride: usize) -> (usize, isize) {
-    let stride = stride as isize;
-    (offset.rem_euclid(stride) as usize, offset.div_euclid(stride))
-}
-
-/// Per kernel column: the valid output columns and where the tap reads (phase, shift).
-fn column_taps(s: &ConvShape) -> Vec<(usize, usize, usize, isize)> {
-    let [_, wo] = s.output_size();
-    (0..s.kernel[1])
-        .map(|kx| {
-            let (x0, x1) = valid_range(s.width_in, wo, kx, s.stride[1], s.padding[1], s.dilation[1]);
-            let (r, q) = tap_phase((kx * s.dilation[1]) as isize - s.padding[1] as isize, s.stride[1]);
-            (x0, x1, r, q)
-        })
-        .collect()
+/// Planes per task: a few tasks per thread, and scratch buffers reused within a task.
+fn planes_per_task(planes: usize) -> usize {
+    planes.div_ceil(8 * rayon::current_num_threads()).max(1)
 }
 
 fn depthwise_forward(x: &[f32], weight: &[f32], out: &mut [f32], s: &ConvShape) {
@@ -330,46 +333,26 @@ fn depthwise_forward(x: &[f32], weight: &[f32], out: &mut [f32], s: &ConvShape) 
     if ho * wo == 0 {
         return;
     }
-    let row_taps: Vec<(usize, usize)> =
-        (0..kh).map(|ky| valid_range(h, ho, ky, s.stride[0], s.padding[0], s.dilation[0])).collect();
-    let col_taps = column_taps(s);
-    // Output columns where every tap of a row lies inside the input.
-    let a = col_taps.iter().map(|t| t.0).max().unwrap_or(0);
-    let b = col_taps.iter().map(|t| t.1).min().unwrap_or(0);
-    let fused = kw == 3 && a < b;
-    out.par_chunks_mut(ho * wo).enumerate().for_each(|(plane, out_plane)| {
-        let c = plane % s.channels_in;
-        let input = PhasedPlane::new(&x[plane * h * w..(plane + 1) * h * w], w, s.stride[1]);
-        let filter = &weight[c * kh * kw..(c + 1) * kh * kw];
-        // Output row by output row, so the row stays in L1 while all taps add into it.
-        for (oy, out_row) in out_plane.chunks_mut(wo).enumerate() {
-            for (ky, &(y0, y1)) in row_taps.iter().enumerate() {
-                if oy < y0 || oy >= y1 {
-                    continue;
+    let layout = Polyphase::new(s);
+    let offsets: Vec<usize> = (0..kh * kw).map(|t| layout.tap_offset(s, t / kw, t % kw)).collect();
+    let span = ho * layout.cols;
+    let group = planes_per_task(s.batch * s.channels_in);
+    out.par_chunks_mut(group * ho * wo).enumerate().for_each(|(task, out)| {
+        let mut padded = vec![0.0f32; layout.len()];
+        let mut acc = vec![0.0f32; span];
+        for (i, out_plane) in out.chunks_mut(ho * wo).enumerate() {
+            let plane = task * group + i;
+            let c = plane % s.channels_in;
+            layout.scatter(&x[plane * h * w..(plane + 1) * h * w], w, &mut padded);
+            acc.iter_mut().for_each(|v| *v = 0.0);
+            for (&offset, &tap) in offsets.iter().zip(&weight[c * kh * kw..(c + 1) * kh * kw]) {
+                for (a, v) in acc.iter_mut().zip(&padded[offset..offset + span]) {
+                    *a += tap * v;
                 }
-                let iy = oy * s.stride[0] + ky * s.dilation[0] - s.padding[0];
-                let taps = &filter[ky * kw..(ky + 1) * kw];
-                let source = |kx: usize, from: usize| {
-                    let (_, _, r, q) = col_taps[kx];
-                    &input.phase(iy, r)[(from as isize + q) as usize..]
-                };
-                for (kx, &(x0, x1, _, _)) in col_taps.iter().enumerate() {
-                    // With three taps the interior is done below in one pass; here the edges.
-                    let ranges = if fused { [(x0, a.max(x0)), (b.min(x1).max(x0), x1)] } else { [(x0, x1), (0, 0)] };
-                    for (lo, hi) in ranges {
-                        if lo < hi {
-                            for (o, i) in out_row[lo..hi].iter_mut().zip(source(kx, lo)) {
-                                *o += taps[kx] * i;
-                            }
-                        }
-                    }
-                }
-                if fused {
-                    let (t0, t1, t2) = (taps[0], taps[1], taps[2]);
-                    let (p0, p1, p2) = (source(0, a), source(1, a), source(2, a));
-                    for (((o, u), v), z) in out_row[a..b].iter_mut().zip(p0).zip(p1).zip(p2) {
-                        *o += t0 * u + t1 * v + t2 * z;
-                    }
+            }
+            for (out_row, acc_row) in out_plane.chunks_mut(wo).zip(acc.chunks(layout.cols)) {
+                for (o, a) in out_row.iter_mut().zip(acc_row) {
+                    *o += a;
                 }
             }
         }
@@ -388,72 +371,57 @@ fn depthwise_backward(
     let [kh, kw] = s.kernel;
     let taps = kh * kw;
     let planes = s.batch * s.channels_in;
-    let row_taps: Vec<(usize, usize)> =
-        (0..kh).map(|ky| valid_range(h, ho, ky, s.stride[0], s.padding[0], s.dilation[0])).collect();
-    let col_taps = column_taps(s);
-    let stride = s.stride[1];
-    // One task per channel plane: its share of the filter gradient, and its input gradient.
-    let plane_task = |plane: usize, x_grad_plane: Option<&mut [f32]>| -> Vec<f32> {
-        let c = plane % s.channels_in;
-        let input = PhasedPlane::new(&x[plane * h * w..(plane + 1) * h * w], w, stride);
-        let g_plane = &grad_out[plane * ho * wo..(plane + 1) * ho * wo];
-        let filter = &weight[c * taps..(c + 1) * taps];
-        // Per tap, lane-wise partial sums over the whole plane (reduced once at the end).
-        let mut lanes = vec![[0.0f32; DOT_LANES]; taps];
-        // The input gradient, in the phase layout of `input` when strided (merged at the end).
-        let pitch = stride * input.len;
-        let mut phased_grad = match (&x_grad_plane, stride) {
-            (Some(_), 2..) => Some(vec![0.0f32; h * pitch]),
-            _ => None,
-        };
-        let mut x_grad_plane = x_grad_plane;
-        for (oy, g_row) in g_plane.chunks(wo.max(1)).enumerate() {
-            for (ky, &(y0, y1)) in row_taps.iter().enumerate() {
-                if oy < y0 || oy >= y1 {
-                    continue;
-                }
-                let iy = oy * s.stride[0] + ky * s.dilation[0] - s.padding[0];
-                for (kx, &(x0, x1, r, q)) in col_taps.iter().enumerate() {
-                    if x0 >= x1 {
-                        continue;
-                    }
-                    let from = (x0 as isize + q) as usize;
-                    let g = &g_row[x0..x1];
-                    let inputs = &input.phase(iy, r)[from..from + g.len()];
-                    let tap = ky * kw + kx;
-                    let grads = match (phased_grad.as_mut(), x_grad_plane.as_deref_mut()) {
-                        (Some(phased), _) => Some(&mut phased[(iy * stride + r) * input.len + from..][..g.len()]),
-                        (None, Some(xg)) => Some(&mut xg[iy * w + from..][..g.len()]),
-                        (None, None) => None,
-                    };
-                    accumulate_tap(&mut lanes[tap], g, inputs, grads.map(|d| (d, filter[tap])));
-                }
+    let layout = Polyphase::new(s);
+    let offsets: Vec<usize> = (0..taps).map(|t| layout.tap_offset(s, t / kw, t % kw)).collect();
+    let span = ho * layout.cols;
+    let group = planes_per_task(planes);
+    // A group of planes: the filter gradient of each (taps values per plane), and the input
+    // gradient into `x_grad` if given.
+    let task = |task: usize, count: usize, mut x_grad: Option<&mut [f32]>| -> Vec<f32> {
+        let mut padded = vec![0.0f32; layout.len()];
+        let mut padded_grad = vec![0.0f32; if x_grad.is_some() { layout.len() } else { 0 }];
+        // The output gradient at the sub-plane pitch, zero in the scratch columns.
+        let mut g = vec![0.0f32; span];
+        let mut sums = Vec::with_capacity(count * taps);
+        for i in 0..count {
+            let plane = task * group + i;
+            let c = plane % s.channels_in;
+            layout.scatter(&x[plane * h * w..(plane + 1) * h * w], w, &mut padded);
+            for (g_row, src) in
+                g.chunks_mut(layout.cols).zip(grad_out[plane * ho * wo..(plane + 1) * ho * wo].chunks(wo))
+            {
+                g_row[..wo].copy_from_slice(src);
             }
-        }
-        if let (Some(xg), Some(phased)) = (x_grad_plane, phased_grad) {
-            for (row, phased) in xg.chunks_mut(w).zip(phased.chunks(pitch)) {
-                for (r, phase) in phased.chunks(input.len).enumerate() {
-                    for (d, v) in row[r.min(w)..].iter_mut().step_by(stride).zip(phase) {
-                        *d = *v;
+            for &offset in &offsets {
+                sums.push(dot(&g, &padded[offset..offset + span]) as f32);
+            }
+            if let Some(x_grad) = x_grad.as_deref_mut() {
+                padded_grad.iter_mut().for_each(|v| *v = 0.0);
+                for (&offset, &tap) in offsets.iter().zip(&weight[c * taps..(c + 1) * taps]) {
+                    for (d, gv) in padded_grad[offset..offset + span].iter_mut().zip(&g) {
+                        *d += tap * gv;
                     }
                 }
+                layout.gather(&padded_grad, w, &mut x_grad[i * h * w..(i + 1) * h * w]);
             }
         }
-        lanes.iter().map(|l| l.iter().sum()).collect()
+        sums
     };
-    let (x_grad, per_plane): (Option<Vec<f32>>, Vec<Vec<f32>>) = if need_x {
+    let (x_grad, per_task): (Option<Vec<f32>>, Vec<Vec<f32>>) = if need_x && h * w > 0 {
         let mut x_grad = vec![0.0f32; x.len()];
-        let per_plane = if h * w == 0 {
-            vec![vec![0.0; taps]; planes]
-        } else {
-            x_grad.par_chunks_mut(h * w).enumerate().map(|(plane, xg)| plane_task(plane, Some(xg))).collect()
-        };
-        (Some(x_grad), per_plane)
+        let per_task = x_grad
+            .par_chunks_mut(group * h * w)
+            .enumerate()
+            .map(|(t, xg)| task(t, xg.len() / (h * w), Some(xg)))
+            .collect();
+        (Some(x_grad), per_task)
     } else {
-        (None, (0..planes).into_par_iter().map(|plane| plane_task(plane, None)).collect())
+        let tasks = planes.div_ceil(group);
+        let per_task = (0..tasks).into_par_iter().map(|t| task(t, group.min(planes - t * group), None)).collect();
+        (need_x.then(|| vec![0.0f32; x.len()]), per_task)
     };
     let mut weight_grad = vec![0.0f32; s.channels_in * taps];
-    for (plane, filter_grad) in per_plane.iter().enumerate() {
+    for (plane, filter_grad) in per_task.iter().flat_map(|sums| sums.chunks(taps)).enumerate() {
         let c = plane % s.channels_in;
         for (t, g) in weight_grad[c * taps..(c + 1) * taps].iter_mut().zip(filter_grad) {
             *t += g;
