@@ -158,6 +158,7 @@ pub fn conv_forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, shape: &Con
     let channels = shape.channels_out;
     let mut out = planes_filled(shape.output_len(), ho * wo, |plane| bias.map_or(0.0, |b| b[plane % channels]));
     match method {
+        _ if uses_batched_columns(shape, method) => batched_forward(x, weight, &mut out, shape, method),
         ConvMethod::Pointwise => pointwise_forward(x, weight, &mut out, shape),
         ConvMethod::Depthwise => depthwise_forward(x, weight, &mut out, shape),
         ConvMethod::Im2col => im2col_forward(x, weight, &mut out, shape),
@@ -183,11 +184,126 @@ pub fn conv_backward(x: &[f32], weight: &[f32], grad_out: &[f32], shape: &ConvSh
         bias.into_iter().map(|b| b as f32).collect()
     };
     let (x_grad, weight_grad) = match method {
+        _ if uses_batched_columns(shape, method) => batched_backward(x, weight, grad_out, shape, method, need_x),
         ConvMethod::Pointwise => pointwise_backward(x, weight, grad_out, shape, need_x),
         ConvMethod::Depthwise => depthwise_backward(x, weight, grad_out, shape, need_x),
         ConvMethod::Im2col => im2col_backward(x, weight, grad_out, shape, need_x),
     };
     ConvGrads { x: x_grad, weight: weight_grad, bias }
+}
+
+// ---- small maps, any dense convolution: the columns of all images in one matrix ----
+
+/// Dense convolutions whose output maps have at most this many pixels put the columns of all
+/// images side by side, so each product is one wide matrix product instead of a narrow one per
+/// image (pyramid pooling's 2x2 to 8x8 maps, the 1/16 and 1/32 scale 1x1 convolutions).
+const SMALL_MAP_PIXELS: usize = 1024;
+
+fn uses_batched_columns(s: &ConvShape, method: ConvMethod) -> bool {
+    let [ho, wo] = s.output_size();
+    method != ConvMethod::Depthwise && s.batch > 1 && ho * wo <= SMALL_MAP_PIXELS
+}
+
+/// `(first column, count)` of column bands of a `total`-column matrix, a few per thread.
+fn column_bands(total: usize) -> Vec<(usize, usize)> {
+    let per_band = total.div_ceil(4 * rayon::current_num_threads()).max(64);
+    (0..total).step_by(per_band.max(1)).map(|c| (c, per_band.min(total - c))).collect()
+}
+
+/// The `K x (batch * pixels)` column matrix: image `n`'s columns (its input channels for a 1x1
+/// convolution, its im2col rows otherwise) at columns `n * pixels ..`.
+fn batched_columns(x: &[f32], s: &ConvShape, method: ConvMethod) -> Vec<f32> {
+    let [ho, wo] = s.output_size();
+    let p = ho * wo;
+    let k = s.channels_in * s.kernel[0] * s.kernel[1];
+    let np = s.batch * p;
+    let mut cols = vec![0.0f32; k * np];
+    for n in 0..s.batch {
+        let image_cols = match method {
+            ConvMethod::Pointwise => std::borrow::Cow::Borrowed(&x[n * k * p..(n + 1) * k * p]),
+            _ => std::borrow::Cow::Owned(im2col(x, n, 0, ho, s)),
+        };
+        for (r, src) in image_cols.chunks(p).enumerate() {
+            cols[r * np + n * p..][..p].copy_from_slice(src);
+        }
+    }
+    cols
+}
+
+fn batched_forward(x: &[f32], weight: &[f32], out: &mut [f32], s: &ConvShape, method: ConvMethod) {
+    let [ho, wo] = s.output_size();
+    let (p, co) = (ho * wo, s.channels_out);
+    let k = s.channels_in * s.kernel[0] * s.kernel[1];
+    let np = s.batch * p;
+    let cols = batched_columns(x, s, method);
+    let cols = MatRef::row_major(&cols, k, np);
+    let w = MatRef::row_major(weight, co, k);
+    let mut y: Vec<f32> = Vec::with_capacity(co * np);
+    let y_ptr = SharedMut(y.as_mut_ptr());
+    column_bands(np).into_par_iter().for_each(|(c0, len)| {
+        // SAFETY: each task writes columns c0..c0+len of y.
+        unsafe { matmul_raw(y_ptr.at(c0), np, w, cols.cols(c0, len), false) };
+    });
+    // SAFETY: the bands cover all columns and each product wrote all of its rows.
+    unsafe { y.set_len(co * np) };
+    out.par_chunks_mut(p).enumerate().for_each(|(plane, out)| {
+        let (n, o) = (plane / co, plane % co);
+        for (d, v) in out.iter_mut().zip(&y[o * np + n * p..][..p]) {
+            *d += v;
+        }
+    });
+}
+
+fn batched_backward(
+    x: &[f32],
+    weight: &[f32],
+    grad_out: &[f32],
+    s: &ConvShape,
+    method: ConvMethod,
+    need_x: bool,
+) -> (Option<Vec<f32>>, Vec<f32>) {
+    let [ho, wo] = s.output_size();
+    let (p, co, ci) = (ho * wo, s.channels_out, s.channels_in);
+    let k = ci * s.kernel[0] * s.kernel[1];
+    let np = s.batch * p;
+    let cols = batched_columns(x, s, method);
+    let cols = MatRef::row_major(&cols, k, np);
+    // The output gradient as one (channels_out x batch * pixels) matrix.
+    let mut g = vec![0.0f32; co * np];
+    for (plane, src) in grad_out.chunks(p).enumerate() {
+        let (n, o) = (plane / co, plane % co);
+        g[o * np + n * p..][..p].copy_from_slice(src);
+    }
+    let g = MatRef::row_major(&g, co, np);
+    let mut weight_grad = vec![0.0f32; co * k];
+    let rows_per_task = co.div_ceil(2 * rayon::current_num_threads()).max(8);
+    weight_grad.par_chunks_mut(rows_per_task * k).enumerate().for_each(|(task, block)| {
+        let row0 = task * rows_per_task;
+        matmul(block, g.rows(row0, block.len() / k), cols.t(), false);
+    });
+    let x_grad = need_x.then(|| {
+        let w = MatRef::row_major(weight, co, k);
+        let mut col_grad: Vec<f32> = Vec::with_capacity(k * np);
+        let ptr = SharedMut(col_grad.as_mut_ptr());
+        column_bands(np).into_par_iter().for_each(|(c0, len)| {
+            // SAFETY: each task writes columns c0..c0+len of the column gradient.
+            unsafe { matmul_raw(ptr.at(c0), np, w.t(), g.cols(c0, len), false) };
+        });
+        // SAFETY: the bands cover all columns and each product wrote all of its rows.
+        unsafe { col_grad.set_len(k * np) };
+        let mut x_grad = vec![0.0f32; x.len()];
+        let image_len = ci * s.height_in * s.width_in;
+        x_grad.par_chunks_mut(image_len.max(1)).enumerate().for_each(|(n, xg)| match method {
+            ConvMethod::Pointwise => {
+                for (c, dst) in xg.chunks_mut(p).enumerate() {
+                    dst.copy_from_slice(&col_grad[c * np + n * p..][..p]);
+                }
+            }
+            _ => col2im_add(&col_grad[n * p..], np, xg, s),
+        });
+        x_grad
+    });
+    (x_grad, weight_grad)
 }
 
 // ---- 1x1 convolutions: Y_n = W · X_n with X_n a (channels_in x pixels) matrix ----
@@ -432,6 +548,35 @@ fn depthwise_backward(
 
 // ---- other dense convolutions: im2col, then W · columns ----
 
+/// Adds column values back to the input pixels they were taken from (the transpose of
+/// [`im2col`]) for one image: row `r` of the columns starts at `cols[r * pitch]`.
+fn col2im_add(cols: &[f32], pitch: usize, xg: &mut [f32], s: &ConvShape) {
+    let (h, w) = (s.height_in, s.width_in);
+    let [ho, wo] = s.output_size();
+    let [kh, kw] = s.kernel;
+    for c in 0..s.channels_in {
+        let xg_plane = &mut xg[c * h * w..(c + 1) * h * w];
+        for ky in 0..kh {
+            let (y0, y1) = valid_range(h, ho, ky, s.stride[0], s.padding[0], s.dilation[0]);
+            for kx in 0..kw {
+                let (x0, x1) = valid_range(w, wo, kx, s.stride[1], s.padding[1], s.dilation[1]);
+                if x0 >= x1 {
+                    continue;
+                }
+                let ix0 = x0 * s.stride[1] + kx * s.dilation[1] - s.padding[1];
+                let row = &cols[((c * kh + ky) * kw + kx) * pitch..][..ho * wo];
+                for oy in y0..y1 {
+                    let iy = oy * s.stride[0] + ky * s.dilation[0] - s.padding[0];
+                    let src = &row[oy * wo + x0..oy * wo + x1];
+                    for (d, v) in xg_plane[iy * w + ix0..].iter_mut().step_by(s.stride[1]).zip(src) {
+                        *d += v;
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// The im2col rows of output rows `row0..row0 + rows` of image `n`: for each input channel and
 /// kernel tap a row of `rows * width_out` input values (0 in the padding).
 fn im2col(x: &[f32], n: usize, row0: usize, rows: usize, s: &ConvShape) -> Vec<f32> {
@@ -511,27 +656,7 @@ fn im2col_backward(
                 // Column gradients W^T · G_n, then col2im: each column value back to its pixel.
                 let mut cols = vec![0.0f32; k * ho * wo];
                 matmul(&mut cols, wm.t(), grad_image(n), false);
-                for c in 0..s.channels_in {
-                    let xg_plane = &mut xg[c * h * w..(c + 1) * h * w];
-                    for ky in 0..kh {
-                        let (y0, y1) = valid_range(h, ho, ky, s.stride[0], s.padding[0], s.dilation[0]);
-                        for kx in 0..kw {
-                            let (x0, x1) = valid_range(w, wo, kx, s.stride[1], s.padding[1], s.dilation[1]);
-                            if x0 >= x1 {
-                                continue;
-                            }
-                            let ix0 = x0 * s.stride[1] + kx * s.dilation[1] - s.padding[1];
-                            let row = &cols[((c * kh + ky) * kw + kx) * ho * wo..][..ho * wo];
-                            for oy in y0..y1 {
-                                let iy = oy * s.stride[0] + ky * s.dilation[0] - s.padding[0];
-                                let src = &row[oy * wo + x0..oy * wo + x1];
-                                for (d, v) in xg_plane[iy * w + ix0..].iter_mut().step_by(s.stride[1]).zip(src) {
-                                    *d += v;
-                                }
-                            }
-                        }
-                    }
-                }
+                col2im_add(&cols, ho * wo, xg, s);
             });
         }
         x_grad
@@ -619,6 +744,10 @@ mod tests {
                 dilation: [2, 2],
                 ..base
             },
+            // Maps over SMALL_MAP_PIXELS: the per-image products instead of the batched columns.
+            ConvShape { kernel: [1, 1], padding: [0, 0], height_in: 40, width_in: 30, ..base },
+            ConvShape { height_in: 40, width_in: 30, ..base },
+            ConvShape { batch: 1, ..base },
         ]
     }
 
@@ -660,6 +789,17 @@ mod tests {
             assert!(without_x.x.is_none());
             assert_eq!(without_x.weight, grads.weight);
         }
+    }
+
+    #[test]
+    fn small_maps_use_the_batched_columns_and_large_ones_the_per_image_products() {
+        let all = shapes();
+        assert!(uses_batched_columns(&all[0], ConvMethod::Pointwise));
+        assert!(uses_batched_columns(&all[1], ConvMethod::Im2col));
+        assert!(!uses_batched_columns(&all[4], ConvMethod::Depthwise));
+        assert!(!uses_batched_columns(&all[8], ConvMethod::Pointwise));
+        assert!(!uses_batched_columns(&all[9], ConvMethod::Im2col));
+        assert!(!uses_batched_columns(&all[10], ConvMethod::Im2col));
     }
 
     #[test]
