@@ -411,6 +411,11 @@ impl Polyphase {
     /// Writes `plane` (`height x width`) into `buf`, whose padding must already be zero.
     fn scatter(&self, plane: &[f32], width: usize, buf: &mut [f32]) {
         for (y, row) in plane.chunks(width).enumerate() {
+            if self.stride[1] == 1 {
+                let (_, at) = self.row_phase(y, 0);
+                buf[at..at + width].copy_from_slice(row);
+                continue;
+            }
             for rx in 0..self.stride[1] {
                 let (first, at) = self.row_phase(y, rx);
                 if first < width {
@@ -425,6 +430,11 @@ impl Polyphase {
     /// Reads the real (unpadded) positions of `buf` into `plane`.
     fn gather(&self, buf: &[f32], width: usize, plane: &mut [f32]) {
         for (y, row) in plane.chunks_mut(width).enumerate() {
+            if self.stride[1] == 1 {
+                let (_, at) = self.row_phase(y, 0);
+                row.copy_from_slice(&buf[at..at + width]);
+                continue;
+            }
             for rx in 0..self.stride[1] {
                 let (first, at) = self.row_phase(y, rx);
                 if first < width {
