@@ -1,18 +1,19 @@
 #!/usr/bin/env python3
-"""Fast-SCNN with group norm: planloc-model (burn, flex CPU backend) against PyTorch on the CPU.
+"""Fast-SCNN with group norm: planloc-model (burn with planloc's CPU kernels) against PyTorch on the CPU.
 
 The same network (1,775,110 parameters, layer for layer as model/src/model.rs), the same inputs
 and the same cases as `cargo bench --workspace --bench peer`: a forward pass of three
 camera images, and one training step (forward, cross-entropy ignoring label 255, backward,
 Adam) at batch 10, at 480x640 and 96x128. PyTorch runs with 2 threads (the machine's cores) and
-with 1 (burn's flex backend here is single-threaded). Run from the repository root:
+with 1; the table compares with the faster of the two. Run from the repository root:
 
-    python3 ops/bench/fastscnn_torch.py [--reps 3] [--sizes 96x128,480x640] [--no-cargo]
+    python3 ops/bench/fastscnn_torch.py [--reps 3] [--rounds 3] [--sizes 96x128,480x640] [--no-cargo]
 
 The first run makes a virtualenv under ~/.cache/planloc/torch-venv and installs torch from PyPI
 (the CUDA build, about 5 GB with its nvidia-* wheels; the CPU-only index is not reachable here)
-and re-runs itself in it. Our figures come from the cargo bench (its JSON lines), run first
-unless --no-cargo; the table is printed at the end.
+and re-runs itself in it. Our figures come from the cargo bench (its JSON lines; a cargo build
+of it first). Each round runs planloc, then PyTorch with 2 threads and with 1; the host's speed
+drifts by up to 2x over minutes, so the table gives medians over rounds and the ratio's range.
 """
 
 import argparse
@@ -182,39 +183,66 @@ def torch_cases(sizes, reps, threads):
     return rows
 
 
+def planloc_cases(sizes, reps):
+    """Our cases from `cargo bench --workspace --bench peer` (its JSON lines): {(case, h, w): median ms}."""
+    env = dict(os.environ, PLANLOC_BENCH_REPS=str(reps), PLANLOC_BENCH_SIZES=",".join(f"{h}x{w}" for h, w in sizes))
+    out = subprocess.run(["cargo", "bench", "--workspace", "--bench", "peer"],
+                         env=env, capture_output=True, text=True, check=True).stdout
+    ours = {}
+    for line in out.splitlines():
+        if line.startswith("{"):
+            r = json.loads(line)
+            ours[(r["case"], r["height"], r["width"])] = r["median_ms"]
+    return ours
+
+
+def median(values):
+    values = sorted(values)
+    return values[len(values) // 2]
+
+
 def main():
     parser = argparse.ArgumentParser()
-    parser.add_argument("--reps", type=int, default=3)
+    parser.add_argument("--reps", type=int, default=3, help="timed repetitions per case and round")
+    parser.add_argument("--rounds", type=int, default=3,
+                        help="rounds of (planloc, PyTorch 2 threads, PyTorch 1 thread); the host's speed drifts, "
+                             "so the peers alternate and each cell is the median over rounds")
     parser.add_argument("--sizes", default="96x128,480x640")
     parser.add_argument("--no-cargo", action="store_true", help="PyTorch only")
     args = parser.parse_args()
     sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes.split(",")]
     ensure_torch()  # may re-run this script in the virtualenv
-
-    ours = {}
-    if not args.no_cargo:
-        env = dict(os.environ, PLANLOC_BENCH_REPS=str(args.reps), PLANLOC_BENCH_SIZES=args.sizes)
-        out = subprocess.run(["cargo", "bench", "--workspace", "--bench", "peer"],
-                             env=env, capture_output=True, text=True, check=True).stdout
-        for line in out.splitlines():
-            if line.startswith("{"):
-                r = json.loads(line)
-                ours[(r["case"], r["height"], r["width"])] = r["median_ms"]
     import torch
-    print(f"torch {torch.__version__}, {args.reps} reps after a warm-up, median (fastest) ms")
-    theirs = {t: torch_cases(sizes, args.reps, t) for t in (2, 1)}
-    print("| case | size | planloc (burn flex, 1 thread) | PyTorch 2 threads | ratio | PyTorch 1 thread | ratio |")
+
+    rounds = []  # per round: (ours, {threads: rows})
+    for r in range(args.rounds):
+        ours = {} if args.no_cargo else planloc_cases(sizes, args.reps)
+        theirs = {t: torch_cases(sizes, args.reps, t) for t in (2, 1)}
+        rounds.append((ours, theirs))
+        print(f"round {r + 1}/{args.rounds} done", file=sys.stderr)
+
+    print(f"torch {torch.__version__}; {args.rounds} rounds of {args.reps} reps after a warm-up; "
+          "median over rounds of each round's median, ms; ratio = planloc / the faster PyTorch setting "
+          "(and its range over rounds)")
+    print("| case | size | planloc (2 threads) | PyTorch 2 threads | PyTorch 1 thread | ratio to the faster | range |")
     print("|---|---|---|---|---|---|---|")
-    for two, one in zip(theirs[2], theirs[1]):
-        case, batch, h, w, med2, fast2 = two
-        med1, fast1 = one[4], one[5]
-        mine = ours.get((case, h, w))
-        ratio = lambda m: f"{mine / m:.2f}x" if mine else "-"
-        mine_s = f"{mine:.0f} ms" if mine else "-"
-        print(f"| {case} (batch {batch}) | {h}x{w} | {mine_s} | {med2:.0f} ({fast2:.0f}) ms | {ratio(med2)} "
-              f"| {med1:.0f} ({fast1:.0f}) ms | {ratio(med1)} |")
+    for index, (case, batch, h, w, _, _) in enumerate(rounds[0][1][2]):
+        two = [rd[1][2][index][4] for rd in rounds]
+        one = [rd[1][1][index][4] for rd in rounds]
+        mine = [rd[0][(case, h, w)] for rd in rounds if (case, h, w) in rd[0]]
+        best = [min(a, b) for a, b in zip(two, one)]
+        if mine:
+            per_round = [m / b for m, b in zip(mine, best)]
+            ratio = f"{median(mine) / median(best):.2f}x"
+            spread = f"{min(per_round):.2f}-{max(per_round):.2f}x"
+            mine_s = f"{median(mine):.0f} ms"
+        else:
+            ratio = spread = mine_s = "-"
+        print(f"| {case} (batch {batch}) | {h}x{w} | {mine_s} | {median(two):.0f} ms | {median(one):.0f} ms "
+              f"| {ratio} | {spread} |")
         print(json.dumps({"peer": "torch", "case": case, "batch": batch, "height": h, "width": w,
-                          "median_ms_2_threads": med2, "median_ms_1_thread": med1, "planloc_median_ms": mine}))
+                          "median_ms_2_threads": median(two), "median_ms_1_thread": median(one),
+                          "planloc_median_ms": median(mine) if mine else None}))
 
 
 if __name__ == "__main__":

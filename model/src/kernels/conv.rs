@@ -365,13 +365,20 @@ fn pointwise_backward(
 // rows ry, ry + sy, ... and columns rx, rx + sx, ... of the padded plane. A kernel tap then reads
 // one sub-plane at a fixed offset for every output, so with the outputs laid out at the
 // sub-planes' row pitch, a tap is one contiguous multiply-add over the whole plane: no edge
-// cases per row, and loops long enough to vectorise even on 3x4 planes. Output columns beyond
-// the real width are scratch (they read padding or the next row) and are dropped.
+// cases per row. The batch's planes of one channel (same filter) are stacked vertically, their
+// paddings touching, so even 3x4 planes make loops long enough to vectorise. Outputs that fall
+// between planes or beyond the real width are scratch (they read padding or a neighbour) and
+// are dropped.
 
-/// The polyphase layout of one padded plane (geometry only).
+/// Padded planes up to this many values are stacked (the 1/16 and 1/32 scale layers).
+const STACKED_PLANE_AREA: usize = 4096;
+
+/// The polyphase layout of one channel's stacked, padded planes (geometry only).
 struct Polyphase {
-    /// Rows and columns of each sub-plane.
-    rows: usize,
+    /// Planes stacked, and rows each contributes to a sub-plane.
+    images: usize,
+    rows_per_image: usize,
+    /// Columns of each sub-plane.
     cols: usize,
     stride: [usize; 2],
     padding: [usize; 2],
@@ -379,45 +386,72 @@ struct Polyphase {
 
 impl Polyphase {
     fn new(s: &ConvShape) -> Self {
-        let rows = (s.height_in + 2 * s.padding[0]).div_ceil(s.stride[0]);
-        let cols = (s.width_in + 2 * s.padding[1]).div_ceil(s.stride[1]);
-        Polyphase { rows, cols, stride: s.stride, padding: s.padding }
+        let padded_height = s.height_in + 2 * s.padding[0];
+        // Stacking keeps each plane's rows in step with the row stride only if the padded height
+        // is a multiple of it; and it pays for small planes only (large ones are long loops
+        // already, and a stack of them would not stay in cache).
+        let padded_area = padded_height * (s.width_in + 2 * s.padding[1]);
+        let stack = padded_height.is_multiple_of(s.stride[0]) && padded_area <= STACKED_PLANE_AREA;
+        let images = if stack { s.batch } else { 1 };
+        Polyphase {
+            images,
+            rows_per_image: padded_height.div_ceil(s.stride[0]),
+            cols: (s.width_in + 2 * s.padding[1]).div_ceil(s.stride[1]),
+            stride: s.stride,
+            padding: s.padding,
+        }
+    }
+
+    /// Rows of each sub-plane.
+    fn rows(&self) -> usize {
+        self.images * self.rows_per_image
     }
 
     /// Buffer length: every sub-plane, plus a row of slack for the scratch columns' reads.
     fn len(&self) -> usize {
-        self.stride[0] * self.stride[1] * self.rows * self.cols + self.cols
+        self.stride[0] * self.stride[1] * self.rows() * self.cols + self.cols
     }
 
-    /// Offset of the value tap (ky, kx) reads for output (0, 0); output (oy, ox) reads
-    /// `offset + oy * cols + ox`.
+    /// Outputs computed per tap: up to the last plane's last real output row.
+    fn span(&self, height_out: usize) -> usize {
+        ((self.images - 1) * self.rows_per_image + height_out) * self.cols
+    }
+
+    /// Offset of the value tap (ky, kx) reads for output (0, 0); output `j` of the stacked
+    /// layout (image `i`'s row `oy` starts at `(i * rows_per_image + oy) * cols`) reads
+    /// `offset + j`.
     fn tap_offset(&self, s: &ConvShape, ky: usize, kx: usize) -> usize {
         let (dy, dx) = (ky * s.dilation[0], kx * s.dilation[1]);
         let (ry, qy) = (dy % self.stride[0], dy / self.stride[0]);
         let (rx, qx) = (dx % self.stride[1], dx / self.stride[1]);
-        ((ry * self.stride[1] + rx) * self.rows + qy) * self.cols + qx
+        ((ry * self.stride[1] + rx) * self.rows() + qy) * self.cols + qx
     }
 
-    /// For input row `y`, phase `rx`: the first input column of that phase, and the position of
-    /// its value in `buf`.
-    fn row_phase(&self, y: usize, rx: usize) -> (usize, usize) {
+    /// Image `i`'s output row `oy` in the stacked output layout.
+    fn output_row(&self, i: usize, oy: usize) -> usize {
+        (i * self.rows_per_image + oy) * self.cols
+    }
+
+    /// For image `i`'s input row `y`, phase `rx`: the first input column of that phase, and the
+    /// position of its value in the buffer.
+    fn row_phase(&self, i: usize, y: usize, rx: usize) -> (usize, usize) {
         let [sy, sx] = self.stride;
         let (py, px) = (y + self.padding[0], self.padding[1]);
         let first = (rx + sx - px % sx) % sx;
         let sub = (py % sy) * sx + rx;
-        (first, (sub * self.rows + py / sy) * self.cols + (first + px) / sx)
+        (first, (sub * self.rows() + i * self.rows_per_image + py / sy) * self.cols + (first + px) / sx)
     }
 
-    /// Writes `plane` (`height x width`) into `buf`, whose padding must already be zero.
-    fn scatter(&self, plane: &[f32], width: usize, buf: &mut [f32]) {
+    /// Writes image `i`'s plane (`height x width`) into `buf`, whose padding must be zero.
+    fn scatter(&self, i: usize, plane: &[f32], width: usize, buf: &mut [f32]) {
         for (y, row) in plane.chunks(width).enumerate() {
             if self.stride[1] == 1 {
-                let (_, at) = self.row_phase(y, 0);
+                let (_, at) = self.row_phase(i, y, 0);
                 buf[at..at + width].copy_from_slice(row);
                 continue;
             }
             for rx in 0..self.stride[1] {
-                let (first, at) = self.row_phase(y, rx);
+                let (first, at) = self.row_phase(i, y, rx);
                 if first < width {
                     for (d, v) in buf[at..].iter_mut().zip(row[first..].iter().step_by(self.stride[1])) {
                         *d = *v;
@@ -427,16 +461,16 @@ impl Polyphase {
         }
     }
 
-    /// Reads the real (unpadded) positions of `buf` into `plane`.
-    fn gather(&self, buf: &[f32], width: usize, plane: &mut [f32]) {
+    /// Reads image `i`'s real (unpadded) positions of `buf` into `plane`.
+    fn gather(&self, i: usize, buf: &[f32], width: usize, plane: &mut [f32]) {
         for (y, row) in plane.chunks_mut(width).enumerate() {
             if self.stride[1] == 1 {
-                let (_, at) = self.row_phase(y, 0);
+                let (_, at) = self.row_phase(i, y, 0);
                 row.copy_from_slice(&buf[at..at + width]);
                 continue;
             }
             for rx in 0..self.stride[1] {
-                let (first, at) = self.row_phase(y, rx);
+                let (first, at) = self.row_phase(i, y, rx);
                 if first < width {
                     for (d, v) in row[first..].iter_mut().step_by(self.stride[1]).zip(&buf[at..]) {
                         *d = *v;
@@ -447,42 +481,47 @@ impl Polyphase {
     }
 }
 
-/// Planes per task: a few tasks per thread, and scratch buffers reused within a task.
-fn planes_per_task(planes: usize) -> usize {
-    planes.div_ceil(8 * rayon::current_num_threads()).max(1)
+/// The stacks of a depthwise convolution: `(channel, first image)` for each, in order.
+fn stacks(s: &ConvShape, layout: &Polyphase) -> Vec<(usize, usize)> {
+    (0..s.channels_in).flat_map(|c| (0..s.batch).step_by(layout.images).map(move |n| (c, n))).collect()
 }
 
 fn depthwise_forward(x: &[f32], weight: &[f32], out: &mut [f32], s: &ConvShape) {
     let (h, w) = (s.height_in, s.width_in);
     let [ho, wo] = s.output_size();
     let [kh, kw] = s.kernel;
-    if ho * wo == 0 {
+    if ho * wo == 0 || h * w == 0 {
         return;
     }
     let layout = Polyphase::new(s);
     let offsets: Vec<usize> = (0..kh * kw).map(|t| layout.tap_offset(s, t / kw, t % kw)).collect();
-    let span = ho * layout.cols;
-    let group = planes_per_task(s.batch * s.channels_in);
-    out.par_chunks_mut(group * ho * wo).enumerate().for_each(|(task, out)| {
-        let mut padded = vec![0.0f32; layout.len()];
-        let mut acc = vec![0.0f32; span];
-        for (i, out_plane) in out.chunks_mut(ho * wo).enumerate() {
-            let plane = task * group + i;
-            let c = plane % s.channels_in;
-            layout.scatter(&x[plane * h * w..(plane + 1) * h * w], w, &mut padded);
+    let span = layout.span(ho);
+    let out_ptr = SharedMut(out.as_mut_ptr());
+    stacks(s, &layout).into_par_iter().for_each_init(
+        || (vec![0.0f32; layout.len()], vec![0.0f32; span]),
+        |(padded, acc), (c, first)| {
+            for i in 0..layout.images {
+                let plane = (first + i) * s.channels_in + c;
+                layout.scatter(i, &x[plane * h * w..(plane + 1) * h * w], w, padded);
+            }
             acc.iter_mut().for_each(|v| *v = 0.0);
             for (&offset, &tap) in offsets.iter().zip(&weight[c * kh * kw..(c + 1) * kh * kw]) {
                 for (a, v) in acc.iter_mut().zip(&padded[offset..offset + span]) {
                     *a += tap * v;
                 }
             }
-            for (out_row, acc_row) in out_plane.chunks_mut(wo).zip(acc.chunks(layout.cols)) {
-                for (o, a) in out_row.iter_mut().zip(acc_row) {
-                    *o += a;
+            for i in 0..layout.images {
+                let plane = (first + i) * s.channels_in + c;
+                // SAFETY: each stack writes the output planes of its own (image, channel) pairs.
+                let out_plane = unsafe { std::slice::from_raw_parts_mut(out_ptr.at(plane * ho * wo), ho * wo) };
+                for (oy, out_row) in out_plane.chunks_mut(wo).enumerate() {
+                    for (o, a) in out_row.iter_mut().zip(&acc[layout.output_row(i, oy)..]) {
+                        *o += a;
+                    }
                 }
             }
-        }
-    });
+        },
+    );
 }
 
 fn depthwise_backward(
@@ -496,59 +535,52 @@ fn depthwise_backward(
     let [ho, wo] = s.output_size();
     let [kh, kw] = s.kernel;
     let taps = kh * kw;
-    let planes = s.batch * s.channels_in;
+    let mut x_grad = need_x.then(|| vec![0.0f32; x.len()]);
+    if ho * wo == 0 || h * w == 0 {
+        return (x_grad, vec![0.0; s.channels_in * taps]);
+    }
     let layout = Polyphase::new(s);
     let offsets: Vec<usize> = (0..taps).map(|t| layout.tap_offset(s, t / kw, t % kw)).collect();
-    let span = ho * layout.cols;
-    let group = planes_per_task(planes);
-    // A group of planes: the filter gradient of each (taps values per plane), and the input
-    // gradient into `x_grad` if given.
-    let task = |task: usize, count: usize, mut x_grad: Option<&mut [f32]>| -> Vec<f32> {
-        let mut padded = vec![0.0f32; layout.len()];
-        let mut padded_grad = vec![0.0f32; if x_grad.is_some() { layout.len() } else { 0 }];
-        // The output gradient at the sub-plane pitch, zero in the scratch columns.
-        let mut g = vec![0.0f32; span];
-        let mut sums = Vec::with_capacity(count * taps);
-        for i in 0..count {
-            let plane = task * group + i;
-            let c = plane % s.channels_in;
-            layout.scatter(&x[plane * h * w..(plane + 1) * h * w], w, &mut padded);
-            for (g_row, src) in
-                g.chunks_mut(layout.cols).zip(grad_out[plane * ho * wo..(plane + 1) * ho * wo].chunks(wo))
-            {
-                g_row[..wo].copy_from_slice(src);
-            }
-            for &offset in &offsets {
-                sums.push(dot(&g, &padded[offset..offset + span]) as f32);
-            }
-            if let Some(x_grad) = x_grad.as_deref_mut() {
-                padded_grad.iter_mut().for_each(|v| *v = 0.0);
-                for (&offset, &tap) in offsets.iter().zip(&weight[c * taps..(c + 1) * taps]) {
-                    for (d, gv) in padded_grad[offset..offset + span].iter_mut().zip(&g) {
-                        *d += tap * gv;
+    let span = layout.span(ho);
+    let x_grad_ptr = x_grad.as_mut().map(|g| SharedMut(g.as_mut_ptr()));
+    // Per stack, its share of the filter gradient (`taps` values); the input gradient in place.
+    let per_stack: Vec<Vec<f32>> = stacks(s, &layout)
+        .into_par_iter()
+        .map_init(
+            || {
+                let scratch = if need_x { layout.len() } else { 0 };
+                (vec![0.0f32; layout.len()], vec![0.0f32; scratch], vec![0.0f32; span])
+            },
+            |(padded, padded_grad, g), (c, first)| {
+                for i in 0..layout.images {
+                    let plane = (first + i) * s.channels_in + c;
+                    layout.scatter(i, &x[plane * h * w..(plane + 1) * h * w], w, padded);
+                    // The output gradient in the stacked layout, zero at the scratch outputs.
+                    for (oy, src) in grad_out[plane * ho * wo..(plane + 1) * ho * wo].chunks(wo).enumerate() {
+                        g[layout.output_row(i, oy)..][..wo].copy_from_slice(src);
                     }
                 }
-                layout.gather(&padded_grad, w, &mut x_grad[i * h * w..(i + 1) * h * w]);
-            }
-        }
-        sums
-    };
-    let (x_grad, per_task): (Option<Vec<f32>>, Vec<Vec<f32>>) = if need_x && h * w > 0 {
-        let mut x_grad = vec![0.0f32; x.len()];
-        let per_task = x_grad
-            .par_chunks_mut(group * h * w)
-            .enumerate()
-            .map(|(t, xg)| task(t, xg.len() / (h * w), Some(xg)))
-            .collect();
-        (Some(x_grad), per_task)
-    } else {
-        let tasks = planes.div_ceil(group);
-        let per_task = (0..tasks).into_par_iter().map(|t| task(t, group.min(planes - t * group), None)).collect();
-        (need_x.then(|| vec![0.0f32; x.len()]), per_task)
-    };
+                let sums = offsets.iter().map(|&offset| dot(g, &padded[offset..offset + span]) as f32).collect();
+                if let Some(ptr) = x_grad_ptr {
+                    padded_grad.iter_mut().for_each(|v| *v = 0.0);
+                    for (&offset, &tap) in offsets.iter().zip(&weight[c * taps..(c + 1) * taps]) {
+                        for (d, gv) in padded_grad[offset..offset + span].iter_mut().zip(g.iter()) {
+                            *d += tap * gv;
+                        }
+                    }
+                    for i in 0..layout.images {
+                        let plane = (first + i) * s.channels_in + c;
+                        // SAFETY: each stack writes the input-gradient planes of its own pairs.
+                        let xg = unsafe { std::slice::from_raw_parts_mut(ptr.at(plane * h * w), h * w) };
+                        layout.gather(i, padded_grad, w, xg);
+                    }
+                }
+                sums
+            },
+        )
+        .collect();
     let mut weight_grad = vec![0.0f32; s.channels_in * taps];
-    for (plane, filter_grad) in per_task.iter().flat_map(|sums| sums.chunks(taps)).enumerate() {
-        let c = plane % s.channels_in;
+    for ((c, _), filter_grad) in stacks(s, &layout).into_iter().zip(&per_stack) {
         for (t, g) in weight_grad[c * taps..(c + 1) * taps].iter_mut().zip(filter_grad) {
             *t += g;
         }
@@ -754,6 +786,8 @@ mod tests {
                 dilation: [2, 2],
                 ..base
             },
+            // An even padded height: the batch's planes stacked, with a row stride of 2.
+            ConvShape { channels_out: 3, groups: 3, stride: [2, 2], height_in: 10, batch: 3, ..base },
             // Maps over SMALL_MAP_PIXELS: the per-image products instead of the batched columns.
             ConvShape { kernel: [1, 1], padding: [0, 0], height_in: 40, width_in: 30, ..base },
             ConvShape { height_in: 40, width_in: 30, ..base },
@@ -807,9 +841,17 @@ mod tests {
         assert!(uses_batched_columns(&all[0], ConvMethod::Pointwise));
         assert!(uses_batched_columns(&all[1], ConvMethod::Im2col));
         assert!(!uses_batched_columns(&all[4], ConvMethod::Depthwise));
-        assert!(!uses_batched_columns(&all[8], ConvMethod::Pointwise));
-        assert!(!uses_batched_columns(&all[9], ConvMethod::Im2col));
+        assert!(!uses_batched_columns(&all[9], ConvMethod::Pointwise));
         assert!(!uses_batched_columns(&all[10], ConvMethod::Im2col));
+        assert!(!uses_batched_columns(&all[11], ConvMethod::Im2col));
+    }
+
+    #[test]
+    fn depthwise_planes_are_stacked_when_the_padded_height_fits_the_row_stride() {
+        let all = shapes();
+        assert_eq!(Polyphase::new(&all[4]).images, 2);
+        assert_eq!(Polyphase::new(&all[5]).images, 1);
+        assert_eq!(Polyphase::new(&all[8]).images, 3);
     }
 
     #[test]
