@@ -158,7 +158,6 @@ pub fn conv_forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, shape: &Con
     let channels = shape.channels_out;
     let mut out = planes_filled(shape.output_len(), ho * wo, |plane| bias.map_or(0.0, |b| b[plane % channels]));
     match method {
-        _ if uses_batched_columns(shape, method) => batched_forward(x, weight, &mut out, shape, method),
         ConvMethod::Pointwise => pointwise_forward(x, weight, &mut out, shape),
         ConvMethod::Depthwise => depthwise_forward(x, weight, &mut out, shape),
         ConvMethod::Im2col => im2col_forward(x, weight, &mut out, shape),
@@ -184,126 +183,11 @@ pub fn conv_backward(x: &[f32], weight: &[f32], grad_out: &[f32], shape: &ConvSh
         bias.into_iter().map(|b| b as f32).collect()
     };
     let (x_grad, weight_grad) = match method {
-        _ if uses_batched_columns(shape, method) => batched_backward(x, weight, grad_out, shape, method, need_x),
         ConvMethod::Pointwise => pointwise_backward(x, weight, grad_out, shape, need_x),
         ConvMethod::Depthwise => depthwise_backward(x, weight, grad_out, shape, need_x),
         ConvMethod::Im2col => im2col_backward(x, weight, grad_out, shape, need_x),
     };
     ConvGrads { x: x_grad, weight: weight_grad, bias }
-}
-
-// ---- small maps, any dense convolution: the columns of all images in one matrix ----
-
-/// Dense convolutions whose output maps have at most this many pixels put the columns of all
-/// images side by side, so each product is one wide matrix product instead of a narrow one per
-/// image (pyramid pooling's 2x2 to 8x8 maps, the 1/16 and 1/32 scale 1x1 convolutions).
-const SMALL_MAP_PIXELS: usize = 1024;
-
-fn uses_batched_columns(s: &ConvShape, method: ConvMethod) -> bool {
-    let [ho, wo] = s.output_size();
-    method != ConvMethod::Depthwise && s.batch > 1 && ho * wo <= SMALL_MAP_PIXELS
-}
-
-/// `(first column, count)` of column bands of a `total`-column matrix, a few per thread.
-fn column_bands(total: usize) -> Vec<(usize, usize)> {
-    let per_band = total.div_ceil(4 * rayon::current_num_threads()).max(64);
-    (0..total).step_by(per_band.max(1)).map(|c| (c, per_band.min(total - c))).collect()
-}
-
-/// The `K x (batch * pixels)` column matrix: image `n`'s columns (its input channels for a 1x1
-/// convolution, its im2col rows otherwise) at columns `n * pixels ..`.
-fn batched_columns(x: &[f32], s: &ConvShape, method: ConvMethod) -> Vec<f32> {
-    let [ho, wo] = s.output_size();
-    let p = ho * wo;
-    let k = s.channels_in * s.kernel[0] * s.kernel[1];
-    let np = s.batch * p;
-    let mut cols = vec![0.0f32; k * np];
-    for n in 0..s.batch {
-        let image_cols = match method {
-            ConvMethod::Pointwise => std::borrow::Cow::Borrowed(&x[n * k * p..(n + 1) * k * p]),
-            _ => std::borrow::Cow::Owned(im2col(x, n, 0, ho, s)),
-        };
-        for (r, src) in image_cols.chunks(p).enumerate() {
-            cols[r * np + n * p..][..p].copy_from_slice(src);
-        }
-    }
-    cols
-}
-
-fn batched_forward(x: &[f32], weight: &[f32], out: &mut [f32], s: &ConvShape, method: ConvMethod) {
-    let [ho, wo] = s.output_size();
-    let (p, co) = (ho * wo, s.channels_out);
-    let k = s.channels_in * s.kernel[0] * s.kernel[1];
-    let np = s.batch * p;
-    let cols = batched_columns(x, s, method);
-    let cols = MatRef::row_major(&cols, k, np);
-    let w = MatRef::row_major(weight, co, k);
-    let mut y: Vec<f32> = Vec::with_capacity(co * np);
-    let y_ptr = SharedMut(y.as_mut_ptr());
-    column_bands(np).into_par_iter().for_each(|(c0, len)| {
-        // SAFETY: each task writes columns c0..c0+len of y.
-        unsafe { matmul_raw(y_ptr.at(c0), np, w, cols.cols(c0, len), false) };
-    });
-    // SAFETY: the bands cover all columns and each product wrote all of its rows.
-    unsafe { y.set_len(co * np) };
-    out.par_chunks_mut(p).enumerate().for_each(|(plane, out)| {
-        let (n, o) = (plane / co, plane % co);
-        for (d, v) in out.iter_mut().zip(&y[o * np + n * p..][..p]) {
-            *d += v;
-        }
-    });
-}
-
-fn batched_backward(
-    x: &[f32],
-    weight: &[f32],
-    grad_out: &[f32],
-    s: &ConvShape,
-    method: ConvMethod,
-    need_x: bool,
-) -> (Option<Vec<f32>>, Vec<f32>) {
-    let [ho, wo] = s.output_size();
-    let (p, co, ci) = (ho * wo, s.channels_out, s.channels_in);
-    let k = ci * s.kernel[0] * s.kernel[1];
-    let np = s.batch * p;
-    let cols = batched_columns(x, s, method);
-    let cols = MatRef::row_major(&cols, k, np);
-    // The output gradient as one (channels_out x batch * pixels) matrix.
-    let mut g = vec![0.0f32; co * np];
-    for (plane, src) in grad_out.chunks(p).enumerate() {
-        let (n, o) = (plane / co, plane % co);
-        g[o * np + n * p..][..p].copy_from_slice(src);
-    }
-    let g = MatRef::row_major(&g, co, np);
-    let mut weight_grad = vec![0.0f32; co * k];
-    let rows_per_task = co.div_ceil(2 * rayon::current_num_threads()).max(8);
-    weight_grad.par_chunks_mut(rows_per_task * k).enumerate().for_each(|(task, block)| {
-        let row0 = task * rows_per_task;
-        matmul(block, g.rows(row0, block.len() / k), cols.t(), false);
-    });
-    let x_grad = need_x.then(|| {
-        let w = MatRef::row_major(weight, co, k);
-        let mut col_grad: Vec<f32> = Vec::with_capacity(k * np);
-        let ptr = SharedMut(col_grad.as_mut_ptr());
-        column_bands(np).into_par_iter().for_each(|(c0, len)| {
-            // SAFETY: each task writes columns c0..c0+len of the column gradient.
-            unsafe { matmul_raw(ptr.at(c0), np, w.t(), g.cols(c0, len), false) };
-        });
-        // SAFETY: the bands cover all columns and each product wrote all of its rows.
-        unsafe { col_grad.set_len(k * np) };
-        let mut x_grad = vec![0.0f32; x.len()];
-        let image_len = ci * s.height_in * s.width_in;
-        x_grad.par_chunks_mut(image_len.max(1)).enumerate().for_each(|(n, xg)| match method {
-            ConvMethod::Pointwise => {
-                for (c, dst) in xg.chunks_mut(p).enumerate() {
-                    dst.copy_from_slice(&col_grad[c * np + n * p..][..p]);
-                }
-            }
-            _ => col2im_add(&col_grad[n * p..], np, xg, s),
-        });
-        x_grad
-    });
-    (x_grad, weight_grad)
 }
 
 // ---- 1x1 convolutions: Y_n = W · X_n with X_n a (channels_in x pixels) matrix ----
@@ -665,6 +549,10 @@ fn im2col_forward(x: &[f32], weight: &[f32], out: &mut [f32], s: &ConvShape) {
     });
 }
 
+/// Weight gradients of at least this many values are computed by blocks of output channels
+/// rather than as per-band partial sums (which would each be this large).
+const LARGE_WEIGHT: usize = 16 * 1024;
+
 fn im2col_backward(
     x: &[f32],
     weight: &[f32],
@@ -678,17 +566,34 @@ fn im2col_backward(
     let k = s.channels_in * kh * kw;
     let co = s.channels_out;
     let grad_image = |n: usize| MatRef::row_major(&grad_out[n * co * ho * wo..(n + 1) * co * ho * wo], co, ho * wo);
-    let partials: Vec<Vec<f32>> = row_bands(s.batch, ho)
-        .into_par_iter()
-        .map(|(n, row0, rows)| {
-            let cols = im2col(x, n, row0, rows, s);
-            let cols = MatRef::row_major(&cols, k, rows * wo);
-            let mut partial = vec![0.0f32; co * k];
-            matmul(&mut partial, grad_image(n).cols(row0 * wo, rows * wo), cols.t(), false);
-            partial
-        })
-        .collect();
-    let weight_grad = sum_partials(partials, co * k);
+    let weight_grad = if co * k < LARGE_WEIGHT {
+        // Few weights (the first layer): a partial sum per band of output rows.
+        let partials: Vec<Vec<f32>> = row_bands(s.batch, ho)
+            .into_par_iter()
+            .map(|(n, row0, rows)| {
+                let cols = im2col(x, n, row0, rows, s);
+                let cols = MatRef::row_major(&cols, k, rows * wo);
+                let mut partial = vec![0.0f32; co * k];
+                matmul(&mut partial, grad_image(n).cols(row0 * wo, rows * wo), cols.t(), false);
+                partial
+            })
+            .collect();
+        sum_partials(partials, co * k)
+    } else {
+        // Many weights (pyramid pooling, 128 x 1152): every image's columns first, then each task
+        // owns a block of output channels and adds every image's product into it.
+        let columns: Vec<Vec<f32>> = (0..s.batch).into_par_iter().map(|n| im2col(x, n, 0, ho, s)).collect();
+        let mut weight_grad = vec![0.0f32; co * k];
+        let rows_per_task = co.div_ceil(2 * rayon::current_num_threads()).max(8);
+        weight_grad.par_chunks_mut(rows_per_task * k).enumerate().for_each(|(task, block)| {
+            let (row0, rows) = (task * rows_per_task, block.len() / k);
+            for (n, cols) in columns.iter().enumerate() {
+                let cols = MatRef::row_major(cols, k, ho * wo);
+                matmul(block, grad_image(n).rows(row0, rows), cols.t(), n > 0);
+            }
+        });
+        weight_grad
+    };
     let x_grad = need_x.then(|| {
         let mut x_grad = vec![0.0f32; x.len()];
         let image_len = s.channels_in * h * w;
@@ -788,7 +693,9 @@ mod tests {
             },
             // An even padded height: the batch's planes stacked, with a row stride of 2.
             ConvShape { channels_out: 3, groups: 3, stride: [2, 2], height_in: 10, batch: 3, ..base },
-            // Maps over SMALL_MAP_PIXELS: the per-image products instead of the batched columns.
+            // Enough weights (64 x 9 x 32) for the blocked weight gradient.
+            ConvShape { channels_in: 64, channels_out: 32, height_in: 5, width_in: 6, ..base },
+            // Maps wide enough for several row bands per image.
             ConvShape { kernel: [1, 1], padding: [0, 0], height_in: 40, width_in: 30, ..base },
             ConvShape { height_in: 40, width_in: 30, ..base },
             ConvShape { batch: 1, ..base },
@@ -833,17 +740,6 @@ mod tests {
             assert!(without_x.x.is_none());
             assert_eq!(without_x.weight, grads.weight);
         }
-    }
-
-    #[test]
-    fn small_maps_use_the_batched_columns_and_large_ones_the_per_image_products() {
-        let all = shapes();
-        assert!(uses_batched_columns(&all[0], ConvMethod::Pointwise));
-        assert!(uses_batched_columns(&all[1], ConvMethod::Im2col));
-        assert!(!uses_batched_columns(&all[4], ConvMethod::Depthwise));
-        assert!(!uses_batched_columns(&all[9], ConvMethod::Pointwise));
-        assert!(!uses_batched_columns(&all[10], ConvMethod::Im2col));
-        assert!(!uses_batched_columns(&all[11], ConvMethod::Im2col));
     }
 
     #[test]
