@@ -5,9 +5,10 @@
 //! backward pass. `crate::fast_ops` connects them to burn (forward and autodiff) on the CPU
 //! device; on other devices the network keeps burn's own operations.
 //!
-//! Work is split into independent tasks (an image, a band of output rows, a channel plane or a
-//! normalisation group) run on rayon's pool; sums across tasks are added in a fixed order, so
-//! results do not depend on the thread count or scheduling.
+//! Work is split into independent tasks (a band of an image's pixels, a block of output
+//! channels, a channel's planes or a normalisation group) run on rayon's pool; task boundaries
+//! depend only on shapes and the thread count, and sums across tasks are added in a fixed order,
+//! so results do not depend on scheduling.
 
 pub mod conv;
 pub mod norm;
