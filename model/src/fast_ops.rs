@@ -76,9 +76,10 @@ fn conv_output_shape(shape: &ConvShape) -> [usize; 4] {
     [shape.batch, shape.channels_out, ho, wo]
 }
 
-fn resize_planes(x: &FlexTensor) -> (usize, [usize; 2]) {
-    let dims = x.layout().shape().to_vec();
-    (dims[0] * dims[1], [dims[2], dims[3]])
+/// NCHW dims of a flex tensor (the kernels' callers pass 4-D tensors only).
+fn dims4(x: &FlexTensor) -> [usize; 4] {
+    let dims = x.layout().shape();
+    [dims[0], dims[1], dims[2], dims[3]]
 }
 
 impl CpuKernels for Flex {
@@ -100,9 +101,8 @@ impl CpuKernels for Flex {
     }
 
     fn planloc_resize_bilinear(x: FlexTensor, output: [usize; 2]) -> FlexTensor {
-        let (planes, input) = resize_planes(&x);
-        let dims = x.layout().shape().to_vec();
-        flex_tensor(bilinear_forward(&values(&x), planes, input, output), [dims[0], dims[1], output[0], output[1]])
+        let [n, c, h, w] = dims4(&x);
+        flex_tensor(bilinear_forward(&values(&x), n * c, [h, w], output), [n, c, output[0], output[1]])
     }
 }
 
@@ -229,8 +229,7 @@ impl<C: CheckpointStrategy> CpuKernels for Autodiff<Flex, C> {
     }
 
     fn planloc_resize_bilinear(x: AutodiffTensor, output: [usize; 2]) -> AutodiffTensor {
-        let dims = x.primitive().layout().shape().to_vec();
-        let input = [dims[0], dims[1], dims[2], dims[3]];
+        let input = dims4(x.primitive());
         match ResizeBackward.prepare::<C>([x.node()]).compute_bound().stateful() {
             OpsKind::Tracked(prep) => {
                 let result = Flex::planloc_resize_bilinear(x.primitive().clone(), output);
@@ -291,14 +290,10 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
 
 /// `norm.forward(x)` followed by a ReLU if `relu`, fused, with planloc's kernels where they apply.
 pub fn group_norm(norm: &GroupNorm, x: Tensor<4>, relu: bool) -> Tensor<4> {
-    let (Some(gamma), Some(beta)) = (&norm.gamma, &norm.beta) else {
+    let (Some(gamma), Some(beta), true) = (&norm.gamma, &norm.beta, kernels_apply(&x)) else {
         let y = norm.forward(x);
         return if relu { burn::tensor::activation::relu(y) } else { y };
     };
-    if !kernels_apply(&x) {
-        let y = norm.forward(x);
-        return if relu { burn::tensor::activation::relu(y) } else { y };
-    }
     let [batch, channels, height, width] = x.dims();
     let shape =
         GroupNormShape { batch, channels, plane: height * width, groups: norm.num_groups, epsilon: norm.epsilon, relu };

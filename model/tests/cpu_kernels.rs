@@ -8,7 +8,7 @@ use burn::nn::{GroupNorm, GroupNormConfig, PaddingConfig2d};
 use burn::tensor::activation::relu;
 use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
-use burn::tensor::{Distribution, TensorData};
+use burn::tensor::{Distribution, Gradients, TensorData};
 use planloc_model::burn;
 use planloc_model::fast_ops::{conv2d, group_norm, resize_bilinear, uses_cpu_kernels};
 use planloc_model::{Tensor, cpu_autodiff_device, cpu_device};
@@ -25,6 +25,13 @@ fn assert_close(actual: Tensor<1>, expected: Tensor<1>, what: &str) {
 
 fn flat<const D: usize>(t: Tensor<D>) -> Tensor<1> {
     t.flatten(0, D - 1)
+}
+
+/// Gradients of `sum(weights * y)` for our output and burn's, with one random weight per output
+/// element, so every gradient entry matters.
+fn backward_both(ours: Tensor<4>, burns: Tensor<4>) -> (Gradients, Gradients) {
+    let weights = Tensor::<4>::random(ours.dims(), Distribution::Uniform(-1.0, 1.0), &ours.device()).detach();
+    ((ours * weights.clone()).sum().backward(), (burns * weights).sum().backward())
 }
 
 fn conv(channels: [usize; 2], kernel: usize, stride: usize, dilation: usize, groups: usize, bias: bool) -> Conv2d {
@@ -62,11 +69,8 @@ fn convolutions_give_burns_outputs_and_gradients() {
         assert_eq!(ours.dims(), burns.dims(), "{name}: output shape");
         assert_close(flat(ours.clone()), flat(burns.clone()), &format!("{name}: output"));
 
-        let weights = Tensor::<4>::random(ours.dims(), Distribution::Uniform(-1.0, 1.0), &device).detach();
-        // A loss that weights every output element differently, so every gradient entry matters.
-        let ours_grads = (ours * weights.clone()).sum().backward();
-        let burns_grads = (burns * weights).sum().backward();
-        let grad = |grads: &burn::tensor::Gradients, t: &Tensor<4>| t.grad(grads).expect("a gradient");
+        let (ours_grads, burns_grads) = backward_both(ours, burns);
+        let grad = |grads: &Gradients, t: &Tensor<4>| t.grad(grads).expect("a gradient");
         assert_close(flat(grad(&ours_grads, &x)), flat(grad(&burns_grads, &x)), &format!("{name}: input gradient"));
         let w = layer.weight.val();
         assert_close(flat(grad(&ours_grads, &w)), flat(grad(&burns_grads, &w)), &format!("{name}: weight gradient"));
@@ -103,9 +107,7 @@ fn group_norm_with_and_without_relu_gives_burns_outputs_and_gradients() {
         let what = format!("{groups} groups of {channels}, relu {relu_after}");
         assert_close(flat(ours.clone()), flat(burns.clone()), &format!("{what}: output"));
 
-        let weights = Tensor::<4>::random(ours.dims(), Distribution::Uniform(-1.0, 1.0), &device).detach();
-        let ours_grads = (ours * weights.clone()).sum().backward();
-        let burns_grads = (burns * weights).sum().backward();
+        let (ours_grads, burns_grads) = backward_both(ours, burns);
         assert_close(
             flat(x.grad(&ours_grads).unwrap()),
             flat(x.grad(&burns_grads).unwrap()),
@@ -134,9 +136,7 @@ fn bilinear_resizing_gives_burns_outputs_and_gradients() {
         let burns = interpolate(x.clone(), options);
         let what = format!("{input:?} to {output:?}");
         assert_close(flat(ours.clone()), flat(burns.clone()), &format!("{what}: output"));
-        let weights = Tensor::<4>::random(ours.dims(), Distribution::Uniform(-1.0, 1.0), &device).detach();
-        let ours_grads = (ours * weights.clone()).sum().backward();
-        let burns_grads = (burns * weights).sum().backward();
+        let (ours_grads, burns_grads) = backward_both(ours, burns);
         assert_close(
             flat(x.grad(&ours_grads).unwrap()),
             flat(x.grad(&burns_grads).unwrap()),

@@ -228,19 +228,35 @@ fn pointwise_backward(
         unsafe { x_grad.set_len(x.len()) };
         x_grad
     });
-    // The weight gradient sum_n G_n X_n^T, split by output channel: each task owns a block of
-    // rows and adds every image's product into it, so no partial sums are needed.
-    let mut weight_grad = vec![0.0f32; co * ci];
-    let rows_per_task = co.div_ceil(2 * rayon::current_num_threads()).max(8);
-    weight_grad.par_chunks_mut(rows_per_task * ci).enumerate().for_each(|(task, block)| {
-        let (row0, rows) = (task * rows_per_task, block.len() / ci.max(1));
-        for n in 0..s.batch {
-            let g = MatRef::row_major(&grad_out[n * co * pixels..(n + 1) * co * pixels], co, pixels).rows(row0, rows);
-            let x_n = MatRef::row_major(&x[n * ci * pixels..(n + 1) * ci * pixels], ci, pixels);
-            matmul(block, g, x_n.t(), n > 0);
+    let weight_grad = weight_grad_by_channel_blocks(
+        co,
+        ci,
+        s.batch,
+        |n| MatRef::row_major(&grad_out[n * co * pixels..(n + 1) * co * pixels], co, pixels),
+        |n| MatRef::row_major(&x[n * ci * pixels..(n + 1) * ci * pixels], ci, pixels),
+    );
+    (x_grad, weight_grad)
+}
+
+/// The weight gradient `sum_n G_n C_n^T` (`G_n`: image n's output gradient, channels_out x
+/// pixels; `C_n`: its columns, k x pixels), split by output channel: each task owns a block of
+/// rows and adds every image's product into it, so no partial sums are needed.
+fn weight_grad_by_channel_blocks<'g, 'c>(
+    channels_out: usize,
+    k: usize,
+    batch: usize,
+    grad_image: impl Fn(usize) -> MatRef<'g> + Sync,
+    columns: impl Fn(usize) -> MatRef<'c> + Sync,
+) -> Vec<f32> {
+    let mut weight_grad = vec![0.0f32; channels_out * k];
+    let rows_per_task = channels_out.div_ceil(2 * rayon::current_num_threads()).max(8);
+    weight_grad.par_chunks_mut(rows_per_task * k.max(1)).enumerate().for_each(|(task, block)| {
+        let (row0, rows) = (task * rows_per_task, block.len() / k.max(1));
+        for n in 0..batch {
+            matmul(block, grad_image(n).rows(row0, rows), columns(n).t(), n > 0);
         }
     });
-    (x_grad, weight_grad)
+    weight_grad
 }
 
 // ---- depthwise convolutions: one filter per channel plane ----
@@ -428,14 +444,15 @@ fn depthwise_backward(
     let span = layout.span(ho);
     let x_grad_ptr = x_grad.as_mut().map(|g| SharedMut(g.as_mut_ptr()));
     // Per stack, its share of the filter gradient (`taps` values); the input gradient in place.
-    let per_stack: Vec<Vec<f32>> = stacks(s, &layout)
-        .into_par_iter()
+    let stacks = stacks(s, &layout);
+    let per_stack: Vec<Vec<f32>> = stacks
+        .par_iter()
         .map_init(
             || {
                 let scratch = if need_x { layout.len() } else { 0 };
                 (vec![0.0f32; layout.len()], vec![0.0f32; scratch], vec![0.0f32; span])
             },
-            |(padded, padded_grad, g), (c, first)| {
+            |(padded, padded_grad, g), &(c, first)| {
                 for i in 0..layout.images {
                     let plane = (first + i) * s.channels_in + c;
                     layout.scatter(i, &x[plane * h * w..(plane + 1) * h * w], w, padded);
@@ -464,7 +481,7 @@ fn depthwise_backward(
         )
         .collect();
     let mut weight_grad = vec![0.0f32; s.channels_in * taps];
-    for ((c, _), filter_grad) in stacks(s, &layout).into_iter().zip(&per_stack) {
+    for (&(c, _), filter_grad) in stacks.iter().zip(&per_stack) {
         for (t, g) in weight_grad[c * taps..(c + 1) * taps].iter_mut().zip(filter_grad) {
             *t += g;
         }
@@ -583,16 +600,7 @@ fn im2col_backward(
         // Many weights (pyramid pooling, 128 x 1152): every image's columns first, then each task
         // owns a block of output channels and adds every image's product into it.
         let columns: Vec<Vec<f32>> = (0..s.batch).into_par_iter().map(|n| im2col(x, n, 0, ho, s)).collect();
-        let mut weight_grad = vec![0.0f32; co * k];
-        let rows_per_task = co.div_ceil(2 * rayon::current_num_threads()).max(8);
-        weight_grad.par_chunks_mut(rows_per_task * k).enumerate().for_each(|(task, block)| {
-            let (row0, rows) = (task * rows_per_task, block.len() / k);
-            for (n, cols) in columns.iter().enumerate() {
-                let cols = MatRef::row_major(cols, k, ho * wo);
-                matmul(block, grad_image(n).rows(row0, rows), cols.t(), n > 0);
-            }
-        });
-        weight_grad
+        weight_grad_by_channel_blocks(co, k, s.batch, grad_image, |n| MatRef::row_major(&columns[n], k, ho * wo))
     };
     let x_grad = need_x.then(|| {
         let mut x_grad = vec![0.0f32; x.len()];

@@ -23,8 +23,10 @@ const LANES: usize = 16;
 /// Values per f32 partial sum before it is added into the f64 total.
 const BLOCK: usize = 4096;
 
-/// `sum_i a[i] * b[i]` over the common length, accurate to f32 rounding over 4096 terms.
-pub(crate) fn dot(a: &[f32], b: &[f32]) -> f64 {
+/// `sum_i term(a[i], b[i])` over the common length: f32 lanes within blocks of 4096 values,
+/// blocks added in f64. `term` is inlined, so each use compiles to its own vectorised loop.
+#[inline(always)]
+fn lane_sum(a: &[f32], b: &[f32], term: impl Fn(f32, f32) -> f32) -> f64 {
     let n = a.len().min(b.len());
     let mut total = 0f64;
     for (a, b) in a[..n].chunks(BLOCK).zip(b[..n].chunks(BLOCK)) {
@@ -32,47 +34,28 @@ pub(crate) fn dot(a: &[f32], b: &[f32]) -> f64 {
         let (mut a_chunks, mut b_chunks) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
         for (x, y) in (&mut a_chunks).zip(&mut b_chunks) {
             for l in 0..LANES {
-                lanes[l] += x[l] * y[l];
+                lanes[l] += term(x[l], y[l]);
             }
         }
-        let tail: f32 = a_chunks.remainder().iter().zip(b_chunks.remainder()).map(|(x, y)| x * y).sum();
+        let tail: f32 = a_chunks.remainder().iter().zip(b_chunks.remainder()).map(|(x, y)| term(*x, *y)).sum();
         total += (lanes.iter().sum::<f32>() + tail) as f64;
     }
     total
+}
+
+/// `sum_i a[i] * b[i]` over the common length.
+pub(crate) fn dot(a: &[f32], b: &[f32]) -> f64 {
+    lane_sum(a, b, |x, y| x * y)
 }
 
 /// `sum_i a[i]`.
 pub(crate) fn sum(a: &[f32]) -> f64 {
-    let mut total = 0f64;
-    for a in a.chunks(BLOCK) {
-        let mut lanes = [0f32; LANES];
-        let mut chunks = a.chunks_exact(LANES);
-        for x in &mut chunks {
-            for l in 0..LANES {
-                lanes[l] += x[l];
-            }
-        }
-        total += (lanes.iter().sum::<f32>() + chunks.remainder().iter().sum::<f32>()) as f64;
-    }
-    total
+    lane_sum(a, a, |x, _| x)
 }
 
 /// `sum_i (a[i] - center)^2`.
 pub(crate) fn squared_deviations(a: &[f32], center: f32) -> f64 {
-    let mut total = 0f64;
-    for a in a.chunks(BLOCK) {
-        let mut lanes = [0f32; LANES];
-        let mut chunks = a.chunks_exact(LANES);
-        for x in &mut chunks {
-            for l in 0..LANES {
-                let d = x[l] - center;
-                lanes[l] += d * d;
-            }
-        }
-        let tail: f32 = chunks.remainder().iter().map(|x| (x - center) * (x - center)).sum();
-        total += (lanes.iter().sum::<f32>() + tail) as f64;
-    }
-    total
+    lane_sum(a, a, |x, _| (x - center) * (x - center))
 }
 
 /// A vector of `len` floats initialised in parallel, `chunk` values per task:

@@ -189,6 +189,14 @@ mod tests {
         }
     }
 
+    /// `values` with entry `i` moved by `+h` and by `-h`.
+    fn nudged(values: &[f32], i: usize, h: f32) -> (Vec<f32>, Vec<f32>) {
+        let (mut plus, mut minus) = (values.to_vec(), values.to_vec());
+        plus[i] += h;
+        minus[i] -= h;
+        (plus, minus)
+    }
+
     #[test]
     fn gradients_match_finite_differences() {
         for relu in [false, true] {
@@ -207,9 +215,7 @@ mod tests {
                 );
             };
             for i in 0..60 {
-                let (mut p, mut m) = (x.clone(), x.clone());
-                p[i] += h;
-                m[i] -= h;
+                let (p, m) = nudged(&x, i, h);
                 check(
                     grads.x[i],
                     objective(&p, &gamma, &beta, &weights, &s),
@@ -218,18 +224,14 @@ mod tests {
                 );
             }
             for c in 0..6 {
-                let (mut p, mut m) = (gamma.clone(), gamma.clone());
-                p[c] += h;
-                m[c] -= h;
+                let (p, m) = nudged(&gamma, c, h);
                 check(
                     grads.gamma[c],
                     objective(&x, &p, &beta, &weights, &s),
                     objective(&x, &m, &beta, &weights, &s),
                     "gamma",
                 );
-                let (mut p, mut m) = (beta.clone(), beta.clone());
-                p[c] += h;
-                m[c] -= h;
+                let (p, m) = nudged(&beta, c, h);
                 check(
                     grads.beta[c],
                     objective(&x, &gamma, &p, &weights, &s),
