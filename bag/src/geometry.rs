@@ -6,7 +6,11 @@ use nalgebra::{Isometry3, Quaternion as NaQuaternion, Translation3, UnitQuaterni
 use crate::messages::{Header, Point, Pose, PoseStamped, Quaternion, Time, Transform, Vector3};
 
 impl Quaternion {
+    /// The rotation as written to a bag, scaled to unit norm: nalgebra keeps whatever norm
+    /// rounding left, and readers (tf2 among them) expect unit quaternions.
     pub fn from_unit(q: &UnitQuaternion<f64>) -> Quaternion {
+        let mut q = *q;
+        q.renormalize();
         Quaternion { x: q.i, y: q.j, z: q.k, w: q.w }
     }
 

@@ -46,6 +46,12 @@ pub struct IcpConfig {
     /// the plan's normals point out of its solids (as `planloc sim` writes them) and a scan
     /// point may not match the back of a wall; turn on for plans with inconsistent winding.
     pub two_sided_plan: bool,
+    /// A direction of translation that the associations' plan normals face less than this
+    /// much (the sum of cos^2 of their angles to it, in associations) is held at the prediction
+    /// instead of solved (a corridor's length: noise would slide the pose along it), and the
+    /// pose is reported weak along it. 30 points with centimetre noise pin a direction to
+    /// about 2 mm.
+    pub min_direction_weight: f64,
 }
 
 impl Default for IcpConfig {
@@ -65,6 +71,7 @@ impl Default for IcpConfig {
             max_pose_jump_m: 1.0,
             max_pose_jump_rad: 0.5,
             two_sided_plan: false,
+            min_direction_weight: 30.0,
         }
     }
 }
@@ -88,6 +95,94 @@ impl IcpConfig {
         require_positive("icp.min_translation_step_m", self.min_translation_step_m)?;
         require_positive("icp.max_pose_jump_m", self.max_pose_jump_m)?;
         require_positive("icp.max_pose_jump_rad", self.max_pose_jump_rad)?;
+        require_range("icp.min_direction_weight", self.min_direction_weight, 0.0..=1e6)?;
+        Ok(())
+    }
+}
+
+/// Tracking health and recovery: when a robot knows it is lost and how it finds itself again
+/// (`planloc_edge::tracking`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrackingConfig {
+    /// A scan point within this distance of the plan after registration is an inlier, metres.
+    pub inlier_distance_m: f64,
+    /// A scan whose inlier share is below this fits the plan badly.
+    pub min_inlier_share: f64,
+    /// ... and so does one whose share falls below this fraction of the recent good scans'
+    /// median (clutter lowers every scan's share; a loss lowers it suddenly).
+    pub min_inlier_share_of_recent: f64,
+    /// After this many bad scans in a row the robot is lost and searches for itself.
+    pub lost_after_bad_scans: usize,
+    /// Local recovery windows around the last good pose, tried in order before a global search:
+    /// half-widths in metres (each grows by `recovery_growth_m_per_scan` for every scan since
+    /// that pose) ...
+    pub recovery_radii_m: Vec<f64>,
+    /// ... and the yaw half-ranges that go with them, degrees.
+    pub recovery_yaw_deg: Vec<f64>,
+    /// How far a robot may move in one scan period, for widening the windows, metres.
+    pub recovery_growth_m_per_scan: f64,
+    /// The motion model's limits: a step between two scans faster than these is cut to them
+    /// before it predicts the next scan (a slide along a corridor must not snowball), m/s ...
+    pub max_speed_mps: f64,
+    /// ... and degrees per second.
+    pub max_turn_rate_deg_s: f64,
+    /// Candidates of a search checked by ICP (the best-scoring distinct poses).
+    pub search_candidates: usize,
+    /// The first scan's pose in the plan, `[x_m, y_m, z_m, yaw_deg]`; without it the robot
+    /// localises globally (as after a loss). A wrong one is detected and searched around.
+    pub initial_pose: Option<[f64; 4]>,
+}
+
+impl Default for TrackingConfig {
+    fn default() -> Self {
+        TrackingConfig {
+            inlier_distance_m: 0.1,
+            min_inlier_share: 0.3,
+            min_inlier_share_of_recent: 0.6,
+            lost_after_bad_scans: 2,
+            recovery_radii_m: vec![1.5, 5.0],
+            recovery_yaw_deg: vec![45.0, 180.0],
+            recovery_growth_m_per_scan: 0.4,
+            max_speed_mps: 3.0,
+            max_turn_rate_deg_s: 180.0,
+            search_candidates: 16,
+            initial_pose: None,
+        }
+    }
+}
+
+impl TrackingConfig {
+    pub fn validate(&self) -> Result<(), Problem> {
+        require_positive("tracking.inlier_distance_m", self.inlier_distance_m)?;
+        require_range("tracking.min_inlier_share", self.min_inlier_share, 0.0..=1.0)?;
+        require_range("tracking.min_inlier_share_of_recent", self.min_inlier_share_of_recent, 0.0..=1.0)?;
+        if !(1..=100).contains(&self.lost_after_bad_scans) {
+            return Err(Problem::new("tracking.lost_after_bad_scans", "must be 1 to 100"));
+        }
+        if self.recovery_radii_m.len() != self.recovery_yaw_deg.len() || self.recovery_radii_m.len() > 10 {
+            return Err(Problem::new(
+                "tracking.recovery_radii_m",
+                "needs one yaw range in recovery_yaw_deg per radius, at most 10",
+            ));
+        }
+        for r in &self.recovery_radii_m {
+            require_range("tracking.recovery_radii_m", *r, 0.1..=1000.0)?;
+        }
+        for y in &self.recovery_yaw_deg {
+            require_range("tracking.recovery_yaw_deg", *y, 0.0..=180.0)?;
+        }
+        require_range("tracking.recovery_growth_m_per_scan", self.recovery_growth_m_per_scan, 0.0..=10.0)?;
+        require_positive("tracking.max_speed_mps", self.max_speed_mps)?;
+        require_positive("tracking.max_turn_rate_deg_s", self.max_turn_rate_deg_s)?;
+        if !(1..=100).contains(&self.search_candidates) {
+            return Err(Problem::new("tracking.search_candidates", "must be 1 to 100"));
+        }
+        if let Some(pose) = &self.initial_pose
+            && !pose.iter().all(|v| v.is_finite())
+        {
+            return Err(Problem::new("tracking.initial_pose", "must be four finite numbers [x_m, y_m, z_m, yaw_deg]"));
+        }
         Ok(())
     }
 }

@@ -13,7 +13,7 @@ pub mod nodes;
 pub mod session;
 
 pub use algorithms::{
-    ContinualConfig, Dof, IcpConfig, OnlineLearningConfig, PseudolabelConfig, Strategy, TrainingConfig,
+    ContinualConfig, Dof, IcpConfig, OnlineLearningConfig, PseudolabelConfig, Strategy, TrackingConfig, TrainingConfig,
 };
 pub use fleet::{FleetConfig, TlsConfig, ZenohConfig, ZenohMode};
 pub use nodes::{

@@ -2,7 +2,7 @@
 
 use crate::{
     ContinualConfig, FleetConfig, IcpConfig, OnlineLearningConfig, Problem, PseudolabelConfig, ResolvePaths,
-    TrainingConfig, Validate, require_file, require_range, resolve,
+    TrackingConfig, TrainingConfig, Validate, require_file, require_range, resolve,
 };
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -16,6 +16,7 @@ pub struct EdgeConfig {
     pub sensors: SensorTopics,
     pub segmentation: SegmentationConfig,
     pub icp: IcpConfig,
+    pub tracking: TrackingConfig,
     pub pseudolabel: PseudolabelConfig,
     pub outbox: OutboxConfig,
     pub model_gate: ModelGateConfig,
@@ -152,6 +153,7 @@ impl Validate for EdgeConfig {
             require_file("segmentation.initial_model", model)?;
         }
         self.icp.validate()?;
+        self.tracking.validate()?;
         self.pseudolabel.validate()?;
         if self.outbox.max_bytes < 1 << 20 {
             return Err(Problem::new("outbox.max_bytes", "must be at least 1 MiB"));

@@ -1,5 +1,6 @@
 //! The building plan a robot localises in: the mesh, its BVH and its floorplan ID.
 
+use crate::relocalise::WallMap;
 use planloc_mesh::{MeshError, MeshIndex, load_mesh};
 use planloc_protocol::FloorplanId;
 use std::path::{Path, PathBuf};
@@ -17,6 +18,9 @@ pub struct Floorplan {
     /// Hex SHA-256 of the file's bytes: the continual-learning task of this building.
     pub id: FloorplanId,
     pub index: MeshIndex,
+    /// The plan's walls from above, for global localisation and recovery (`None`: the plan has
+    /// no walls, and a robot in it needs an initial pose).
+    pub walls: Option<WallMap>,
     /// Degenerate triangles dropped while loading.
     pub degenerate_dropped: usize,
 }
@@ -37,8 +41,10 @@ impl Floorplan {
         if loaded.degenerate_dropped > 0 {
             tracing::warn!("{}: dropped {} degenerate triangles", path.display(), loaded.degenerate_dropped);
         }
+        let walls = WallMap::new(&loaded.mesh);
         Ok(Floorplan {
             path: path.into(),
+            walls,
             id: FloorplanId::from_mesh_bytes(&bytes),
             index: MeshIndex::from_mesh(loaded.mesh)?.with_closest_point_grid(PLAN_GRID_CELL_M, PLAN_GRID_REACH_M),
             degenerate_dropped: loaded.degenerate_dropped,

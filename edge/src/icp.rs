@@ -65,7 +65,36 @@ pub struct IcpResult {
     pub associations: usize,
     /// RMS point-to-plane distance of those associations, metres.
     pub rms_residual_m: f64,
+    /// How well the last step's associations pin the translation.
+    pub constraint: Constraint,
     pub failure: Option<IcpFailure>,
+}
+
+/// How well a set of associations pins the translation: the eigenvalues of the sum of the
+/// plan normals' outer products `n n^T`, ascending. Each counts the associations facing along
+/// its eigenvector (by cos^2; they sum to the number of associations): a room gives many in
+/// every direction, a corridor's length almost none. Point-to-plane ICP cannot see motion
+/// along a direction no normal faces; the position's standard deviation along a direction is
+/// about the residual over the square root of its weight.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Constraint {
+    pub weights: [f64; 3],
+    /// Unit eigenvector of the smallest share: the weakest direction, map frame.
+    pub weakest: Vector3<f64>,
+}
+
+impl Constraint {
+    pub const NONE: Constraint = Constraint { weights: [0.0; 3], weakest: Vector3::new(1.0, 0.0, 0.0) };
+
+    /// From the eigen decomposition of the sum of `n n^T`.
+    fn of(eigen: &nalgebra::SymmetricEigen<f64, nalgebra::U3>) -> Constraint {
+        let mut order = [0, 1, 2];
+        order.sort_by(|&a, &b| eigen.eigenvalues[a].total_cmp(&eigen.eigenvalues[b]));
+        Constraint {
+            weights: order.map(|i| eigen.eigenvalues[i].max(0.0)),
+            weakest: eigen.eigenvectors.column(order[0]).into_owned(),
+        }
+    }
 }
 
 /// Voxel edge used to enforce the density limit, metres.
@@ -257,8 +286,32 @@ fn trim(associations: &mut Vec<Association>, ratio: f64) {
 }
 
 /// One linearised point-to-plane step about `center`: the rotation vector and translation that
-/// move the scan onto the plan's planes, or `None` if the system is singular.
-fn solve_step(associations: &[Association], center: &Point3<f64>, dof: Dof) -> Option<(Vector3<f64>, Vector3<f64>)> {
+/// move the scan onto the plan's planes, and how well the associations constrain the
+/// translation; `None` if the system is singular. Along a direction that fewer than
+/// `min_direction_weight` of the normals face, the position is held at the prior (the
+/// prediction) instead of solved, so the pose cannot slide with noise or repeated features
+/// along a corridor (after Zhang et al. 2016, "solution remapping"). `from_prior` is the
+/// current position minus the prior's.
+fn solve_step(
+    associations: &[Association],
+    center: &Point3<f64>,
+    dof: Dof,
+    min_direction_weight: f64,
+    from_prior: &Vector3<f64>,
+) -> Option<(Vector3<f64>, Vector3<f64>, Constraint)> {
+    let count = associations.len();
+    let normal_outer: Matrix3<f64> = associations.iter().map(|a| a.n_map * a.n_map.transpose()).sum();
+    let eigen = normal_outer.symmetric_eigen();
+    let constraint = Constraint::of(&eigen);
+    // A prior `w |d . (position - prior)|^2` on each weak direction d, w as strong as all the
+    // normals together: the step along d takes the position back to the prior.
+    let mut damping = Matrix3::zeros();
+    for (value, vector) in eigen.eigenvalues.iter().zip(eigen.eigenvectors.column_iter()) {
+        if *value < min_direction_weight {
+            damping += count as f64 * vector * vector.transpose();
+        }
+    }
+    let pull = damping * from_prior;
     match dof {
         Dof::Six => {
             let mut ata = Matrix6::zeros();
@@ -270,8 +323,12 @@ fn solve_step(associations: &[Association], center: &Point3<f64>, dof: Dof) -> O
                 ata += j * j.transpose();
                 atb += j * r;
             }
+            let mut block = ata.fixed_view_mut::<3, 3>(3, 3);
+            block += damping;
+            let mut tail = atb.fixed_rows_mut::<3>(3);
+            tail += pull;
             let x = ata.cholesky()?.solve(&(-atb));
-            Some((Vector3::new(x[0], x[1], x[2]), Vector3::new(x[3], x[4], x[5])))
+            Some((Vector3::new(x[0], x[1], x[2]), Vector3::new(x[3], x[4], x[5]), constraint))
         }
         Dof::Four => {
             let mut ata = Matrix4::zeros();
@@ -283,8 +340,12 @@ fn solve_step(associations: &[Association], center: &Point3<f64>, dof: Dof) -> O
                 ata += j * j.transpose();
                 atb += j * r;
             }
+            let mut block = ata.fixed_view_mut::<3, 3>(1, 1);
+            block += damping;
+            let mut tail = atb.fixed_rows_mut::<3>(1);
+            tail += pull;
             let x = ata.cholesky()?.solve(&(-atb));
-            Some((Vector3::new(0.0, 0.0, x[0]), Vector3::new(x[1], x[2], x[3])))
+            Some((Vector3::new(0.0, 0.0, x[0]), Vector3::new(x[1], x[2], x[3]), constraint))
         }
     }
 }
@@ -306,6 +367,7 @@ pub fn register(
         converged: false,
         associations: 0,
         rms_residual_m: f64::NAN,
+        constraint: Constraint::NONE,
         failure: None,
     };
     if scan.points_lidar.len() < config.min_points {
@@ -332,8 +394,13 @@ pub fn register(
         trim(&mut associations, ratio);
         result.associations = associations.len();
         let center = Point3::from(pose.translation.vector);
-        let step = if associations.len() < 6 { None } else { solve_step(&associations, &center, config.dof) };
-        let Some((rotation, translation)) = step else {
+        let step = if associations.len() < 6 {
+            None
+        } else {
+            let from_prior = pose.translation.vector - map_from_lidar_prior.translation.vector;
+            solve_step(&associations, &center, config.dof, config.min_direction_weight, &from_prior)
+        };
+        let Some((rotation, translation, constraint)) = step else {
             result.map_from_lidar = pose;
             result.failure = Some(if associations.len() < 6 {
                 IcpFailure::TooFewAssociations { associations: associations.len() }
@@ -342,10 +409,11 @@ pub fn register(
             });
             return result;
         };
+        result.constraint = constraint;
         // pose <- translate(center) * R * translate(-center) * translate(t) * pose
         let step_rotation = UnitQuaternion::from_scaled_axis(rotation);
         let about_center = Translation3::from(center.coords) * step_rotation * Translation3::from(-center.coords);
-        pose = Translation3::from(translation) * about_center * pose;
+        pose = planloc_protocol::compose(&(Translation3::from(translation) * about_center), &pose);
         let sum_sq: f64 = associations.iter().map(|a| (a.p_map - a.q_map).dot(&a.n_map).powi(2)).sum();
         result.rms_residual_m = (sum_sq / associations.len() as f64).sqrt();
         (last_step_m, last_step_rad) = (translation.norm(), rotation.norm());
@@ -362,7 +430,7 @@ pub fn register(
         }
     }
     result.map_from_lidar = pose;
-    let jump = map_from_lidar_prior.inverse() * pose;
+    let jump = planloc_protocol::relative(map_from_lidar_prior, &pose);
     let (jump_m, jump_rad) = (jump.translation.vector.norm(), jump.rotation.angle());
     if jump_m > config.max_pose_jump_m || jump_rad > config.max_pose_jump_rad {
         result.failure = Some(IcpFailure::PoseJump { translation_m: jump_m, rotation_rad: jump_rad });

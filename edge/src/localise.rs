@@ -1,16 +1,21 @@
-//! The localisation pipeline over a recording: segment, filter, ICP against the plan from the
-//! predicted pose, and the error report against ground truth where the bag has it.
+//! The localisation pipeline over a recording: segment, filter, track (ICP from the predicted
+//! pose, health, recovery: [`crate::tracking`]), and the report against ground truth where the
+//! bag has it, tails and unnoticed losses included.
 
 use crate::filter::{MaskView, keep_background};
 use crate::floorplan::Floorplan;
-use crate::icp::{IcpFailure, prepare_scan, register};
 use crate::segmenter::ModelSegmenter;
 use crate::sensors::{BagSensors, SensorFrame};
+pub use crate::tracking::Localiser;
+use crate::tracking::{Relocalisation, ScanHealth, TrackingError, TrackingState};
 use nalgebra::Isometry3;
-use planloc_config::IcpConfig;
+use planloc_config::{IcpConfig, TrackingConfig};
 use serde::Serialize;
 use std::sync::Arc;
 use std::time::Instant;
+
+/// A pose farther than this from the truth is lost; one not flagged is an unnoticed loss.
+pub const LOSS_THRESHOLD_M: f64 = 0.3;
 
 /// Which scan points go into ICP.
 #[derive(Debug, Clone)]
@@ -45,8 +50,10 @@ pub struct FramePose {
     /// Points after segmentation, before subsampling.
     pub points_used: usize,
     pub icp_iterations: usize,
+    /// Localisation time of the scan (registration, scoring and any search), milliseconds.
     pub icp_ms: f64,
     pub failure: Option<String>,
+    pub health: ScanHealth,
 }
 
 impl FramePose {
@@ -55,13 +62,29 @@ impl FramePose {
         let gt = self.gt_map_from_lidar?;
         Some((self.map_from_lidar.translation.vector - gt.translation.vector).xy().norm() * 1000.0)
     }
+
+    /// Heading error against the ground truth, degrees (0 to 180).
+    pub fn yaw_error_deg(&self) -> Option<f64> {
+        let gt = self.gt_map_from_lidar?;
+        let (_, _, yaw) = self.map_from_lidar.rotation.euler_angles();
+        let (_, _, gt_yaw) = gt.rotation.euler_angles();
+        Some(crate::relocalise::normalise_angle(yaw - gt_yaw).abs().to_degrees())
+    }
+
+    /// A pose more than [`LOSS_THRESHOLD_M`] from the truth that its health did not flag.
+    pub fn unnoticed_loss(&self) -> Option<bool> {
+        Some(self.xy_error_mm()? > LOSS_THRESHOLD_M * 1e3 && !self.health.state.flagged())
+    }
 }
 
+/// A distribution's summary: centre, spread and tail.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Stats {
     pub mean: f64,
     pub median: f64,
     pub std: f64,
+    pub p95: f64,
+    pub max: f64,
 }
 
 impl Stats {
@@ -72,7 +95,119 @@ impl Stats {
         let n = values.len() as f64;
         let mean = values.iter().sum::<f64>() / n;
         let std = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt();
-        Some(Stats { mean, median: percentile(values, 0.5), std })
+        Some(Stats {
+            mean,
+            median: percentile(values, 0.5),
+            std,
+            p95: percentile(values, 0.95),
+            max: values.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        })
+    }
+}
+
+/// A search for the robot at one scan.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RelocalisationEvent {
+    pub index: usize,
+    #[serde(flatten)]
+    pub search: Relocalisation,
+}
+
+/// How a drive went: error tails, the tracker's own view, and what it missed.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TrackingSummary {
+    /// x-y error, millimetres (ground truth only).
+    pub xy_error_mm: Option<Stats>,
+    /// Share of scans more than 100 mm off in x-y.
+    pub share_over_100mm: Option<f64>,
+    /// Heading error, degrees.
+    pub yaw_error_deg: Option<Stats>,
+    /// Scans in each state.
+    pub scans_tracking: usize,
+    pub scans_weak: usize,
+    pub scans_suspect: usize,
+    pub scans_ambiguous: usize,
+    pub scans_lost: usize,
+    /// Times the robot declared itself lost.
+    pub losses_flagged: usize,
+    /// Poses more than 0.3 m off that were not flagged: the worst outcome (ground truth only).
+    pub unnoticed_losses: Option<usize>,
+    /// The first of them, by scan index.
+    pub unnoticed_loss_scans: Vec<usize>,
+    /// Every search, initial ones included, and the time each took.
+    pub relocalisations: Vec<RelocalisationEvent>,
+}
+
+impl TrackingSummary {
+    pub fn of(poses: &[FramePose]) -> TrackingSummary {
+        let errors: Vec<f64> = poses.iter().filter_map(FramePose::xy_error_mm).collect();
+        let yaw_errors: Vec<f64> = poses.iter().filter_map(FramePose::yaw_error_deg).collect();
+        let count = |state| poses.iter().filter(|p| p.health.state == state).count();
+        let unnoticed: Vec<usize> =
+            poses.iter().filter(|p| p.unnoticed_loss() == Some(true)).map(|p| p.index).collect();
+        let has_truth = !errors.is_empty();
+        TrackingSummary {
+            xy_error_mm: Stats::of(&errors),
+            share_over_100mm: has_truth
+                .then(|| errors.iter().filter(|&&e| e > 100.0).count() as f64 / errors.len() as f64),
+            yaw_error_deg: Stats::of(&yaw_errors),
+            scans_tracking: count(TrackingState::Tracking),
+            scans_weak: count(TrackingState::Weak),
+            scans_suspect: count(TrackingState::Suspect),
+            scans_ambiguous: count(TrackingState::Ambiguous),
+            scans_lost: count(TrackingState::Lost),
+            losses_flagged: poses.iter().filter(|p| p.health.lost_declared).count(),
+            unnoticed_losses: has_truth.then_some(unnoticed.len()),
+            unnoticed_loss_scans: unnoticed.into_iter().take(20).collect(),
+            relocalisations: poses
+                .iter()
+                .filter_map(|p| Some(RelocalisationEvent { index: p.index, search: p.health.relocalisation? }))
+                .collect(),
+        }
+    }
+
+    /// One line for the console: the tail, the flags, and any unnoticed loss by name.
+    pub fn describe(&self) -> String {
+        let mut line = match &self.xy_error_mm {
+            Some(e) => format!(
+                "x-y error mean {:.1} / median {:.1} / p95 {:.1} / max {:.1} mm, {:.1} % over 100 mm",
+                e.mean,
+                e.median,
+                e.p95,
+                e.max,
+                100.0 * self.share_over_100mm.unwrap_or(0.0)
+            ),
+            None => "no ground truth".to_owned(),
+        };
+        if let Some(yaw) = &self.yaw_error_deg {
+            line += &format!("; yaw p95 {:.2} / max {:.2} deg", yaw.p95, yaw.max);
+        }
+        let found: Vec<&RelocalisationEvent> = self.relocalisations.iter().filter(|r| r.search.found).collect();
+        line += &format!(
+            "; {} weak, {} suspect, {} ambiguous, {} lost scans; {} losses flagged; {} searches ({} found",
+            self.scans_weak,
+            self.scans_suspect,
+            self.scans_ambiguous,
+            self.scans_lost,
+            self.losses_flagged,
+            self.relocalisations.len(),
+            found.len()
+        );
+        if let Some(slowest) = self.relocalisations.iter().map(|r| r.search.ms).reduce(f64::max) {
+            line += &format!(", slowest {slowest:.0} ms");
+        }
+        line += ")";
+        match self.unnoticed_losses {
+            Some(0) => line += "; no unnoticed loss",
+            Some(n) => {
+                line += &format!(
+                    "; UNNOTICED LOSSES: {n} scans more than 0.3 m off and not flagged, from scan {:?}",
+                    self.unnoticed_loss_scans
+                )
+            }
+            None => {}
+        }
+        line
     }
 }
 
@@ -106,7 +241,9 @@ pub struct LocaliseReport {
     pub failures: usize,
     /// Scans that could not be read (malformed messages).
     pub skipped_frames: usize,
-    pub xy_error_mm: Option<Stats>,
+    /// Errors, tails, health and searches (`xy_error_mm` and the rest at the top level).
+    #[serde(flatten)]
+    pub tracking: TrackingSummary,
     pub icp_ms: Option<Timing>,
     /// Time the network took for all cameras of a scan (model segmentation only).
     pub segmentation_ms: Option<Timing>,
@@ -114,21 +251,34 @@ pub struct LocaliseReport {
 
 #[derive(Debug, thiserror::Error)]
 pub enum LocaliseError {
-    #[error("no initial pose: the bag has no ground truth; give one with --initial-pose")]
-    NoInitialPose,
+    #[error("the bag has no ground-truth pose to start from")]
+    NoGroundTruthStart,
+    #[error(transparent)]
+    Tracking(#[from] TrackingError),
     #[error("--segmentation {0} needs camera images, but the bag has no usable camera")]
     NoCameras(&'static str),
     #[error("segmentation network failed: {0}")]
     Model(#[from] planloc_model::ModelError),
 }
 
+/// Where the first scan's pose comes from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum InitialPose {
+    /// Found by searching the plan, as a robot must (or from `tracking.initial_pose`).
+    Search,
+    /// Given (an operator's estimate); checked against the scan and searched around if wrong.
+    Given(Isometry3<f64>),
+    /// The bag's first ground-truth pose: for experiments on tracking alone.
+    GroundTruth,
+}
+
 /// Where to start and how to localise.
 #[derive(Debug, Clone)]
 pub struct LocaliseOptions {
     pub icp: IcpConfig,
+    pub tracking: TrackingConfig,
     pub segmentation: Segmentation,
-    /// The pose of the first scan; `None` takes the bag's first ground-truth pose.
-    pub initial_map_from_lidar: Option<Isometry3<f64>>,
+    pub initial: InitialPose,
 }
 
 /// The points ICP uses for one frame. A network that fails on the frame's images (they do not
@@ -166,70 +316,39 @@ pub fn keep_background_by_masks(
     keep_background(&frame.points_lidar, cameras, &views)
 }
 
-/// Localisation scan by scan, for a node that gets its scans one at a time: ICP from a
-/// constant-velocity prediction of the last two poses (the paper starts from the previous pose;
-/// the prediction halves the distance ICP must cover at walking speed).
-#[derive(Debug, Clone)]
-pub struct Localiser {
-    icp: IcpConfig,
-    initial_map_from_lidar: Option<Isometry3<f64>>,
-    previous: Option<Isometry3<f64>>,
-    /// previous_from_current of the last step.
-    velocity: Isometry3<f64>,
-}
-
-impl Localiser {
-    /// `initial_map_from_lidar`: the first scan's pose; `None` takes the first frame's ground truth.
-    pub fn new(icp: IcpConfig, initial_map_from_lidar: Option<Isometry3<f64>>) -> Localiser {
-        Localiser { icp, initial_map_from_lidar, previous: None, velocity: Isometry3::identity() }
-    }
-
-    /// Localises one scan from `points_lidar` (the points segmentation kept).
-    pub fn step(
-        &mut self,
-        plan: &Floorplan,
-        frame: &SensorFrame,
-        points_lidar: &[nalgebra::Point3<f64>],
-    ) -> Result<FramePose, LocaliseError> {
-        let prediction = match self.previous {
-            Some(previous) => previous * self.velocity,
-            None => self.initial_map_from_lidar.or(frame.gt_map_from_lidar).ok_or(LocaliseError::NoInitialPose)?,
-        };
-        let started = Instant::now();
-        let scan = prepare_scan(points_lidar, &self.icp);
-        let prepare_ms = started.elapsed().as_secs_f64() * 1e3;
-        let result = register(&plan.index, &scan, &prediction, &self.icp);
-        let icp_ms = started.elapsed().as_secs_f64() * 1e3;
-        tracing::debug!(
-            "scan {}: {} points, {} after subsampling, prepare {prepare_ms:.1} ms, {} iterations in {:.1} ms, rms {:.3} m, {:?}",
-            frame.index,
-            points_lidar.len(),
-            scan.points_lidar.len(),
-            result.iterations,
-            icp_ms - prepare_ms,
-            result.rms_residual_m,
-            result.failure
-        );
-        // A failed registration keeps the prediction, unless ICP merely ran out of iterations.
-        let map_from_lidar = match &result.failure {
-            None | Some(IcpFailure::NoConvergence { .. }) => result.map_from_lidar,
-            Some(_) => prediction,
-        };
-        if let Some(previous) = self.previous {
-            self.velocity = previous.inverse() * map_from_lidar;
-        }
-        self.previous = Some(map_from_lidar);
-        Ok(FramePose {
-            index: frame.index,
-            stamp_ns: frame.stamp_ns,
-            map_from_lidar,
-            gt_map_from_lidar: frame.gt_map_from_lidar,
-            points_used: points_lidar.len(),
-            icp_iterations: result.iterations,
-            icp_ms,
-            failure: result.failure.map(|f| f.to_string()),
-        })
-    }
+/// Localises one frame with `localiser` from the points segmentation kept.
+pub fn localise_frame(
+    localiser: &mut Localiser,
+    plan: &Floorplan,
+    frame: &SensorFrame,
+    points_lidar: &[nalgebra::Point3<f64>],
+) -> Result<FramePose, LocaliseError> {
+    let started = Instant::now();
+    let step = localiser.step(plan, frame.stamp_ns, points_lidar)?;
+    let icp_ms = started.elapsed().as_secs_f64() * 1e3;
+    tracing::debug!(
+        "scan {}: {} points, {} registered, {} iterations, {icp_ms:.1} ms, {:?}, inliers {:.2}, rms {:.3} m, constraint {:.3?}, {:?}",
+        frame.index,
+        points_lidar.len(),
+        step.points_registered,
+        step.icp_iterations,
+        step.health.state,
+        step.health.inlier_share,
+        step.health.rms_residual_m,
+        step.health.constraint,
+        step.failure
+    );
+    Ok(FramePose {
+        index: frame.index,
+        stamp_ns: frame.stamp_ns,
+        map_from_lidar: step.map_from_lidar,
+        gt_map_from_lidar: frame.gt_map_from_lidar,
+        points_used: points_lidar.len(),
+        icp_iterations: step.icp_iterations,
+        icp_ms,
+        failure: step.failure.map(|f| f.to_string()),
+        health: step.health,
+    })
 }
 
 /// Localises every scan of a bag in the plan. `on_frame` sees each result as it is made (for
@@ -246,7 +365,7 @@ pub fn localise_bag(
     let mut poses: Vec<FramePose> = Vec::new();
     let mut skipped = 0;
     let mut segment_ms: Vec<f64> = Vec::new();
-    let mut localiser = Localiser::new(options.icp.clone(), options.initial_map_from_lidar);
+    let mut localiser: Option<Localiser> = None;
     for frame in sensors.frames() {
         let frame = match frame {
             Ok(frame) => frame,
@@ -261,18 +380,32 @@ pub fn localise_bag(
         if matches!(options.segmentation, Segmentation::Model(_)) {
             segment_ms.push(segment_started.elapsed().as_secs_f64() * 1e3);
         }
-        let pose = localiser.step(plan, &frame, &points)?;
+        let localiser = match &mut localiser {
+            Some(localiser) => localiser,
+            None => {
+                let initial = match options.initial {
+                    InitialPose::Search => None,
+                    InitialPose::Given(pose) => Some(pose),
+                    InitialPose::GroundTruth => Some(frame.gt_map_from_lidar.ok_or(LocaliseError::NoGroundTruthStart)?),
+                };
+                localiser.insert(Localiser::new(options.icp.clone(), options.tracking.clone(), initial))
+            }
+        };
+        let pose = localise_frame(localiser, plan, &frame, &points)?;
         on_frame(&pose);
         poses.push(pose);
     }
-    let errors: Vec<f64> = poses.iter().filter_map(FramePose::xy_error_mm).collect();
     let times: Vec<f64> = poses.iter().map(|p| p.icp_ms).collect();
+    let tracking = TrackingSummary::of(&poses);
+    if tracking.unnoticed_losses.is_some_and(|n| n > 0) {
+        tracing::warn!("{}", tracking.describe());
+    }
     let report = LocaliseReport {
         segmentation: options.segmentation.name().into(),
         frames: poses.len(),
         failures: poses.iter().filter(|p| p.failure.is_some()).count(),
         skipped_frames: skipped,
-        xy_error_mm: Stats::of(&errors),
+        tracking,
         icp_ms: Timing::of(&times),
         segmentation_ms: Timing::of(&segment_ms),
     };

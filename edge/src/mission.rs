@@ -4,9 +4,12 @@
 //! the node and offline evaluation share one pipeline.
 
 use crate::floorplan::Floorplan;
-use crate::localise::{FramePose, LocaliseError, Localiser, Stats, keep_background_by_masks};
+use crate::localise::{
+    FramePose, LocaliseError, Localiser, Stats, TrackingSummary, keep_background_by_masks, localise_frame,
+};
 use crate::pseudolabel::{CameraPseudolabel, RgbImage, pseudolabel_frame, resolution::LidarResolution};
 use crate::sensors::{BagSensors, CameraCalibration, CameraImage, SensorFrame};
+use crate::tracking::TrackingState;
 use crate::update::Installed;
 use nalgebra::Isometry3;
 use planloc_config::EdgeConfig;
@@ -48,6 +51,8 @@ pub trait MissionHooks {
 pub struct MissionReport {
     pub poses: Vec<FramePose>,
     pub xy_error_mm: Option<Stats>,
+    /// Tails, health, searches and unnoticed losses.
+    pub tracking: TrackingSummary,
     pub failures: usize,
     /// Scans that could not be read.
     pub skipped: usize,
@@ -72,11 +77,14 @@ pub fn run_mission(
     hooks: &mut dyn MissionHooks,
 ) -> Result<MissionReport, LocaliseError> {
     let started = Instant::now();
-    let mut localiser = Localiser::new(config.icp.clone(), None);
+    // No ground truth, as on a robot: the first scan is found by searching the plan (or starts
+    // from `tracking.initial_pose`).
+    let mut localiser = Localiser::new(config.icp.clone(), config.tracking.clone(), None);
     let every = config.pseudolabel.every_nth_frame.max(1);
     let mut report = MissionReport {
         poses: Vec::new(),
         xy_error_mm: None,
+        tracking: TrackingSummary::of(&[]),
         failures: 0,
         skipped: 0,
         model_versions: Vec::new(),
@@ -122,17 +130,22 @@ pub fn run_mission(
             Some(masks) => keep_background_by_masks(&frame, sensors.cameras(), masks),
             None => frame.points_lidar.clone(),
         };
-        let pose = localiser.step(plan, &frame, &points)?;
+        let pose = localise_frame(&mut localiser, plan, &frame, &points)?;
         health.frames += 1;
         if let Some(failure) = &pose.failure {
             health.failures += 1;
             health.last_failure = Some(failure.clone());
         }
+        health.state = Some(state_name(pose.health.state).into());
+        health.losses += u64::from(pose.health.lost_declared);
+        health.relocalisations += u64::from(pose.health.relocalisation.is_some_and(|r| r.found));
         if resolution.is_none() {
             resolution = LidarResolution::estimate(&frame.points_lidar);
         }
         let version = model.as_ref().and_then(|m| m.version);
-        if let Some(resolution) = resolution.filter(|_| pose.failure.is_none() && frame.index % every == 0) {
+        // Only a pose the tracker trusts labels images: a wrong pose makes wrong labels.
+        let trusted = pose.failure.is_none() && pose.health.state == TrackingState::Tracking;
+        if let Some(resolution) = resolution.filter(|_| trusted && frame.index % every == 0) {
             let scores = (&mut network_iou, &mut label_iou);
             let (queued, dropped) = pseudolabel_scan(
                 plan,
@@ -153,13 +166,24 @@ pub fn run_mission(
         hooks.after_scan(&pose, &health);
         report.poses.push(pose);
     }
-    let errors: Vec<f64> = report.poses.iter().filter_map(FramePose::xy_error_mm).collect();
-    report.xy_error_mm = Stats::of(&errors);
+    report.tracking = TrackingSummary::of(&report.poses);
+    report.xy_error_mm = report.tracking.xy_error_mm;
     report.failures = health.failures as usize;
     report.miou_fov = network_iou.miou();
     report.pseudolabel_miou = label_iou.miou();
     report.duration_secs = started.elapsed().as_secs_f64();
     Ok(report)
+}
+
+/// The state's name on the wire (`RobotStatus`).
+fn state_name(state: TrackingState) -> &'static str {
+    match state {
+        TrackingState::Tracking => "tracking",
+        TrackingState::Weak => "weak",
+        TrackingState::Suspect => "suspect",
+        TrackingState::Ambiguous => "ambiguous",
+        TrackingState::Lost => "lost",
+    }
 }
 
 /// Pseudolabels one localised scan and hands each camera's labels to the hooks.
@@ -214,7 +238,7 @@ fn pseudolabel_scan(
             calibration,
             image,
             label: &label,
-            map_from_camera: pose.map_from_lidar * calibration.lidar_from_camera,
+            map_from_camera: planloc_protocol::compose(&pose.map_from_lidar, &calibration.lidar_from_camera),
             model_version,
         };
         if hooks.labelled(camera) {

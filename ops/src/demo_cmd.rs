@@ -63,7 +63,8 @@ const FULL: Size = Size {
     image: (96, 128),
     network: (96, 128),
     lidar_steps: 512,
-    scans_per_mission: 30,
+    // One minute of driving at 5 Hz: long enough for tracking errors to compound.
+    scans_per_mission: 300,
     source_scans: 40,
     pretrain_epochs: 12,
     round_epochs: 8,
@@ -171,7 +172,6 @@ fn robot_config(out: &Path, id: &str, building: &Building, endpoint: &str, size:
     config.segmentation.input_height = size.network.0 as u32;
     config.segmentation.input_width = size.network.1 as u32;
     config.segmentation.initial_model = Some(out.join("pretrained.plnw"));
-    config.pseudolabel.every_nth_frame = 1;
     config.outbox.resend_after_secs = 1.0;
     config
 }
@@ -195,8 +195,13 @@ fn cloud_config(out: &Path, endpoint: &str, size: &Size, strategy: Strategy, see
 
 /// One row of the table: x-y error and the network's mIoU inside the LiDAR's field of view.
 fn row(report: &MissionReport) -> serde_json::Value {
-    let error = |s: Option<Stats>| s.map(|s| json!({"mean": s.mean, "median": s.median, "std": s.std}));
-    json!({"xy_error_mm": error(report.xy_error_mm), "miou_fov": report.miou_fov})
+    let error = |s: Option<Stats>| {
+        s.map(|s| json!({"mean": s.mean, "median": s.median, "std": s.std, "p95": s.p95, "max": s.max}))
+    };
+    let t = &report.tracking;
+    json!({"xy_error_mm": error(report.xy_error_mm), "miou_fov": report.miou_fov,
+           "share_over_100mm": t.share_over_100mm, "losses_flagged": t.losses_flagged,
+           "unnoticed_losses": t.unnoticed_losses, "scans": report.poses.len()})
 }
 
 fn evaluate(building: &Building, edge: &EdgeConfig, model: Option<Installed>) -> Result<MissionReport> {
@@ -365,8 +370,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
 
 fn print_table(report: &serde_json::Value) {
     println!(
-        "\n{:<8} {:<15} {:>10} {:>10} {:>10} {:>9}",
-        "building", "segmentation", "mean mm", "median mm", "std mm", "mIoU fov"
+        "\n{:<8} {:<15} {:>10} {:>10} {:>10} {:>10} {:>10} {:>9} {:>9}",
+        "building", "segmentation", "mean mm", "median mm", "std mm", "p95 mm", "max mm", "unnoticed", "mIoU fov"
     );
     if let Some(buildings) = report["buildings"].as_object() {
         for (name, rows) in buildings {
@@ -375,11 +380,14 @@ fn print_table(report: &serde_json::Value) {
                 let e = &r["xy_error_mm"];
                 let number = |v: &serde_json::Value| v.as_f64().map_or("-".to_string(), |v| format!("{v:.1}"));
                 let miou = r["miou_fov"].as_f64().map_or("-".to_string(), |v| format!("{v:.3}"));
+                let unnoticed = r["unnoticed_losses"].as_u64().map_or("-".to_string(), |v| v.to_string());
                 println!(
-                    "{name:<8} {kind:<15} {:>10} {:>10} {:>10} {miou:>9}",
+                    "{name:<8} {kind:<15} {:>10} {:>10} {:>10} {:>10} {:>10} {unnoticed:>9} {miou:>9}",
                     number(&e["mean"]),
                     number(&e["median"]),
-                    number(&e["std"])
+                    number(&e["std"]),
+                    number(&e["p95"]),
+                    number(&e["max"])
                 );
             }
         }

@@ -3,14 +3,14 @@
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use planloc_bag::BagWriter;
 use planloc_bag::messages::PoseStamped;
 use planloc_config::{Dof, EdgeConfig, SensorTopics};
 use planloc_edge::floorplan::Floorplan;
-use planloc_edge::localise::{LocaliseOptions, Segmentation, localise_bag};
+use planloc_edge::localise::{InitialPose, LocaliseOptions, Segmentation, localise_bag};
 use planloc_edge::segmenter::ModelSegmenter;
 use planloc_edge::sensors::BagSensors;
+use planloc_edge::tracking::{TrackingState, pose_from_xyz_yaw};
 use std::io::Write;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -55,11 +55,15 @@ pub struct LocaliseArgs {
     /// Override the degrees of freedom: 6, or 4 (x, y, z, yaw).
     #[arg(long, value_parser = ["6", "4"])]
     dof: Option<String>,
-    /// Pose of the first scan, X,Y,Z,YAW_DEG in the plan's frame (default: the bag's first
-    /// ground-truth pose).
+    /// Pose of the first scan: X,Y,Z,YAW_DEG in the plan's frame (checked against the scan and
+    /// searched around if wrong), or `gt` for the bag's first ground-truth pose (to study
+    /// tracking alone). Default: found by searching the whole plan, as a robot does, or the
+    /// robot config's tracking.initial_pose.
     #[arg(long, value_parser = parse_initial_pose, allow_hyphen_values = true)]
-    initial_pose: Option<Isometry3<f64>>,
-    /// Write the report (frames, failures, xy_error_mm, icp_ms) as JSON here.
+    initial_pose: Option<InitialPose>,
+    /// Write the report as JSON here: error mean/median/p95/max, yaw error, share over 100 mm,
+    /// the tracker's states, flagged and unnoticed losses, every search and its time, ICP time,
+    /// and the process's memory at the start and the end.
     #[arg(long)]
     json: Option<PathBuf>,
     /// Write the poses as CSV here.
@@ -70,18 +74,24 @@ pub struct LocaliseArgs {
     out_bag: Option<PathBuf>,
 }
 
-fn parse_initial_pose(s: &str) -> Result<Isometry3<f64>, String> {
+/// The columns of `--poses`: the pose, the tracker's state and inlier share, the x-y error
+/// where the bag has ground truth, and ICP's failure if any.
+pub const POSES_CSV_HEADER: &str = "index,stamp_ns,x_m,y_m,z_m,qx,qy,qz,qw,state,inlier_share,xy_error_mm,failure";
+
+fn parse_initial_pose(s: &str) -> Result<InitialPose, String> {
+    if s == "gt" {
+        return Ok(InitialPose::GroundTruth);
+    }
     let values: Vec<f64> = s
         .split(',')
         .map(|v| v.trim().parse::<f64>())
         .collect::<Result<_, _>>()
         .map_err(|_| format!("{s:?} is not X,Y,Z,YAW_DEG"))?;
     match values.as_slice() {
-        [x, y, z, yaw] if values.iter().all(|v| v.is_finite()) => Ok(Isometry3::from_parts(
-            Translation3::new(*x, *y, *z),
-            UnitQuaternion::from_euler_angles(0.0, 0.0, yaw.to_radians()),
-        )),
-        _ => Err(format!("{s:?} is not X,Y,Z,YAW_DEG (four numbers)")),
+        [x, y, z, yaw] if values.iter().all(|v| v.is_finite()) => {
+            Ok(InitialPose::Given(pose_from_xyz_yaw([*x, *y, *z, *yaw])))
+        }
+        _ => Err(format!("{s:?} is not X,Y,Z,YAW_DEG (four numbers) or gt")),
     }
 }
 
@@ -109,21 +119,25 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
             ModelSegmenter::load(path).with_context(|| format!("loading the segmentation model {}", path.display()))?,
         )),
     };
-    if args.initial_pose.is_none() && !sensors.has_ground_truth_pose {
-        bail!(
-            "{} has no ground-truth pose; give the first scan's pose with --initial-pose X,Y,Z,YAW_DEG",
-            args.bag.display()
-        );
+    if args.initial_pose == Some(InitialPose::GroundTruth) && !sensors.has_ground_truth_pose {
+        bail!("{} has no ground-truth pose for --initial-pose gt", args.bag.display());
     }
-    let options = LocaliseOptions { icp, segmentation, initial_map_from_lidar: args.initial_pose };
+    let rss_mb_start = resident_memory_mb();
+    let options = LocaliseOptions {
+        icp,
+        tracking: config.tracking.clone(),
+        segmentation,
+        initial: args.initial_pose.unwrap_or(InitialPose::Search),
+    };
     let bar = ProgressBar::new(sensors.scan_count());
     bar.set_style(
         ProgressStyle::with_template("localise [{bar:30}] {pos}/{len} scans {msg}").expect("invariant: valid template"),
     );
-    let mut failures = 0;
+    let (mut failures, mut lost) = (0, 0);
     let (poses, report) = localise_bag(&plan, &sensors, &options, |pose| {
         failures += usize::from(pose.failure.is_some());
-        bar.set_message(format!("{failures} failed"));
+        lost += usize::from(pose.health.state == TrackingState::Lost);
+        bar.set_message(format!("{failures} ICP failures, {lost} lost"));
         bar.inc(1);
     })?;
     bar.finish_and_clear();
@@ -131,14 +145,26 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
         let mut file = std::io::BufWriter::new(
             std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
         );
-        writeln!(file, "index,stamp_ns,x_m,y_m,z_m,qx,qy,qz,qw,failure")?;
+        writeln!(file, "{POSES_CSV_HEADER}")?;
         for p in &poses {
             let (t, q) = (p.map_from_lidar.translation.vector, p.map_from_lidar.rotation);
             let failure = p.failure.as_deref().unwrap_or("").replace(',', ";");
+            let state = serde_json::to_value(p.health.state)?;
             writeln!(
                 file,
-                "{},{},{},{},{},{},{},{},{},{failure}",
-                p.index, p.stamp_ns, t.x, t.y, t.z, q.i, q.j, q.k, q.w
+                "{},{},{},{},{},{},{},{},{},{},{:.4},{},{failure}",
+                p.index,
+                p.stamp_ns,
+                t.x,
+                t.y,
+                t.z,
+                q.i,
+                q.j,
+                q.k,
+                q.w,
+                state.as_str().unwrap_or(""),
+                p.health.inlier_share,
+                p.xy_error_mm().map_or(String::new(), |e| format!("{e:.1}"))
             )?;
         }
         file.flush()?;
@@ -150,27 +176,29 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
         }
         bag.finish()?;
     }
-    let json = serde_json::to_string_pretty(&report)?;
+    let mut json = serde_json::to_value(&report)?;
+    json["rss_mb_start"] = serde_json::json!(rss_mb_start);
+    json["rss_mb_end"] = serde_json::json!(resident_memory_mb());
     if let Some(path) = &args.json {
-        std::fs::write(path, &json).with_context(|| format!("writing {}", path.display()))?;
+        std::fs::write(path, serde_json::to_string_pretty(&json)?)
+            .with_context(|| format!("writing {}", path.display()))?;
     }
-    match &report.xy_error_mm {
-        Some(e) => tracing::info!(
-            "{} scans, {} failures, {} skipped; x-y error mean {:.1} / median {:.1} / std {:.1} mm; ICP median {:.1} ms",
-            report.frames,
-            report.failures,
-            report.skipped_frames,
-            e.mean,
-            e.median,
-            e.std,
-            report.icp_ms.map_or(0.0, |t| t.median)
-        ),
-        None => tracing::info!(
-            "{} scans, {} failures, {} skipped (no ground truth)",
-            report.frames,
-            report.failures,
-            report.skipped_frames
-        ),
-    }
+    tracing::info!(
+        "{} scans, {} ICP failures, {} skipped; {}; localisation median {:.1} / p95 {:.1} ms",
+        report.frames,
+        report.failures,
+        report.skipped_frames,
+        report.tracking.describe(),
+        report.icp_ms.map_or(0.0, |t| t.median),
+        report.icp_ms.map_or(0.0, |t| t.p95)
+    );
     Ok(())
+}
+
+/// The process's resident memory (VmRSS), MiB; `None` where /proc is not there.
+fn resident_memory_mb() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let kb: f64 =
+        status.lines().find_map(|l| l.strip_prefix("VmRSS:"))?.trim().trim_end_matches("kB").trim().parse().ok()?;
+    Some(kb / 1024.0)
 }

@@ -61,14 +61,12 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
     };
     for bag in &args.bags {
         let report = robot.run_mission(bag, pace).with_context(|| format!("mission {}", bag.display()))?;
-        let error = report.xy_error_mm.map_or("no ground truth".to_string(), |e| {
-            format!("x-y error mean {:.1} / median {:.1} mm", e.mean, e.median)
-        });
         tracing::info!(
-            "{}: {} scans, {} failures, {error}, {} labelled images queued ({} dropped), model {:?}",
+            "{}: {} scans, {} ICP failures; {}; {} labelled images queued ({} dropped), model {:?}",
             bag.display(),
             report.poses.len(),
             report.failures,
+            report.tracking.describe(),
             report.frames_queued,
             report.frames_dropped,
             robot.model_version()

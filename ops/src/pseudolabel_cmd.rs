@@ -11,11 +11,12 @@ use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use planloc_config::EdgeConfig;
 use planloc_edge::floorplan::Floorplan;
-use planloc_edge::localise::{LocaliseOptions, Segmentation, localise_bag};
+use planloc_edge::localise::{InitialPose, LocaliseOptions, Segmentation, localise_bag};
 use planloc_edge::pseudolabel::run::{LabelledImage, PoseSource, PseudolabelRun, PseudolabelSummary};
 use planloc_edge::pseudolabel::{gray_png, rgb_png};
 use planloc_edge::segmenter::ModelSegmenter;
 use planloc_edge::sensors::BagSensors;
+use planloc_edge::tracking::TrackingState;
 use planloc_protocol::Pose;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -117,26 +118,37 @@ struct Line<'a> {
 fn read_poses_csv(path: &Path) -> Result<BTreeMap<usize, Isometry3<f64>>> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading poses {}", path.display()))?;
     let mut lines = text.lines().enumerate();
-    const HEADER: &str = "index,stamp_ns,x_m,y_m,z_m,qx,qy,qz,qw,failure";
-    match lines.next() {
-        Some((_, header)) if header.trim() == HEADER => {}
-        _ => bail!("{}: the first line must be {HEADER:?} (as `planloc localise --poses` writes)", path.display()),
-    }
+    // The columns are found by name: `planloc localise --poses` writes these and more (state,
+    // inlier_share, xy_error_mm); older files lack `state`.
+    const REQUIRED: [&str; 9] = ["index", "x_m", "y_m", "z_m", "qx", "qy", "qz", "qw", "failure"];
+    let header: Vec<&str> = lines.next().map_or(Vec::new(), |(_, h)| h.trim().split(',').collect());
+    let column = |name: &str| header.iter().position(|h| *h == name);
+    let Some(at) = REQUIRED.iter().map(|name| column(name)).collect::<Option<Vec<usize>>>() else {
+        bail!(
+            "{}: the first line must name the columns, at least {} ({} as `planloc localise --poses` writes)",
+            path.display(),
+            REQUIRED.join(","),
+            crate::localise_cmd::POSES_CSV_HEADER
+        );
+    };
+    let state_at = column("state");
     let mut poses = BTreeMap::new();
     for (n, line) in lines {
         if line.trim().is_empty() {
             continue;
         }
         let bad =
-            || format!("{} line {}: {line:?} is not index,stamp_ns,x,y,z,qx,qy,qz,qw,failure", path.display(), n + 1);
+            || format!("{} line {}: {line:?} does not match the header {:?}", path.display(), n + 1, header.join(","));
         let fields: Vec<&str> = line.split(',').collect();
-        if fields.len() != 10 {
+        if fields.len() != header.len() {
             bail!(bad());
         }
-        let index: usize = fields[0].trim().parse().with_context(bad)?;
+        let index: usize = fields[at[0]].trim().parse().with_context(bad)?;
         let v: Vec<f64> =
-            fields[2..9].iter().map(|f| f.trim().parse::<f64>()).collect::<Result<_, _>>().with_context(bad)?;
-        if !fields[9].trim().is_empty() {
+            at[1..8].iter().map(|&i| fields[i].trim().parse::<f64>()).collect::<Result<_, _>>().with_context(bad)?;
+        // Failed and flagged poses label nothing: a wrong pose makes wrong labels.
+        let flagged = state_at.is_some_and(|i| fields[i].trim() != "tracking");
+        if !fields[at[8]].trim().is_empty() || flagged {
             continue;
         }
         let q = Quaternion::new(v[6], v[3], v[4], v[5]);
@@ -227,12 +239,6 @@ pub fn run(args: PseudolabelArgs) -> Result<()> {
         }
         PosesArg::File(path) => PoseSource::Given(read_poses_csv(path)?),
         PosesArg::Localise => {
-            if !sensors.has_ground_truth_pose {
-                bail!(
-                    "{} has no ground-truth pose to start from; localise it with `planloc localise --initial-pose` and pass --poses FILE.csv",
-                    args.bag.display()
-                );
-            }
             let segmentation = match &args.segmentation {
                 SegmentationArg::None => Segmentation::None,
                 SegmentationArg::Model(path) => Segmentation::Model(Arc::new(
@@ -240,13 +246,23 @@ pub fn run(args: PseudolabelArgs) -> Result<()> {
                         .with_context(|| format!("loading the segmentation model {}", path.display()))?,
                 )),
             };
-            let options = LocaliseOptions { icp: config.icp.clone(), segmentation, initial_map_from_lidar: None };
+            let options = LocaliseOptions {
+                icp: config.icp.clone(),
+                tracking: config.tracking.clone(),
+                segmentation,
+                initial: InitialPose::Search,
+            };
             let bar = progress(sensors.scan_count(), "localise");
             let (frames, report) = localise_bag(&plan, &sensors, &options, |_| bar.inc(1))?;
             bar.finish_and_clear();
             tracing::info!("localised {} scans, {} failed", report.frames, report.failures);
             PoseSource::Given(
-                frames.iter().filter(|p| p.failure.is_none()).map(|p| (p.index, p.map_from_lidar)).collect(),
+                // Only poses the tracker trusts: a wrong pose makes wrong labels.
+                frames
+                    .iter()
+                    .filter(|p| p.failure.is_none() && p.health.state == TrackingState::Tracking)
+                    .map(|p| (p.index, p.map_from_lidar))
+                    .collect(),
             )
         }
     };

@@ -28,10 +28,11 @@ use planloc_cloud::{StageData, StageEpoch, TaskSamples, adaptation_config, memor
 use planloc_config::{CloudConfig, ContinualConfig, EdgeConfig, Strategy, TrainingConfig};
 use planloc_data::{DatasetKind, LabelChoice, ReadOptions, read_dataset};
 use planloc_edge::floorplan::Floorplan;
-use planloc_edge::localise::{LocaliseOptions, Segmentation, localise_bag};
+use planloc_edge::localise::{InitialPose, LocaliseOptions, Segmentation, localise_bag};
 use planloc_edge::pseudolabel::run::{PoseSource, PseudolabelRun, PseudolabelSummary};
 use planloc_edge::segmenter::ModelSegmenter;
 use planloc_edge::sensors::BagSensors;
+use planloc_edge::tracking::TrackingState;
 use planloc_model::{
     FastScnn, FastScnnConfig, Sample, TrainConfig, cpu_device, evaluate_regions, holdout_split, no_extra_loss,
     resize_labels_nearest, resize_rgb_bilinear,
@@ -536,7 +537,12 @@ fn pseudolabel_sim(
                     Some(s) => Segmentation::Model(Arc::clone(s)),
                     None => Segmentation::None,
                 };
-                let options = LocaliseOptions { icp: edge.icp.clone(), segmentation, initial_map_from_lidar: None };
+                let options = LocaliseOptions {
+                    icp: edge.icp.clone(),
+                    tracking: edge.tracking.clone(),
+                    segmentation,
+                    initial: InitialPose::Search,
+                };
                 let progress = bar(sensors.scan_count(), &format!("localising {name}/{}", trajectory.name));
                 let (frame_poses, report) = localise_bag(&plan, &sensors, &options, |_| progress.inc(1))
                     .with_context(|| format!("localising {}", bag.display()))?;
@@ -549,7 +555,11 @@ fn pseudolabel_sim(
                 );
                 localised.push(json!({"drive": trajectory.name, "report": report}));
                 PoseSource::Given(
-                    frame_poses.iter().filter(|p| p.failure.is_none()).map(|p| (p.index, p.map_from_lidar)).collect(),
+                    frame_poses
+                        .iter()
+                        .filter(|p| p.failure.is_none() && p.health.state == TrackingState::Tracking)
+                        .map(|p| (p.index, p.map_from_lidar))
+                        .collect(),
                 )
             }
         };

@@ -22,5 +22,5 @@ pub use codec::{DecodeError, EncodeError, Message, WIRE_SCHEMA, decode, encode};
 pub use floorplan::{FloorplanId, FloorplanIdError};
 pub use keys::{Key, KeyError};
 pub use label::{LabelError, LabelMask};
-pub use pose::Pose;
+pub use pose::{Pose, compose, relative, renormalised};
 pub use robot_to_cloud::{LocalisationHealth, PseudolabelFrame, RobotStatus};

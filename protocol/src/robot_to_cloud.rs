@@ -66,6 +66,16 @@ pub struct LocalisationHealth {
     pub failures: u64,
     /// Why the last failure happened, if any.
     pub last_failure: Option<String>,
+    /// The tracker's state at the last scan: `tracking`, `weak` (a direction barely
+    /// constrained), `suspect` (a bad scan) or `lost`. Absent from robots of before it.
+    #[serde(default)]
+    pub state: Option<String>,
+    /// Times the robot declared itself lost.
+    #[serde(default)]
+    pub losses: u64,
+    /// Times a search found it again (the initial one included).
+    #[serde(default)]
+    pub relocalisations: u64,
 }
 
 /// A robot's periodic status (key `robot/<robot>/status`).

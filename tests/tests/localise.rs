@@ -1,10 +1,10 @@
 //! Localisation in the floorplan on simulated recordings: the accuracy the paper's pipeline
 //! reaches with oracle segmentation, why segmenting matters, and bad bags.
 
-use nalgebra::{Isometry3, Translation3, UnitQuaternion};
-use planloc_config::{IcpConfig, SensorTopics};
+use nalgebra::{Translation3, UnitQuaternion};
+use planloc_config::{IcpConfig, SensorTopics, TrackingConfig};
 use planloc_edge::floorplan::Floorplan;
-use planloc_edge::localise::{LocaliseOptions, LocaliseReport, Segmentation, localise_bag};
+use planloc_edge::localise::{InitialPose, LocaliseOptions, LocaliseReport, Segmentation, localise_bag};
 use planloc_edge::sensors::BagSensors;
 use planloc_sim::{SimConfig, Style};
 use std::path::Path;
@@ -16,10 +16,11 @@ fn record(style: Style, seed: u64, frames: usize, dir: &Path) {
     planloc_sim::simulate(&config, dir, &|_, _| {}).expect("simulate");
 }
 
-fn localise(dir: &Path, segmentation: Segmentation, initial: Option<Isometry3<f64>>) -> LocaliseReport {
+fn localise(dir: &Path, segmentation: Segmentation, initial: InitialPose) -> LocaliseReport {
     let plan = Floorplan::load(&dir.join("floorplan.ply")).unwrap();
     let sensors = BagSensors::open(&dir.join("drive-0"), &SensorTopics::default()).unwrap();
-    let options = LocaliseOptions { icp: IcpConfig::default(), segmentation, initial_map_from_lidar: initial };
+    let options =
+        LocaliseOptions { icp: IcpConfig::default(), tracking: TrackingConfig::default(), segmentation, initial };
     let (_, report) = localise_bag(&plan, &sensors, &options, |_| {}).unwrap();
     eprintln!("{}: {report:?}", dir.display());
     report
@@ -30,10 +31,10 @@ fn with_oracle_segmentation_the_median_xy_error_is_under_30_mm_in_every_target_s
     for (style, seed) in [(Style::Garage, 11), (Style::Construction, 12), (Style::Office, 13)] {
         let dir = tempfile::tempdir().unwrap();
         record(style, seed, 30, dir.path());
-        let report = localise(dir.path(), Segmentation::GroundTruth, None);
+        let report = localise(dir.path(), Segmentation::GroundTruth, InitialPose::Search);
         assert_eq!(report.frames, 30, "{style}");
         assert_eq!(report.failures, 0, "{style}: {report:?}");
-        let error = report.xy_error_mm.unwrap();
+        let error = report.tracking.xy_error_mm.unwrap();
         assert!(error.median < 30.0, "{style}: median x-y error {} mm", error.median);
     }
 }
@@ -47,8 +48,8 @@ fn localisation_converges_from_a_start_0_3_m_and_5_degrees_off() {
     let start = Translation3::new(0.21, -0.21, 0.0)
         * first_truth
         * UnitQuaternion::from_euler_angles(0.0, 0.0, 5f64.to_radians());
-    let report = localise(dir.path(), Segmentation::GroundTruth, Some(start));
-    let error = report.xy_error_mm.unwrap();
+    let report = localise(dir.path(), Segmentation::GroundTruth, InitialPose::Given(start));
+    let error = report.tracking.xy_error_mm.unwrap();
     assert!(error.median < 30.0, "median x-y error {} mm after a 0.3 m / 5 degree start offset", error.median);
 }
 
@@ -74,7 +75,12 @@ fn the_height_holds_in_a_cluttered_garage_seen_by_a_sparse_lidar() {
     let sensors = BagSensors::open(&dir.path().join("drive-0"), &SensorTopics::default()).unwrap();
     for segmentation in [Segmentation::None, Segmentation::GroundTruth] {
         let name = segmentation.name();
-        let options = LocaliseOptions { icp: IcpConfig::default(), segmentation, initial_map_from_lidar: None };
+        let options = LocaliseOptions {
+            icp: IcpConfig::default(),
+            tracking: TrackingConfig::default(),
+            segmentation,
+            initial: InitialPose::Search,
+        };
         let (poses, _) = localise_bag(&plan, &sensors, &options, |_| {}).unwrap();
         assert_eq!(poses.len(), 6);
         for pose in &poses {
@@ -89,9 +95,9 @@ fn the_height_holds_in_a_cluttered_garage_seen_by_a_sparse_lidar() {
 fn in_a_cluttered_building_no_segmentation_is_worse_than_oracle_segmentation() {
     let dir = tempfile::tempdir().unwrap();
     record(Style::Office, 31, 40, dir.path());
-    let gt = localise(dir.path(), Segmentation::GroundTruth, None);
-    let none = localise(dir.path(), Segmentation::None, None);
-    let (gt_error, none_error) = (gt.xy_error_mm.unwrap(), none.xy_error_mm.unwrap());
+    let gt = localise(dir.path(), Segmentation::GroundTruth, InitialPose::GroundTruth);
+    let none = localise(dir.path(), Segmentation::None, InitialPose::GroundTruth);
+    let (gt_error, none_error) = (gt.tracking.xy_error_mm.unwrap(), none.tracking.xy_error_mm.unwrap());
     assert!(
         none_error.mean > 1.5 * gt_error.mean || none.failures > gt.failures,
         "none {none_error:?} ({} failures) vs gt {gt_error:?} ({} failures)",
@@ -133,8 +139,12 @@ fn malformed_and_empty_scans_are_counted_not_fatal_and_missing_cameras_are_named
     let sensors = BagSensors::open(&broken, &SensorTopics::default()).unwrap();
     assert_eq!(sensors.missing_cameras.len(), 3, "the bag has no camera topics: {:?}", sensors.missing_cameras);
     assert!(sensors.missing_cameras[0].1.contains("/cam0/image_raw"));
-    let options =
-        LocaliseOptions { icp: IcpConfig::default(), segmentation: Segmentation::None, initial_map_from_lidar: None };
+    let options = LocaliseOptions {
+        icp: IcpConfig::default(),
+        tracking: TrackingConfig::default(),
+        segmentation: Segmentation::None,
+        initial: InitialPose::GroundTruth,
+    };
     let (poses, report) = localise_bag(&plan, &sensors, &options, |_| {}).unwrap();
     assert_eq!(report.skipped_frames, 2, "wrong point_step and truncated data are skipped: {report:?}");
     assert_eq!(report.frames, 4);

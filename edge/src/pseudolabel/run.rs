@@ -139,7 +139,7 @@ impl Iterator for PseudolabelRun<'_> {
                 .filter_map(|((calibration, image), pseudolabel)| {
                     Some(LabelledImage {
                         camera: calibration.name.clone(),
-                        map_from_camera: map_from_lidar * calibration.lidar_from_camera,
+                        map_from_camera: planloc_protocol::compose(&map_from_lidar, &calibration.lidar_from_camera),
                         image: image?,
                         pseudolabel: pseudolabel?,
                     })

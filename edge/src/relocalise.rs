@@ -1,0 +1,448 @@
+//! Finding the robot in the plan with no pose to start from: global localisation when a mission
+//! starts, and the search a lost robot runs to find itself again.
+//!
+//! The choice: a branch-and-bound correlative scan matcher over (x, y, yaw), after Olson's
+//! correlative matching (ICRA 2009) and Cartographer's branch and bound (Hess et al., ICRA 2016).
+//! - The plan is a known, fixed map, so a search over the map needs no particles to keep alive
+//!   and cannot lose the true pose by resampling (AMCL's weakness at start-up and after a
+//!   kidnap). Branch and bound returns the best-scoring poses of the whole window exactly, at
+//!   the grid's resolution, and its cost depends on how distinct the best pose is, not on the
+//!   building's size: an office takes well under a second on two cores.
+//! - Scan-context style descriptors need a database of places visited before; a plan gives
+//!   none without rendering views, and they do not say how well a pose fits.
+//! - A robot stands on the floor and its LiDAR is close to level, so roll, pitch and height
+//!   are known well enough for ICP to finish from: only x, y and yaw are searched. The scan's
+//!   returns on vertical surfaces (walls, columns, doors) are matched against the plan's
+//!   vertical surfaces seen from above ([`WallMap`]). ICP against the full 3D plan then refines
+//!   all six degrees of freedom, and the tracker accepts a candidate only if the refined pose
+//!   fits the plan as a tracked scan does (`tracking.rs`).
+//!
+//! Local recovery is the same search in a window around the last good pose, widened step by
+//! step; a global search is the window of the whole plan.
+
+use crate::icp::PreparedScan;
+use nalgebra::{Point2, Point3, UnitQuaternion, Vector2};
+use planloc_mesh::TriangleMesh;
+use rayon::prelude::*;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Cell edge of the wall map, metres: ICP converges from a tenth of a metre, and a coarser grid
+/// would merge a corridor's two walls.
+pub const WALL_MAP_CELL_M: f64 = 0.1;
+
+/// The spread of a wall's likelihood around it, metres: the map's cell plus the LiDAR's noise
+/// and the plan's inaccuracy.
+const WALL_SIGMA_M: f64 = 0.12;
+
+/// Plan surfaces steeper than this (|normal z| below it) count as walls.
+const MAX_WALL_NORMAL_Z: f64 = 0.5;
+
+/// Walls are taken between these heights above the plan's lowest point, metres: a single
+/// storey as a LiDAR on a robot sees it (parapets and kerbs below, roof structure above are
+/// left out).
+const WALL_BAND_M: (f64, f64) = (0.2, 2.5);
+
+/// Coarsest level of the search: blocks of 2^6 cells (6.4 m).
+const TOP_LEVEL: usize = 6;
+
+/// At most this many scan points are scored (spread evenly over the scan).
+const MAX_SEARCH_POINTS: usize = 800;
+
+/// The plan's walls seen from above: each cell holds how likely a return from a vertical
+/// surface is there (1 on a wall, a Gaussian of the distance to it), and level h holds the
+/// maximum over the 2^h by 2^h cells from each cell up, which bounds every pose in a block.
+pub struct WallMap {
+    /// Corner of cell (0, 0), metres.
+    origin: Point2<f64>,
+    width: usize,
+    height: usize,
+    levels: Vec<Vec<f32>>,
+    /// The plan's lowest point: its floor, for a single storey.
+    pub floor_z_m: f64,
+}
+
+impl WallMap {
+    /// Builds the map of `plan`'s vertical surfaces. `None` when the plan has none.
+    pub fn new(plan: &TriangleMesh) -> Option<WallMap> {
+        if plan.triangle_count() == 0 {
+            return None;
+        }
+        let (min, max) = plan.bounds();
+        let margin_m = 1.0;
+        let origin = Point2::new(min.x - margin_m, min.y - margin_m);
+        let width = (((max.x - min.x) + 2.0 * margin_m) / WALL_MAP_CELL_M).ceil() as usize + 1;
+        let height = (((max.y - min.y) + 2.0 * margin_m) / WALL_MAP_CELL_M).ceil() as usize + 1;
+        // Bound the allocation: a plan in millimetres by mistake would ask for terabytes.
+        if width.checked_mul(height).is_none_or(|cells| cells > 50_000_000) {
+            tracing::warn!("the plan spans {:.0} x {:.0} m: too large for the wall map", max.x - min.x, max.y - min.y);
+            return None;
+        }
+        let (band_low, band_high) = (min.z + WALL_BAND_M.0, min.z + WALL_BAND_M.1);
+        let mut wall = vec![false; width * height];
+        let spacing = WALL_MAP_CELL_M / 2.0;
+        for t in 0..plan.triangle_count() {
+            if plan.triangle_normal(t).z.abs() >= MAX_WALL_NORMAL_Z {
+                continue;
+            }
+            let [a, b, c] = plan.triangle(t);
+            if a.z.max(b.z).max(c.z) < band_low || a.z.min(b.z).min(c.z) > band_high {
+                continue;
+            }
+            let longest = (b - a).norm().max((c - a).norm()).max((c - b).norm());
+            let n = ((longest / spacing).ceil() as usize).clamp(1, 100_000);
+            for i in 0..=n {
+                for j in 0..=(n - i) {
+                    let p = a + (b - a) * (i as f64 / n as f64) + (c - a) * (j as f64 / n as f64);
+                    if p.z < band_low || p.z > band_high {
+                        continue;
+                    }
+                    let (cx, cy) =
+                        (((p.x - origin.x) / WALL_MAP_CELL_M) as usize, ((p.y - origin.y) / WALL_MAP_CELL_M) as usize);
+                    if cx < width && cy < height {
+                        wall[cy * width + cx] = true;
+                    }
+                }
+            }
+        }
+        if !wall.contains(&true) {
+            return None;
+        }
+        let squared_cells = squared_distance_transform(&wall, width, height);
+        let two_sigma_sq = 2.0 * (WALL_SIGMA_M / WALL_MAP_CELL_M).powi(2);
+        let base: Vec<f32> = squared_cells.iter().map(|&d| (-d / two_sigma_sq).exp() as f32).collect();
+        let mut levels = vec![base];
+        for h in 1..=TOP_LEVEL {
+            let below = &levels[h - 1];
+            let s = 1 << (h - 1);
+            let at = |x: usize, y: usize| if x < width && y < height { below[y * width + x] } else { 0.0 };
+            let level: Vec<f32> = (0..width * height)
+                .map(|i| {
+                    let (x, y) = (i % width, i / width);
+                    at(x, y).max(at(x + s, y)).max(at(x, y + s)).max(at(x + s, y + s))
+                })
+                .collect();
+            levels.push(level);
+        }
+        Some(WallMap { origin, width, height, levels, floor_z_m: min.z })
+    }
+
+    /// The likelihood at a point (level 0), 0 outside the map.
+    pub fn likelihood(&self, p: &Point2<f64>) -> f64 {
+        let (x, y) = ((p.x - self.origin.x) / WALL_MAP_CELL_M, (p.y - self.origin.y) / WALL_MAP_CELL_M);
+        if x < 0.0 || y < 0.0 || x >= self.width as f64 || y >= self.height as f64 {
+            return 0.0;
+        }
+        f64::from(self.levels[0][y as usize * self.width + x as usize])
+    }
+
+    /// The map's extent, metres: (min corner, max corner).
+    pub fn bounds(&self) -> (Point2<f64>, Point2<f64>) {
+        let size = Vector2::new(self.width as f64, self.height as f64) * WALL_MAP_CELL_M;
+        (self.origin, self.origin + size)
+    }
+
+    fn score(&self, level: usize, cx: i64, cy: i64, offsets: &[(i64, i64)]) -> f32 {
+        let grid = &self.levels[level];
+        let (w, h) = (self.width as i64, self.height as i64);
+        offsets
+            .iter()
+            .map(|&(ox, oy)| {
+                let (x, y) = (cx + ox, cy + oy);
+                if x >= 0 && y >= 0 && x < w && y < h { grid[(y * w + x) as usize] } else { 0.0 }
+            })
+            .sum()
+    }
+}
+
+/// Exact squared Euclidean distance (in cells) from each cell to the nearest `true` one:
+/// Felzenszwalb and Huttenlocher's lower envelope of parabolas, by columns then rows.
+fn squared_distance_transform(occupied: &[bool], width: usize, height: usize) -> Vec<f64> {
+    const FAR: f64 = 1e12;
+    let mut grid: Vec<f64> = occupied.iter().map(|&o| if o { 0.0 } else { FAR }).collect();
+    let mut line = Vec::new();
+    for x in 0..width {
+        line.clear();
+        line.extend((0..height).map(|y| grid[y * width + x]));
+        let out = distance_1d(&line);
+        for (y, v) in out.into_iter().enumerate() {
+            grid[y * width + x] = v;
+        }
+    }
+    for y in 0..height {
+        let out = distance_1d(&grid[y * width..(y + 1) * width]);
+        grid[y * width..(y + 1) * width].copy_from_slice(&out);
+    }
+    grid
+}
+
+/// One line of the distance transform: min over q of (p - q)^2 + f(q).
+fn distance_1d(f: &[f64]) -> Vec<f64> {
+    let n = f.len();
+    let mut out = vec![0.0; n];
+    let mut vertices = vec![0usize; n];
+    let mut bounds = vec![0.0f64; n + 1];
+    let mut k = 0;
+    bounds[0] = f64::NEG_INFINITY;
+    bounds[1] = f64::INFINITY;
+    let intersection =
+        |q: usize, v: usize| ((f[q] + (q * q) as f64) - (f[v] + (v * v) as f64)) / (2.0 * q as f64 - 2.0 * v as f64);
+    for q in 1..n {
+        let mut s = intersection(q, vertices[k]);
+        while s <= bounds[k] {
+            k -= 1;
+            s = intersection(q, vertices[k]);
+        }
+        k += 1;
+        vertices[k] = q;
+        bounds[k] = s;
+        bounds[k + 1] = f64::INFINITY;
+    }
+    k = 0;
+    for (q, value) in out.iter_mut().enumerate() {
+        while bounds[k + 1] < q as f64 {
+            k += 1;
+        }
+        let v = vertices[k];
+        *value = (q as f64 - v as f64).powi(2) + f[v];
+    }
+    out
+}
+
+/// The part of a scan the search scores: returns from vertical surfaces, seen from above in a
+/// level frame (the LiDAR's frame with roll and pitch taken out).
+#[derive(Debug, Clone)]
+pub struct SearchScan {
+    pub points_xy: Vec<Vector2<f64>>,
+    /// Farthest point, metres (sets the yaw step).
+    pub max_range_m: f64,
+    /// The LiDAR's height above the floor it stands on, from the scan's floor returns.
+    pub lidar_height_m: Option<f64>,
+}
+
+impl SearchScan {
+    /// `level_from_lidar`: the LiDAR's roll and pitch (identity for a level sensor).
+    pub fn new(scan: &PreparedScan, level_from_lidar: &UnitQuaternion<f64>) -> SearchScan {
+        let mut walls = Vec::new();
+        let mut floor_depths = Vec::new();
+        for (p, n) in scan.points_lidar.iter().zip(&scan.normals_lidar) {
+            let Some(n) = n else { continue };
+            let (p, n) = (level_from_lidar * p, level_from_lidar * n);
+            let range_xy = p.xy().coords.norm();
+            if n.z.abs() < MAX_WALL_NORMAL_Z && range_xy > 0.3 {
+                walls.push(p.xy().coords);
+            } else if n.z.abs() > 0.9 && p.z < -0.2 {
+                floor_depths.push(-p.z);
+            }
+        }
+        // One point per map cell: a wall near the sensor would outweigh the rest.
+        let mut seen = std::collections::HashSet::new();
+        walls.retain(|p| seen.insert(((p.x / WALL_MAP_CELL_M).floor() as i64, (p.y / WALL_MAP_CELL_M).floor() as i64)));
+        let stride = walls.len().div_ceil(MAX_SEARCH_POINTS).max(1);
+        let points_xy: Vec<Vector2<f64>> = walls.into_iter().step_by(stride).collect();
+        let max_range_m = points_xy.iter().map(|p| p.norm()).fold(0.0, f64::max);
+        let lidar_height_m = (!floor_depths.is_empty()).then(|| {
+            floor_depths.sort_by(f64::total_cmp);
+            floor_depths[floor_depths.len() / 2]
+        });
+        SearchScan { points_xy, max_range_m, lidar_height_m }
+    }
+}
+
+/// Where to search: a square of `radius_m` around `center_xy` (infinite: the whole plan) and
+/// yaws within `yaw_half_range_rad` of `yaw_rad` (pi: every heading).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SearchWindow {
+    pub center_xy: Point2<f64>,
+    pub radius_m: f64,
+    pub yaw_rad: f64,
+    pub yaw_half_range_rad: f64,
+}
+
+impl SearchWindow {
+    pub const GLOBAL: SearchWindow = SearchWindow {
+        center_xy: Point2::new(0.0, 0.0),
+        radius_m: f64::INFINITY,
+        yaw_rad: 0.0,
+        yaw_half_range_rad: std::f64::consts::PI,
+    };
+}
+
+/// A pose the search found: the LiDAR's position and heading, and the mean wall likelihood of
+/// the scan's points there (0 to 1).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Candidate {
+    pub xy: Point2<f64>,
+    pub yaw_rad: f64,
+    pub score: f64,
+}
+
+/// Candidates closer than this (and this much yaw) are one place.
+const DISTINCT_M: f64 = 1.0;
+const DISTINCT_RAD: f64 = 0.35;
+
+/// The `keep` best distinct poses of `scan` in `window` scoring at least `min_score`, best
+/// first.
+pub fn search(map: &WallMap, scan: &SearchScan, window: &SearchWindow, keep: usize, min_score: f64) -> Vec<Candidate> {
+    let n = scan.points_xy.len();
+    if n == 0 || keep == 0 {
+        return Vec::new();
+    }
+    // Yaw steps that move the farthest point by at most one cell (Hess et al., eq. 7).
+    let range = scan.max_range_m.clamp(2.0 * WALL_MAP_CELL_M, 15.0);
+    let yaw_step = (1.0 - WALL_MAP_CELL_M.powi(2) / (2.0 * range * range)).acos();
+    let half = window.yaw_half_range_rad.clamp(0.0, std::f64::consts::PI);
+    let yaw_count = if half >= std::f64::consts::PI {
+        (std::f64::consts::TAU / yaw_step).ceil() as i64
+    } else {
+        2 * (half / yaw_step).ceil() as i64 + 1
+    };
+    let first_yaw = if half >= std::f64::consts::PI { 0.0 } else { window.yaw_rad - (yaw_count / 2) as f64 * yaw_step };
+    // The window in cells (candidate positions are cell centres).
+    let cell_of = |v: f64, origin: f64| ((v - origin) / WALL_MAP_CELL_M).floor() as i64;
+    let (lo, hi) = map.bounds();
+    let clamp_x = |v: f64| v.clamp(lo.x, hi.x - 1e-9);
+    let clamp_y = |v: f64| v.clamp(lo.y, hi.y - 1e-9);
+    let r = window.radius_m;
+    let x_range = (
+        cell_of(clamp_x(window.center_xy.x - r), map.origin.x),
+        cell_of(clamp_x(window.center_xy.x + r), map.origin.x),
+    );
+    let y_range = (
+        cell_of(clamp_y(window.center_xy.y - r), map.origin.y),
+        cell_of(clamp_y(window.center_xy.y + r), map.origin.y),
+    );
+
+    let threshold = AtomicU64::new((min_score * n as f64).to_bits());
+    let best: Mutex<Vec<Candidate>> = Mutex::new(Vec::new());
+    let top = 1i64 << TOP_LEVEL;
+    (0..yaw_count).into_par_iter().for_each(|k| {
+        let yaw = first_yaw + k as f64 * yaw_step;
+        let rotation = nalgebra::Rotation2::new(yaw);
+        let offsets: Vec<(i64, i64)> = scan
+            .points_xy
+            .iter()
+            .map(|p| {
+                let q = rotation * p / WALL_MAP_CELL_M;
+                (q.x.round() as i64, q.y.round() as i64)
+            })
+            .collect();
+        // Depth first, best child first (Hess et al., algorithm 3).
+        let mut stack: Vec<(usize, i64, i64, f32)> = Vec::new();
+        let mut y = y_range.0;
+        while y <= y_range.1 {
+            let mut x = x_range.0;
+            while x <= x_range.1 {
+                stack.push((TOP_LEVEL, x, y, map.score(TOP_LEVEL, x, y, &offsets)));
+                x += top;
+            }
+            y += top;
+        }
+        stack.sort_by(|a, b| a.3.total_cmp(&b.3));
+        while let Some((level, x, y, bound)) = stack.pop() {
+            if f64::from(bound) <= f64::from_bits(threshold.load(Ordering::Relaxed)) {
+                continue;
+            }
+            if level == 0 {
+                let candidate = Candidate {
+                    xy: Point2::new(
+                        map.origin.x + (x as f64 + 0.5) * WALL_MAP_CELL_M,
+                        map.origin.y + (y as f64 + 0.5) * WALL_MAP_CELL_M,
+                    ),
+                    yaw_rad: normalise_angle(yaw),
+                    score: f64::from(bound) / n as f64,
+                };
+                let mut best = best.lock().expect("invariant: no panic while holding the lock");
+                insert_distinct(&mut best, candidate, keep);
+                if best.len() == keep {
+                    let worst = best.iter().map(|c| c.score).fold(f64::INFINITY, f64::min);
+                    let floor = (worst * n as f64).max(min_score * n as f64);
+                    threshold.store(floor.to_bits(), Ordering::Relaxed);
+                }
+                continue;
+            }
+            let s = 1i64 << (level - 1);
+            let mut children: Vec<(usize, i64, i64, f32)> = [(0, 0), (s, 0), (0, s), (s, s)]
+                .into_iter()
+                .filter(|&(dx, dy)| x + dx <= x_range.1 && y + dy <= y_range.1)
+                .map(|(dx, dy)| (level - 1, x + dx, y + dy, map.score(level - 1, x + dx, y + dy, &offsets)))
+                .collect();
+            children.sort_by(|a, b| a.3.total_cmp(&b.3));
+            stack.extend(children);
+        }
+    });
+    let mut best = best.into_inner().expect("invariant: no panic while holding the lock");
+    best.sort_by(|a, b| b.score.total_cmp(&a.score));
+    best
+}
+
+/// Adds `candidate` to the `keep` best, merging it with a kept one of the same place.
+fn insert_distinct(best: &mut Vec<Candidate>, candidate: Candidate, keep: usize) {
+    let same_place = |c: &Candidate| {
+        (c.xy - candidate.xy).norm() < DISTINCT_M && normalise_angle(c.yaw_rad - candidate.yaw_rad).abs() < DISTINCT_RAD
+    };
+    if let Some(i) = best.iter().position(same_place) {
+        if candidate.score > best[i].score {
+            best[i] = candidate;
+        }
+        return;
+    }
+    if best.len() < keep {
+        best.push(candidate);
+        return;
+    }
+    let (worst, worst_score) =
+        best.iter().enumerate().map(|(i, c)| (i, c.score)).min_by(|a, b| a.1.total_cmp(&b.1)).expect("keep > 0");
+    if candidate.score > worst_score {
+        best[worst] = candidate;
+    }
+}
+
+/// The angle in (-pi, pi].
+pub fn normalise_angle(a: f64) -> f64 {
+    let wrapped = (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+    if wrapped <= -std::f64::consts::PI { wrapped + std::f64::consts::TAU } else { wrapped }
+}
+
+/// The LiDAR's 3D pose for a candidate: on the floor at the measured height (or `fallback_z_m`
+/// if the scan saw no floor), level.
+pub fn candidate_pose(
+    map: &WallMap,
+    scan: &SearchScan,
+    candidate: &Candidate,
+    fallback_z_m: f64,
+) -> nalgebra::Isometry3<f64> {
+    let z = scan.lidar_height_m.map_or(fallback_z_m, |h| map.floor_z_m + h);
+    nalgebra::Isometry3::from_parts(
+        nalgebra::Translation3::from(Point3::new(candidate.xy.x, candidate.xy.y, z).coords),
+        UnitQuaternion::from_euler_angles(0.0, 0.0, candidate.yaw_rad),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_distance_transform_is_exact() {
+        let (w, h) = (23, 17);
+        let occupied: Vec<bool> = (0..w * h).map(|i| i % 37 == 5 || i == 200).collect();
+        let fast = squared_distance_transform(&occupied, w, h);
+        for i in 0..w * h {
+            let (x, y) = ((i % w) as f64, (i / w) as f64);
+            let brute = (0..w * h)
+                .filter(|&j| occupied[j])
+                .map(|j| (x - (j % w) as f64).powi(2) + (y - (j / w) as f64).powi(2))
+                .fold(f64::INFINITY, f64::min);
+            assert_eq!(fast[i], brute, "cell {i}");
+        }
+    }
+
+    #[test]
+    fn angles_normalise_into_minus_pi_to_pi() {
+        for (a, expected) in [(0.0, 0.0), (3.5, 3.5 - std::f64::consts::TAU), (-3.5, std::f64::consts::TAU - 3.5)] {
+            assert!((normalise_angle(a) - expected).abs() < 1e-12);
+        }
+        assert_eq!(normalise_angle(-std::f64::consts::PI), std::f64::consts::PI);
+    }
+}

@@ -1,0 +1,611 @@
+//! Tracking the robot through a mission, scan by scan: ICP from a constant-velocity prediction,
+//! a health score for every scan, and recovery when the robot is lost.
+//!
+//! Health has three parts: the inlier share (scan points within `inlier_distance_m` of the plan
+//! after registration), the residual, and how well the associations constrain the translation
+//! ([`Constraint`]: a corridor leaves its length free). A scan is bad when ICP fails or its
+//! inlier share drops below an absolute floor or well below the recent good scans' median;
+//! `lost_after_bad_scans` bad scans in a row make the robot lost. A lost robot searches for
+//! itself ([`crate::relocalise`]): in windows around its last good pose, widening, and then
+//! over the whole plan; a candidate is taken only once ICP from it gives a good scan. With no
+//! initial pose the first scan is found the same way, as a real robot must.
+
+use crate::floorplan::Floorplan;
+use crate::icp::{Constraint, IcpFailure, IcpResult, PreparedScan, prepare_scan, register};
+use crate::relocalise::{SearchScan, SearchWindow, candidate_pose, search};
+use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion};
+use planloc_config::{IcpConfig, TrackingConfig};
+use planloc_protocol::{compose, relative};
+use rayon::prelude::*;
+use serde::Serialize;
+use std::collections::VecDeque;
+use std::time::Instant;
+
+/// What the robot knows about its pose at one scan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrackingState {
+    /// The scan fits the plan and pins every direction.
+    Tracking,
+    /// The scan fits, but one horizontal direction is barely constrained (a corridor): the
+    /// pose along it is the prediction's, not a measurement.
+    Weak,
+    /// The scan fits badly; one more and the robot is lost. The pose is the prediction.
+    Suspect,
+    /// Several places fit the scans about as well (repeated rooms after a search): the pose is
+    /// the best of them until the drive tells them apart.
+    Ambiguous,
+    /// Lost: the pose is a guess until a search finds the robot again.
+    Lost,
+}
+
+impl TrackingState {
+    /// Whether this pose is flagged as untrustworthy (everything but `Tracking`).
+    pub fn flagged(self) -> bool {
+        self != TrackingState::Tracking
+    }
+}
+
+/// Which search found (or failed to find) the robot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SearchKind {
+    /// Around the given initial pose.
+    Initial,
+    /// In a window around the last good pose.
+    Local,
+    /// Over the whole plan.
+    Global,
+}
+
+/// One search for the robot's pose.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Relocalisation {
+    /// The last kind tried: the one that found the robot, or `global` when none did.
+    pub kind: SearchKind,
+    pub found: bool,
+    /// Wall time of every search and check of this scan, milliseconds.
+    pub ms: f64,
+    /// Candidates checked by ICP.
+    pub candidates_checked: usize,
+}
+
+/// The health of one scan's pose.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ScanHealth {
+    pub state: TrackingState,
+    /// Share of the (subsampled) scan within `inlier_distance_m` of the plan.
+    pub inlier_share: f64,
+    pub rms_residual_m: f64,
+    /// The translation's constraint weights, ascending ([`Constraint`]), in associations.
+    pub constraint: [f64; 3],
+    /// The barely constrained horizontal direction, when `state` is `weak` (unit, map frame).
+    pub weak_direction_xy: Option<[f64; 2]>,
+    /// Set on scans where the robot searched for itself.
+    pub relocalisation: Option<Relocalisation>,
+    /// The tracker declared itself lost at this scan (the search may have found it at once).
+    pub lost_declared: bool,
+}
+
+/// The result of registering one scan from one start.
+#[derive(Debug, Clone)]
+struct Fit {
+    icp: IcpResult,
+    inlier_share: f64,
+}
+
+impl Fit {
+    fn converged(&self) -> bool {
+        matches!(self.icp.failure, None | Some(IcpFailure::NoConvergence { .. }))
+    }
+}
+
+/// Good scans whose inlier shares set the relative threshold.
+const RECENT_SCANS: usize = 30;
+
+/// A search keeps every candidate whose fit is within this inlier share of the best one.
+const HYPOTHESIS_MARGIN: f64 = 0.1;
+
+/// A hypothesis is dropped once its inlier shares, summed over scans, trail the best one's by
+/// this much.
+const MAX_HYPOTHESIS_DEFICIT: f64 = 0.3;
+
+/// A drift along a weak direction longer than this is checked for aliases ([`Localiser::step`]).
+const ALIAS_CHECK_M: f64 = 0.3;
+
+/// Hypotheses closer than this (and this much yaw) are one.
+const SAME_HYPOTHESIS_M: f64 = 0.5;
+const SAME_HYPOTHESIS_RAD: f64 = 0.2;
+
+/// One place the robot may be: after a search in a building of repeated rooms, several fit
+/// the scan equally well, and only the drive that follows tells them apart.
+#[derive(Debug, Clone)]
+struct Hypothesis {
+    map_from_lidar: Isometry3<f64>,
+    /// previous_from_current of its last step.
+    velocity: Isometry3<f64>,
+    /// How far its inlier shares trail the best hypothesis's, summed over scans.
+    deficit: f64,
+}
+
+/// The localiser of one robot: feed it scans in order.
+#[derive(Debug, Clone)]
+pub struct Localiser {
+    icp: IcpConfig,
+    tracking: TrackingConfig,
+    initial_map_from_lidar: Option<Isometry3<f64>>,
+    /// Where the robot may be, best first; one while tracking, none while lost.
+    hypotheses: Vec<Hypothesis>,
+    /// The pose given for the last scan (good or not).
+    previous: Option<Isometry3<f64>>,
+    /// The last scan's stamp.
+    previous_stamp_ns: Option<u64>,
+    /// The last good pose and the scans since it.
+    last_good: Option<Isometry3<f64>>,
+    /// Every hypothesis at the last good scan: a lost robot searches around each.
+    anchors: Vec<Isometry3<f64>>,
+    scans_since_good: usize,
+    bad_in_row: usize,
+    /// How far the robot moved while weakly constrained: how wrong the pose may be along the
+    /// weak direction when constraints return.
+    weak_drift_m: f64,
+    recent_inlier_shares: VecDeque<f64>,
+}
+
+/// What [`Localiser::step`] gives for one scan.
+#[derive(Debug, Clone)]
+pub struct StepResult {
+    pub map_from_lidar: Isometry3<f64>,
+    pub health: ScanHealth,
+    pub icp_iterations: usize,
+    pub failure: Option<IcpFailure>,
+    /// Points after subsampling.
+    pub points_registered: usize,
+}
+
+/// Why a scan could not be localised at all.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TrackingError {
+    #[error("the plan has no walls to search and no initial pose was given (--initial-pose or tracking.initial_pose)")]
+    NothingToSearch,
+}
+
+impl Localiser {
+    /// `initial_map_from_lidar`: the first scan's pose if known; `None` searches the plan.
+    pub fn new(icp: IcpConfig, tracking: TrackingConfig, initial_map_from_lidar: Option<Isometry3<f64>>) -> Localiser {
+        let initial_map_from_lidar = initial_map_from_lidar.or_else(|| tracking.initial_pose.map(pose_from_xyz_yaw));
+        Localiser {
+            icp,
+            tracking,
+            initial_map_from_lidar,
+            hypotheses: Vec::new(),
+            previous: None,
+            previous_stamp_ns: None,
+            last_good: None,
+            anchors: Vec::new(),
+            scans_since_good: 0,
+            bad_in_row: 0,
+            weak_drift_m: 0.0,
+            recent_inlier_shares: VecDeque::with_capacity(RECENT_SCANS),
+        }
+    }
+
+    /// Localises one scan (stamped `stamp_ns`) from the points segmentation kept.
+    pub fn step(
+        &mut self,
+        plan: &Floorplan,
+        stamp_ns: u64,
+        points_lidar: &[Point3<f64>],
+    ) -> Result<StepResult, TrackingError> {
+        // The scan period bounds the motion model (0.2 s, 5 Hz, until two stamps are seen).
+        let period_s = self
+            .previous_stamp_ns
+            .map_or(0.2, |previous| stamp_ns.saturating_sub(previous) as f64 * 1e-9)
+            .clamp(0.01, 1.0);
+        self.previous_stamp_ns = Some(stamp_ns);
+        let scan = prepare_scan(points_lidar, &self.icp);
+        if self.previous.is_none() {
+            return match self.initial_map_from_lidar {
+                Some(initial) => {
+                    let fit = self.fit(plan, &scan, &initial);
+                    if self.is_good(&fit) {
+                        let hypothesis =
+                            Hypothesis { map_from_lidar: initial, velocity: Isometry3::identity(), deficit: 0.0 };
+                        Ok(self.take(vec![(hypothesis, fit)], None, &scan))
+                    } else {
+                        tracing::info!("the initial pose does not fit the scan: searching around it");
+                        self.last_good = Some(initial);
+                        self.anchors = vec![initial];
+                        self.recover(plan, &scan, SearchKind::Initial)
+                    }
+                }
+                None => self.recover(plan, &scan, SearchKind::Global),
+            };
+        }
+        if self.hypotheses.is_empty() {
+            return self.recover(plan, &scan, SearchKind::Local);
+        }
+        // Every hypothesis from its own prediction.
+        let predictions: Vec<Isometry3<f64>> = self
+            .hypotheses
+            .iter()
+            .map(|h| compose(&h.map_from_lidar, &limit_motion(&h.velocity, &self.tracking, period_s)))
+            .collect();
+        let fits: Vec<Fit> = predictions.iter().map(|prediction| self.fit(plan, &scan, prediction)).collect();
+        let good: Vec<(Hypothesis, Fit)> = self
+            .hypotheses
+            .iter()
+            .zip(fits.iter())
+            .filter(|(_, fit)| self.is_good(fit))
+            .map(|(h, fit)| {
+                let velocity = relative(&h.map_from_lidar, &fit.icp.map_from_lidar);
+                (Hypothesis { map_from_lidar: fit.icp.map_from_lidar, velocity, deficit: h.deficit }, fit.clone())
+            })
+            .collect();
+        if !good.is_empty() {
+            let result = self.take(good, None, &scan);
+            return Ok(self.check_after_weak(plan, &scan, result));
+        }
+        self.bad_in_row += 1;
+        self.scans_since_good += 1;
+        let best = &fits[0];
+        if self.bad_in_row >= self.tracking.lost_after_bad_scans {
+            tracing::warn!(
+                "lost: {} bad scans in a row (inlier share {:.2}, {})",
+                self.bad_in_row,
+                best.inlier_share,
+                best.icp.failure.as_ref().map_or("ICP converged".into(), |f| f.to_string())
+            );
+            self.hypotheses.clear();
+            let mut result = self.recover(plan, &scan, SearchKind::Local)?;
+            result.health.lost_declared = true;
+            return Ok(result);
+        }
+        // One bad scan: keep predicting.
+        for (h, prediction) in self.hypotheses.iter_mut().zip(&predictions) {
+            h.map_from_lidar = *prediction;
+        }
+        self.previous = Some(predictions[0]);
+        Ok(StepResult {
+            map_from_lidar: predictions[0],
+            health: health_of(best, TrackingState::Suspect, None, &self.icp),
+            icp_iterations: best.icp.iterations,
+            failure: best.icp.failure.clone(),
+            points_registered: scan.points_lidar.len(),
+        })
+    }
+
+    /// After a stretch of weak scans the pose along the weak direction is the motion model's
+    /// guess; when the scan constrains it again, ICP takes the nearest match, which in a
+    /// corridor of repeated doors may be the wrong one. So the first constrained scan after a
+    /// drift of more than `ALIAS_CHECK_M` searches a window as wide as the drift, and every
+    /// place that fits as well becomes a hypothesis (flagged ambiguous until resolved).
+    fn check_after_weak(&mut self, plan: &Floorplan, scan: &PreparedScan, result: StepResult) -> StepResult {
+        match result.health.state {
+            TrackingState::Weak => {
+                self.weak_drift_m += self.hypotheses.first().map_or(0.0, |h| h.velocity.translation.vector.norm());
+                result
+            }
+            TrackingState::Tracking if self.weak_drift_m > ALIAS_CHECK_M => {
+                let started = Instant::now();
+                let pose = result.map_from_lidar;
+                let (roll, pitch, yaw) = pose.rotation.euler_angles();
+                let window = SearchWindow {
+                    center_xy: Point2::new(pose.translation.x, pose.translation.y),
+                    radius_m: self.weak_drift_m + 0.5,
+                    yaw_rad: yaw,
+                    yaw_half_range_rad: 15f64.to_radians(),
+                };
+                tracing::info!(
+                    "constrained again after {:.1} m of weak scans: checking for aliases",
+                    self.weak_drift_m
+                );
+                self.weak_drift_m = 0.0;
+                let search_scan = SearchScan::new(scan, &UnitQuaternion::from_euler_angles(roll, pitch, 0.0));
+                let levels = [(SearchKind::Local, vec![window])];
+                self.search_levels(plan, scan, &search_scan, &levels, started).unwrap_or(result)
+            }
+            _ => {
+                self.weak_drift_m = 0.0;
+                result
+            }
+        }
+    }
+
+    /// Registers the scan from `prior` and scores the fit.
+    fn fit(&self, plan: &Floorplan, scan: &PreparedScan, prior: &Isometry3<f64>) -> Fit {
+        let icp = register(&plan.index, scan, prior, &self.icp);
+        let inlier_share = inlier_share(plan, scan, &icp.map_from_lidar, self.tracking.inlier_distance_m);
+        Fit { icp, inlier_share }
+    }
+
+    /// Whether a fit is good enough to track on.
+    fn is_good(&self, fit: &Fit) -> bool {
+        if !fit.converged() || !(fit.inlier_share >= self.tracking.min_inlier_share) {
+            return false;
+        }
+        match self.recent_median_share() {
+            Some(median) => fit.inlier_share >= self.tracking.min_inlier_share_of_recent * median,
+            None => true,
+        }
+    }
+
+    fn recent_median_share(&self) -> Option<f64> {
+        if self.recent_inlier_shares.len() < 5 {
+            return None;
+        }
+        let mut shares: Vec<f64> = self.recent_inlier_shares.iter().copied().collect();
+        shares.sort_by(f64::total_cmp);
+        Some(shares[shares.len() / 2])
+    }
+
+    /// Takes the good hypotheses of this scan (each with its fit): scores them against the best,
+    /// drops those that trail too far, merges those that meet, and gives the best one's pose.
+    fn take(
+        &mut self,
+        mut good: Vec<(Hypothesis, Fit)>,
+        relocalisation: Option<Relocalisation>,
+        scan: &PreparedScan,
+    ) -> StepResult {
+        let best_share = good.iter().map(|(_, fit)| fit.inlier_share).fold(0.0, f64::max);
+        for (h, fit) in &mut good {
+            h.deficit += best_share - fit.inlier_share;
+        }
+        good.retain(|(h, _)| h.deficit <= MAX_HYPOTHESIS_DEFICIT);
+        good.sort_by(|a, b| a.0.deficit.total_cmp(&b.0.deficit));
+        let mut kept: Vec<(Hypothesis, Fit)> = Vec::new();
+        for (h, fit) in good {
+            let same = |k: &(Hypothesis, Fit)| {
+                let d = relative(&k.0.map_from_lidar, &h.map_from_lidar);
+                d.translation.vector.norm() < SAME_HYPOTHESIS_M && d.rotation.angle() < SAME_HYPOTHESIS_RAD
+            };
+            if !kept.iter().any(same) {
+                kept.push((h, fit));
+            }
+        }
+        let (best, fit) = kept[0].clone();
+        if kept.len() > 1 {
+            tracing::debug!(
+                "{} hypotheses: {:?}",
+                kept.len(),
+                kept.iter()
+                    .map(|(h, f)| (
+                        h.map_from_lidar.translation.x,
+                        h.map_from_lidar.translation.y,
+                        f.inlier_share,
+                        h.deficit
+                    ))
+                    .collect::<Vec<_>>()
+            );
+        } else if self.hypotheses.len() > 1 {
+            tracing::info!("one hypothesis left of {}", self.hypotheses.len());
+        }
+        let ambiguous = kept.len() > 1;
+        self.hypotheses = kept.into_iter().map(|(h, _)| h).collect();
+        self.anchors = self.hypotheses.iter().map(|h| h.map_from_lidar).collect();
+        self.previous = Some(best.map_from_lidar);
+        self.last_good = Some(best.map_from_lidar);
+        self.scans_since_good = 0;
+        self.bad_in_row = 0;
+        if !ambiguous {
+            if self.recent_inlier_shares.len() == RECENT_SCANS {
+                self.recent_inlier_shares.pop_front();
+            }
+            self.recent_inlier_shares.push_back(fit.inlier_share);
+        }
+        let state = if ambiguous {
+            TrackingState::Ambiguous
+        } else if weak_direction(&fit.icp.constraint, &self.icp).is_some() {
+            TrackingState::Weak
+        } else {
+            TrackingState::Tracking
+        };
+        StepResult {
+            map_from_lidar: best.map_from_lidar,
+            health: health_of(&fit, state, relocalisation, &self.icp),
+            icp_iterations: fit.icp.iterations,
+            failure: fit.icp.failure,
+            points_registered: scan.points_lidar.len(),
+        }
+    }
+
+    /// Searches for the robot: windows around the last good pose (if any), then the plan.
+    /// Every candidate that fits about as well as the best becomes a hypothesis.
+    fn recover(
+        &mut self,
+        plan: &Floorplan,
+        scan: &PreparedScan,
+        first: SearchKind,
+    ) -> Result<StepResult, TrackingError> {
+        let started = Instant::now();
+        let Some(walls) = &plan.walls else {
+            return match self.previous.or(self.initial_map_from_lidar) {
+                // No map to search: keep predicting, lost.
+                Some(previous) => Ok(self.stay_lost(previous, scan, None)),
+                None => Err(TrackingError::NothingToSearch),
+            };
+        };
+        // The scan levelled with the last known roll and pitch (a robot on a floor).
+        let level_from_lidar = self.last_good.map_or(UnitQuaternion::identity(), |pose| {
+            let (roll, pitch, _) = pose.rotation.euler_angles();
+            UnitQuaternion::from_euler_angles(roll, pitch, 0.0)
+        });
+        let search_scan = SearchScan::new(scan, &level_from_lidar);
+        let fallback_z = self.last_good.map_or(walls.floor_z_m + 1.0, |p| p.translation.z);
+        // Widening levels of windows, one window per anchor, then the whole plan.
+        let mut levels: Vec<(SearchKind, Vec<SearchWindow>)> = Vec::new();
+        let grown = self.tracking.recovery_growth_m_per_scan * self.scans_since_good as f64;
+        let local_kind = if first == SearchKind::Initial { first } else { SearchKind::Local };
+        for (radius, yaw_deg) in self.tracking.recovery_radii_m.iter().zip(&self.tracking.recovery_yaw_deg) {
+            let windows = self
+                .anchors
+                .iter()
+                .map(|anchor| SearchWindow {
+                    center_xy: Point2::new(anchor.translation.x, anchor.translation.y),
+                    radius_m: radius + grown,
+                    yaw_rad: anchor.rotation.euler_angles().2,
+                    yaw_half_range_rad: yaw_deg.to_radians(),
+                })
+                .collect();
+            levels.push((local_kind, windows));
+        }
+        levels.push((SearchKind::Global, vec![SearchWindow::GLOBAL]));
+        let checked = match self.search_levels(plan, scan, &search_scan, &levels, started) {
+            Ok(found) => return Ok(found),
+            Err(checked) => checked,
+        };
+        let ms = started.elapsed().as_secs_f64() * 1e3;
+        let relocalisation = Relocalisation { kind: SearchKind::Global, found: false, ms, candidates_checked: checked };
+        let guess = self.previous.or(self.last_good).unwrap_or_else(|| {
+            Isometry3::from_parts(Translation3::new(0.0, 0.0, fallback_z), UnitQuaternion::identity())
+        });
+        Ok(self.stay_lost(guess, scan, Some(relocalisation)))
+    }
+
+    /// Searches the windows level by level; at the first level where some candidate fits well,
+    /// every candidate about as good becomes a hypothesis. `Err`: none fits, with the number of
+    /// candidates checked.
+    fn search_levels(
+        &mut self,
+        plan: &Floorplan,
+        scan: &PreparedScan,
+        search_scan: &SearchScan,
+        levels: &[(SearchKind, Vec<SearchWindow>)],
+        started: Instant,
+    ) -> Result<StepResult, usize> {
+        let Some(walls) = plan.walls.as_ref() else { return Err(0) };
+        let fallback_z = self.last_good.map_or(walls.floor_z_m + 1.0, |p| p.translation.z);
+        let mut checked = 0;
+        for (kind, windows) in levels {
+            let (kind, window_kind) = (*kind, *kind);
+            let candidates: Vec<_> = windows
+                .iter()
+                .flat_map(|window| search(walls, search_scan, window, self.tracking.search_candidates, 0.1))
+                .collect();
+            checked += candidates.len();
+            // Check every candidate by ICP: the best search score need not be the best 3D fit
+            // (clutter, doors), and repeated rooms score alike.
+            let fits: Vec<Fit> = candidates
+                .par_iter()
+                .map(|c| self.fit(plan, scan, &candidate_pose(walls, search_scan, c, fallback_z)))
+                .collect();
+            for (c, fit) in candidates.iter().zip(&fits) {
+                let p = fit.icp.map_from_lidar.translation;
+                tracing::debug!(
+                    "{window_kind:?} candidate ({:.2}, {:.2}, {:.1} deg) score {:.3} -> ICP ({:.2}, {:.2}) inliers {:.3} {:?}",
+                    c.xy.x,
+                    c.xy.y,
+                    c.yaw_rad.to_degrees(),
+                    c.score,
+                    p.x,
+                    p.y,
+                    fit.inlier_share,
+                    fit.icp.failure
+                );
+            }
+            let good: Vec<Fit> = fits.into_iter().filter(|fit| self.is_good(fit)).collect();
+            let Some(best_share) = good.iter().map(|f| f.inlier_share).reduce(f64::max) else { continue };
+            let hypotheses: Vec<(Hypothesis, Fit)> = good
+                .into_iter()
+                .filter(|fit| fit.inlier_share >= best_share - HYPOTHESIS_MARGIN)
+                .map(|fit| {
+                    let h = Hypothesis {
+                        map_from_lidar: fit.icp.map_from_lidar,
+                        velocity: Isometry3::identity(),
+                        deficit: 0.0,
+                    };
+                    (h, fit)
+                })
+                .collect();
+            let ms = started.elapsed().as_secs_f64() * 1e3;
+            let relocalisation = Relocalisation { kind, found: true, ms, candidates_checked: checked };
+            tracing::info!(
+                "found by the {kind:?} search in {ms:.0} ms (inlier share {best_share:.2}, {} hypotheses of {checked} candidates)",
+                hypotheses.len()
+            );
+            return Ok(self.take(hypotheses, Some(relocalisation), scan));
+        }
+        Err(checked)
+    }
+
+    fn stay_lost(
+        &mut self,
+        guess: Isometry3<f64>,
+        scan: &PreparedScan,
+        relocalisation: Option<Relocalisation>,
+    ) -> StepResult {
+        self.hypotheses.clear();
+        self.scans_since_good += 1;
+        self.previous = Some(guess);
+        StepResult {
+            map_from_lidar: guess,
+            health: ScanHealth {
+                state: TrackingState::Lost,
+                inlier_share: 0.0,
+                rms_residual_m: f64::NAN,
+                constraint: [0.0; 3],
+                weak_direction_xy: None,
+                relocalisation,
+                lost_declared: false,
+            },
+            icp_iterations: 0,
+            failure: None,
+            points_registered: scan.points_lidar.len(),
+        }
+    }
+}
+
+/// The share of `scan`'s points within `inlier_distance_m` of the plan at `map_from_lidar`.
+pub fn inlier_share(
+    plan: &Floorplan,
+    scan: &PreparedScan,
+    map_from_lidar: &Isometry3<f64>,
+    inlier_distance_m: f64,
+) -> f64 {
+    if scan.points_lidar.is_empty() {
+        return 0.0;
+    }
+    let inliers = scan
+        .points_lidar
+        .par_iter()
+        .filter(|p| plan.index.closest_point_within(&(map_from_lidar * *p), inlier_distance_m).is_some())
+        .count();
+    inliers as f64 / scan.points_lidar.len() as f64
+}
+
+/// The horizontal direction a registration barely constrains, if any.
+fn weak_direction(constraint: &Constraint, icp: &IcpConfig) -> Option<[f64; 2]> {
+    let d = constraint.weakest;
+    let horizontal = d.xy().norm();
+    (constraint.weights[0] < icp.min_direction_weight && horizontal > 0.7).then(|| [d.x / horizontal, d.y / horizontal])
+}
+
+fn health_of(fit: &Fit, state: TrackingState, relocalisation: Option<Relocalisation>, icp: &IcpConfig) -> ScanHealth {
+    ScanHealth {
+        state,
+        inlier_share: fit.inlier_share,
+        rms_residual_m: fit.icp.rms_residual_m,
+        constraint: fit.icp.constraint.weights,
+        weak_direction_xy: weak_direction(&fit.icp.constraint, icp),
+        relocalisation,
+        lost_declared: false,
+    }
+}
+
+/// `previous_from_current` cut to the motion model's limits over `period_s`.
+fn limit_motion(motion: &Isometry3<f64>, tracking: &TrackingConfig, period_s: f64) -> Isometry3<f64> {
+    let max_m = tracking.max_speed_mps * period_s;
+    let max_rad = tracking.max_turn_rate_deg_s.to_radians() * period_s;
+    let t = motion.translation.vector;
+    let translation = if t.norm() > max_m { t * (max_m / t.norm()) } else { t };
+    let rotation = match motion.rotation.axis_angle() {
+        Some((axis, angle)) if angle > max_rad => UnitQuaternion::from_axis_angle(&axis, max_rad),
+        _ => motion.rotation,
+    };
+    Isometry3::from_parts(Translation3::from(translation), rotation)
+}
+
+/// `[x_m, y_m, z_m, yaw_deg]` as a level pose.
+pub fn pose_from_xyz_yaw([x, y, z, yaw_deg]: [f64; 4]) -> Isometry3<f64> {
+    Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_deg.to_radians()))
+}
