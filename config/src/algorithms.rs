@@ -112,6 +112,9 @@ pub struct TrackingConfig {
     /// ... and so does one whose share falls below this fraction of the recent good scans'
     /// median (clutter lowers every scan's share; a loss lowers it suddenly).
     pub min_inlier_share_of_recent: f64,
+    /// Below this fraction of the recent median a scan is tracked on but flagged `suspect`:
+    /// a pose sliding off the plan shows first as a sagging share.
+    pub confident_inlier_share_of_recent: f64,
     /// After this many bad scans in a row the robot is lost and searches for itself.
     pub lost_after_bad_scans: usize,
     /// Local recovery windows around the last good pose, tried in order before a global search:
@@ -140,13 +143,14 @@ impl Default for TrackingConfig {
             inlier_distance_m: 0.1,
             min_inlier_share: 0.3,
             min_inlier_share_of_recent: 0.6,
+            confident_inlier_share_of_recent: 0.85,
             lost_after_bad_scans: 2,
             recovery_radii_m: vec![1.5, 5.0],
             recovery_yaw_deg: vec![45.0, 180.0],
             recovery_growth_m_per_scan: 0.4,
             max_speed_mps: 3.0,
             max_turn_rate_deg_s: 180.0,
-            search_candidates: 16,
+            search_candidates: 32,
             initial_pose: None,
         }
     }
@@ -157,6 +161,11 @@ impl TrackingConfig {
         require_positive("tracking.inlier_distance_m", self.inlier_distance_m)?;
         require_range("tracking.min_inlier_share", self.min_inlier_share, 0.0..=1.0)?;
         require_range("tracking.min_inlier_share_of_recent", self.min_inlier_share_of_recent, 0.0..=1.0)?;
+        require_range(
+            "tracking.confident_inlier_share_of_recent",
+            self.confident_inlier_share_of_recent,
+            self.min_inlier_share_of_recent..=1.0,
+        )?;
         if !(1..=100).contains(&self.lost_after_bad_scans) {
             return Err(Problem::new("tracking.lost_after_bad_scans", "must be 1 to 100"));
         }

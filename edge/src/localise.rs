@@ -327,13 +327,14 @@ pub fn localise_frame(
     let step = localiser.step(plan, frame.stamp_ns, points_lidar)?;
     let icp_ms = started.elapsed().as_secs_f64() * 1e3;
     tracing::debug!(
-        "scan {}: {} points, {} registered, {} iterations, {icp_ms:.1} ms, {:?}, inliers {:.2}, rms {:.3} m, constraint {:.3?}, {:?}",
+        "scan {}: {} points, {} registered, {} iterations, {icp_ms:.1} ms, {:?}, inliers {:.2}, through {:.2}, rms {:.3} m, constraint {:.0?}, {:?}",
         frame.index,
         points_lidar.len(),
         step.points_registered,
         step.icp_iterations,
         step.health.state,
         step.health.inlier_share,
+        step.health.see_through_share,
         step.health.rms_residual_m,
         step.health.constraint,
         step.failure

@@ -12,7 +12,7 @@
 
 use crate::floorplan::Floorplan;
 use crate::icp::{Constraint, IcpFailure, IcpResult, PreparedScan, prepare_scan, register};
-use crate::relocalise::{SearchScan, SearchWindow, candidate_pose, search};
+use crate::relocalise::{Candidate, SearchScan, SearchWindow, candidate_pose, search};
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion};
 use planloc_config::{IcpConfig, TrackingConfig};
 use planloc_protocol::{compose, relative};
@@ -30,7 +30,8 @@ pub enum TrackingState {
     /// The scan fits, but one horizontal direction is barely constrained (a corridor): the
     /// pose along it is the prediction's, not a measurement.
     Weak,
-    /// The scan fits badly; one more and the robot is lost. The pose is the prediction.
+    /// The scan fits worse than the recent ones: tracked on, but not trusted; a bad fit (the
+    /// pose is then the prediction), `lost_after_bad_scans` in a row and the robot is lost.
     Suspect,
     /// Several places fit the scans about as well (repeated rooms after a search): the pose is
     /// the best of them until the drive tells them apart.
@@ -61,7 +62,7 @@ pub enum SearchKind {
 /// One search for the robot's pose.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Relocalisation {
-    /// The last kind tried: the one that found the robot, or `global` when none did.
+    /// Where the best fit came from (every kind is searched), or `global` when none fits.
     pub kind: SearchKind,
     pub found: bool,
     /// Wall time of every search and check of this scan, milliseconds.
@@ -76,6 +77,9 @@ pub struct ScanHealth {
     pub state: TrackingState,
     /// Share of the (subsampled) scan within `inlier_distance_m` of the plan.
     pub inlier_share: f64,
+    /// Share of a sample of the scan that lies behind a plan surface (a LiDAR sees no wall
+    /// through; a wrong pose does).
+    pub see_through_share: f64,
     pub rms_residual_m: f64,
     /// The translation's constraint weights, ascending ([`Constraint`]), in associations.
     pub constraint: [f64; 3],
@@ -92,12 +96,22 @@ pub struct ScanHealth {
 struct Fit {
     icp: IcpResult,
     inlier_share: f64,
+    /// Share of sampled scan points that lie behind a plan surface ([`see_through_share`]).
+    see_through_share: f64,
 }
 
 impl Fit {
     fn converged(&self) -> bool {
         matches!(self.icp.failure, None | Some(IcpFailure::NoConvergence { .. }))
     }
+}
+
+/// How far a fit can be trusted ([`Localiser::grade`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Grade {
+    Bad,
+    Doubtful,
+    Confident,
 }
 
 /// Good scans whose inlier shares set the relative threshold.
@@ -108,10 +122,18 @@ const HYPOTHESIS_MARGIN: f64 = 0.1;
 
 /// A hypothesis is dropped once its inlier shares, summed over scans, trail the best one's by
 /// this much.
-const MAX_HYPOTHESIS_DEFICIT: f64 = 0.3;
+const MAX_HYPOTHESIS_DEFICIT: f64 = 0.6;
 
-/// A drift along a weak direction longer than this is checked for aliases ([`Localiser::step`]).
-const ALIAS_CHECK_M: f64 = 0.3;
+/// After this many weak or suspect scans in a row the next confident one is checked for
+/// aliases ([`Localiser::check_after_uncertain`]).
+const ALIAS_CHECK_SCANS: usize = 3;
+
+/// The window around a prediction that [`Localiser::refit_by_search`] searches.
+const REFIT_RADIUS_M: f64 = 1.0;
+const REFIT_YAW_RAD: f64 = std::f64::consts::FRAC_PI_4;
+
+/// What a bad scan adds to a hypothesis's deficit while it coasts.
+const COASTING_DEFICIT: f64 = 0.15;
 
 /// Hypotheses closer than this (and this much yaw) are one.
 const SAME_HYPOTHESIS_M: f64 = 0.5;
@@ -126,6 +148,8 @@ struct Hypothesis {
     velocity: Isometry3<f64>,
     /// How far its inlier shares trail the best hypothesis's, summed over scans.
     deficit: f64,
+    /// It fitted badly at the last scan and coasts on its prediction (one scan only).
+    coasting: bool,
 }
 
 /// The localiser of one robot: feed it scans in order.
@@ -146,9 +170,10 @@ pub struct Localiser {
     anchors: Vec<Isometry3<f64>>,
     scans_since_good: usize,
     bad_in_row: usize,
-    /// How far the robot moved while weakly constrained: how wrong the pose may be along the
-    /// weak direction when constraints return.
-    weak_drift_m: f64,
+    /// The best hypothesis's last motion, for hypotheses a search makes.
+    last_velocity: Isometry3<f64>,
+    /// Weak or suspect scans since the last confident one.
+    uncertain_scans: usize,
     recent_inlier_shares: VecDeque<f64>,
 }
 
@@ -185,9 +210,16 @@ impl Localiser {
             anchors: Vec::new(),
             scans_since_good: 0,
             bad_in_row: 0,
-            weak_drift_m: 0.0,
+            last_velocity: Isometry3::identity(),
+            uncertain_scans: 0,
             recent_inlier_shares: VecDeque::with_capacity(RECENT_SCANS),
         }
+    }
+
+    /// Where the robot may be, best first: one pose while tracking, several while ambiguous,
+    /// none while lost.
+    pub fn hypotheses(&self) -> Vec<Isometry3<f64>> {
+        self.hypotheses.iter().map(|h| h.map_from_lidar).collect()
     }
 
     /// Localises one scan (stamped `stamp_ns`) from the points segmentation kept.
@@ -209,9 +241,13 @@ impl Localiser {
                 Some(initial) => {
                     let fit = self.fit(plan, &scan, &initial);
                     if self.is_good(&fit) {
-                        let hypothesis =
-                            Hypothesis { map_from_lidar: initial, velocity: Isometry3::identity(), deficit: 0.0 };
-                        Ok(self.take(vec![(hypothesis, fit)], None, &scan))
+                        let hypothesis = Hypothesis {
+                            map_from_lidar: fit.icp.map_from_lidar,
+                            velocity: Isometry3::identity(),
+                            deficit: 0.0,
+                            coasting: false,
+                        };
+                        Ok(self.take(vec![(hypothesis, fit)], Vec::new(), None, &scan))
                     } else {
                         tracing::info!("the initial pose does not fit the scan: searching around it");
                         self.last_good = Some(initial);
@@ -231,20 +267,38 @@ impl Localiser {
             .iter()
             .map(|h| compose(&h.map_from_lidar, &limit_motion(&h.velocity, &self.tracking, period_s)))
             .collect();
-        let fits: Vec<Fit> = predictions.iter().map(|prediction| self.fit(plan, &scan, prediction)).collect();
-        let good: Vec<(Hypothesis, Fit)> = self
-            .hypotheses
+        let fits: Vec<Fit> = predictions
             .iter()
-            .zip(fits.iter())
-            .filter(|(_, fit)| self.is_good(fit))
-            .map(|(h, fit)| {
-                let velocity = relative(&h.map_from_lidar, &fit.icp.map_from_lidar);
-                (Hypothesis { map_from_lidar: fit.icp.map_from_lidar, velocity, deficit: h.deficit }, fit.clone())
+            .map(|prediction| {
+                let fit = self.fit(plan, &scan, prediction);
+                if self.is_good(&fit) { fit } else { self.refit_by_search(plan, &scan, prediction).unwrap_or(fit) }
             })
             .collect();
+        let mut good: Vec<(Hypothesis, Fit)> = Vec::new();
+        let mut coasting: Vec<Hypothesis> = Vec::new();
+        for ((h, fit), prediction) in self.hypotheses.iter().zip(&fits).zip(&predictions) {
+            if self.is_good(fit) {
+                let velocity = relative(&h.map_from_lidar, &fit.icp.map_from_lidar);
+                let next = Hypothesis {
+                    map_from_lidar: fit.icp.map_from_lidar,
+                    velocity,
+                    deficit: h.deficit,
+                    coasting: false,
+                };
+                good.push((next, fit.clone()));
+            } else if !h.coasting {
+                // One bad scan (a sharp turn, a person in front) does not end a hypothesis.
+                coasting.push(Hypothesis {
+                    map_from_lidar: *prediction,
+                    coasting: true,
+                    deficit: h.deficit + COASTING_DEFICIT,
+                    ..h.clone()
+                });
+            }
+        }
         if !good.is_empty() {
-            let result = self.take(good, None, &scan);
-            return Ok(self.check_after_weak(plan, &scan, result));
+            let result = self.take(good, coasting, None, &scan);
+            return Ok(self.check_after_uncertain(plan, &scan, result));
         }
         self.bad_in_row += 1;
         self.scans_since_good += 1;
@@ -275,58 +329,95 @@ impl Localiser {
         })
     }
 
-    /// After a stretch of weak scans the pose along the weak direction is the motion model's
-    /// guess; when the scan constrains it again, ICP takes the nearest match, which in a
-    /// corridor of repeated doors may be the wrong one. So the first constrained scan after a
-    /// drift of more than `ALIAS_CHECK_M` searches a window as wide as the drift, and every
-    /// place that fits as well becomes a hypothesis (flagged ambiguous until resolved).
-    fn check_after_weak(&mut self, plan: &Floorplan, scan: &PreparedScan, result: StepResult) -> StepResult {
+    /// After a stretch of weak or suspect scans the pose may have slid (along a corridor, the
+    /// motion model's guess): when the scan fits confidently again, ICP has taken the nearest
+    /// match, which among repeated doors may be the wrong one. So the first confident scan after
+    /// `ALIAS_CHECK_SCANS` uncertain ones searches a window as wide as the robot could have gone
+    /// meanwhile, and every place that fits as well becomes a hypothesis (flagged ambiguous
+    /// until the drive tells them apart).
+    fn check_after_uncertain(&mut self, plan: &Floorplan, scan: &PreparedScan, result: StepResult) -> StepResult {
         match result.health.state {
-            TrackingState::Weak => {
-                self.weak_drift_m += self.hypotheses.first().map_or(0.0, |h| h.velocity.translation.vector.norm());
+            TrackingState::Weak | TrackingState::Suspect => {
+                self.uncertain_scans += 1;
                 result
             }
-            TrackingState::Tracking if self.weak_drift_m > ALIAS_CHECK_M => {
+            TrackingState::Tracking if self.uncertain_scans >= ALIAS_CHECK_SCANS => {
+                let drift_m = self.tracking.recovery_growth_m_per_scan * self.uncertain_scans as f64;
                 let started = Instant::now();
                 let pose = result.map_from_lidar;
                 let (roll, pitch, yaw) = pose.rotation.euler_angles();
                 let window = SearchWindow {
                     center_xy: Point2::new(pose.translation.x, pose.translation.y),
-                    radius_m: self.weak_drift_m + 0.5,
+                    radius_m: drift_m + 0.5,
                     yaw_rad: yaw,
                     yaw_half_range_rad: 15f64.to_radians(),
                 };
                 tracing::info!(
-                    "constrained again after {:.1} m of weak scans: checking for aliases",
-                    self.weak_drift_m
+                    "confident again after {} uncertain scans: checking {drift_m:.1} m around for aliases",
+                    self.uncertain_scans
                 );
-                self.weak_drift_m = 0.0;
+                self.uncertain_scans = 0;
                 let search_scan = SearchScan::new(scan, &UnitQuaternion::from_euler_angles(roll, pitch, 0.0));
                 let levels = [(SearchKind::Local, vec![window])];
                 self.search_levels(plan, scan, &search_scan, &levels, started).unwrap_or(result)
             }
             _ => {
-                self.weak_drift_m = 0.0;
+                self.uncertain_scans = 0;
                 result
             }
         }
+    }
+
+    /// ICP from the prediction failed: the robot turned or sped up more than the motion model
+    /// foresaw. Re-seed it from a search in a small window around the prediction (as
+    /// Cartographer runs a correlative match before refining), and take the best good fit.
+    fn refit_by_search(&self, plan: &Floorplan, scan: &PreparedScan, prediction: &Isometry3<f64>) -> Option<Fit> {
+        let walls = plan.walls.as_ref()?;
+        let (roll, pitch, yaw) = prediction.rotation.euler_angles();
+        let search_scan = SearchScan::new(scan, &UnitQuaternion::from_euler_angles(roll, pitch, 0.0));
+        let window = SearchWindow {
+            center_xy: Point2::new(prediction.translation.x, prediction.translation.y),
+            radius_m: REFIT_RADIUS_M,
+            yaw_rad: yaw,
+            yaw_half_range_rad: REFIT_YAW_RAD,
+        };
+        search(walls, &search_scan, &window, 3, 0.1)
+            .iter()
+            .map(|c| self.fit(plan, scan, &candidate_pose(walls, &search_scan, c, prediction.translation.z)))
+            .filter(|fit| self.is_good(fit))
+            .max_by(|a, b| a.inlier_share.total_cmp(&b.inlier_share))
     }
 
     /// Registers the scan from `prior` and scores the fit.
     fn fit(&self, plan: &Floorplan, scan: &PreparedScan, prior: &Isometry3<f64>) -> Fit {
         let icp = register(&plan.index, scan, prior, &self.icp);
         let inlier_share = inlier_share(plan, scan, &icp.map_from_lidar, self.tracking.inlier_distance_m);
-        Fit { icp, inlier_share }
+        let see_through_share = see_through_share(plan, scan, &icp.map_from_lidar);
+        Fit { icp, inlier_share, see_through_share }
     }
 
     /// Whether a fit is good enough to track on.
     fn is_good(&self, fit: &Fit) -> bool {
-        if !fit.converged() || !(fit.inlier_share >= self.tracking.min_inlier_share) {
-            return false;
+        self.grade(fit) != Grade::Bad
+    }
+
+    /// How far to trust a fit. A fit whose share sags below the confident level is tracked on
+    /// but flagged (a slow slide off the plan shows first as a sag); ICP's pose-jump test is
+    /// overruled by a confident share (a sharp turn the motion model did not expect).
+    fn grade(&self, fit: &Fit) -> Grade {
+        let jumped = matches!(fit.icp.failure, Some(IcpFailure::PoseJump { .. }));
+        if !(fit.converged() || jumped) || !(fit.inlier_share >= self.tracking.min_inlier_share) {
+            return Grade::Bad;
         }
-        match self.recent_median_share() {
-            Some(median) => fit.inlier_share >= self.tracking.min_inlier_share_of_recent * median,
-            None => true,
+        let Some(median) = self.recent_median_share() else {
+            return if jumped { Grade::Bad } else { Grade::Confident };
+        };
+        if fit.inlier_share < self.tracking.min_inlier_share_of_recent * median {
+            Grade::Bad
+        } else if fit.inlier_share < self.tracking.confident_inlier_share_of_recent * median {
+            if jumped { Grade::Bad } else { Grade::Doubtful }
+        } else {
+            Grade::Confident
         }
     }
 
@@ -344,12 +435,19 @@ impl Localiser {
     fn take(
         &mut self,
         mut good: Vec<(Hypothesis, Fit)>,
+        coasting: Vec<Hypothesis>,
         relocalisation: Option<Relocalisation>,
         scan: &PreparedScan,
     ) -> StepResult {
-        let best_share = good.iter().map(|(_, fit)| fit.inlier_share).fold(0.0, f64::max);
+        // Only well-constrained fits are compared: along a weak direction every hypothesis sits
+        // at its motion model's guess, and the share tells how good the guess was, not the place.
+        let constrained = |fit: &Fit| weak_direction(&fit.icp.constraint, &self.icp).is_none();
+        let best_share =
+            good.iter().filter(|(_, fit)| constrained(fit)).map(|(_, fit)| fit.inlier_share).reduce(f64::max);
         for (h, fit) in &mut good {
-            h.deficit += best_share - fit.inlier_share;
+            if let Some(best_share) = best_share.filter(|_| constrained(fit)) {
+                h.deficit += best_share - fit.inlier_share;
+            }
         }
         good.retain(|(h, _)| h.deficit <= MAX_HYPOTHESIS_DEFICIT);
         good.sort_by(|a, b| a.0.deficit.total_cmp(&b.0.deficit));
@@ -380,14 +478,26 @@ impl Localiser {
         } else if self.hypotheses.len() > 1 {
             tracing::info!("one hypothesis left of {}", self.hypotheses.len());
         }
-        let ambiguous = kept.len() > 1;
-        self.hypotheses = kept.into_iter().map(|(h, _)| h).collect();
+        let mut hypotheses: Vec<Hypothesis> = kept.into_iter().map(|(h, _)| h).collect();
+        for h in coasting {
+            let same = |k: &Hypothesis| {
+                let d = relative(&k.map_from_lidar, &h.map_from_lidar);
+                d.translation.vector.norm() < SAME_HYPOTHESIS_M && d.rotation.angle() < SAME_HYPOTHESIS_RAD
+            };
+            if h.deficit <= MAX_HYPOTHESIS_DEFICIT && !hypotheses.iter().any(same) {
+                hypotheses.push(h);
+            }
+        }
+        let ambiguous = hypotheses.len() > 1;
+        self.hypotheses = hypotheses;
         self.anchors = self.hypotheses.iter().map(|h| h.map_from_lidar).collect();
+        self.last_velocity = best.velocity;
         self.previous = Some(best.map_from_lidar);
         self.last_good = Some(best.map_from_lidar);
         self.scans_since_good = 0;
         self.bad_in_row = 0;
-        if !ambiguous {
+        let confident = self.grade(&fit) == Grade::Confident;
+        if !ambiguous && confident {
             if self.recent_inlier_shares.len() == RECENT_SCANS {
                 self.recent_inlier_shares.pop_front();
             }
@@ -395,6 +505,8 @@ impl Localiser {
         }
         let state = if ambiguous {
             TrackingState::Ambiguous
+        } else if !confident {
+            TrackingState::Suspect
         } else if weak_direction(&fit.icp.constraint, &self.icp).is_some() {
             TrackingState::Weak
         } else {
@@ -462,9 +574,11 @@ impl Localiser {
         Ok(self.stay_lost(guess, scan, Some(relocalisation)))
     }
 
-    /// Searches the windows level by level; at the first level where some candidate fits well,
-    /// every candidate about as good becomes a hypothesis. `Err`: none fits, with the number of
-    /// candidates checked.
+    /// Searches every window and checks the candidates by ICP; every candidate that fits about as
+    /// well as the best becomes a hypothesis. All levels, nearest first, are searched: after a
+    /// loss a window near the last pose may hold a repeated room that fits as well as the true
+    /// place far away, and only the drive that follows tells them apart. `Err`: none fits, with
+    /// the number of candidates checked.
     fn search_levels(
         &mut self,
         plan: &Floorplan,
@@ -475,57 +589,60 @@ impl Localiser {
     ) -> Result<StepResult, usize> {
         let Some(walls) = plan.walls.as_ref() else { return Err(0) };
         let fallback_z = self.last_good.map_or(walls.floor_z_m + 1.0, |p| p.translation.z);
-        let mut checked = 0;
-        for (kind, windows) in levels {
-            let (kind, window_kind) = (*kind, *kind);
-            let candidates: Vec<_> = windows
-                .iter()
-                .flat_map(|window| search(walls, search_scan, window, self.tracking.search_candidates, 0.1))
-                .collect();
-            checked += candidates.len();
-            // Check every candidate by ICP: the best search score need not be the best 3D fit
-            // (clutter, doors), and repeated rooms score alike.
-            let fits: Vec<Fit> = candidates
-                .par_iter()
-                .map(|c| self.fit(plan, scan, &candidate_pose(walls, search_scan, c, fallback_z)))
-                .collect();
-            for (c, fit) in candidates.iter().zip(&fits) {
-                let p = fit.icp.map_from_lidar.translation;
-                tracing::debug!(
-                    "{window_kind:?} candidate ({:.2}, {:.2}, {:.1} deg) score {:.3} -> ICP ({:.2}, {:.2}) inliers {:.3} {:?}",
-                    c.xy.x,
-                    c.xy.y,
-                    c.yaw_rad.to_degrees(),
-                    c.score,
-                    p.x,
-                    p.y,
-                    fit.inlier_share,
-                    fit.icp.failure
-                );
-            }
-            let good: Vec<Fit> = fits.into_iter().filter(|fit| self.is_good(fit)).collect();
-            let Some(best_share) = good.iter().map(|f| f.inlier_share).reduce(f64::max) else { continue };
-            let hypotheses: Vec<(Hypothesis, Fit)> = good
-                .into_iter()
-                .filter(|fit| fit.inlier_share >= best_share - HYPOTHESIS_MARGIN)
-                .map(|fit| {
-                    let h = Hypothesis {
-                        map_from_lidar: fit.icp.map_from_lidar,
-                        velocity: Isometry3::identity(),
-                        deficit: 0.0,
-                    };
-                    (h, fit)
-                })
-                .collect();
-            let ms = started.elapsed().as_secs_f64() * 1e3;
-            let relocalisation = Relocalisation { kind, found: true, ms, candidates_checked: checked };
-            tracing::info!(
-                "found by the {kind:?} search in {ms:.0} ms (inlier share {best_share:.2}, {} hypotheses of {checked} candidates)",
-                hypotheses.len()
+        // The robot keeps moving as it did (in its own frame) while it is searched for.
+        let velocity = self.last_velocity;
+        let candidates: Vec<(SearchKind, Candidate)> = levels
+            .iter()
+            .flat_map(|(kind, windows)| {
+                windows
+                    .iter()
+                    .flat_map(|window| search(walls, search_scan, window, self.tracking.search_candidates, 0.1))
+                    .map(|c| (*kind, c))
+            })
+            .collect();
+        let checked = candidates.len();
+        // Check every candidate by ICP: the best search score need not be the best 3D fit
+        // (clutter, doors), and repeated rooms score alike.
+        let fits: Vec<(SearchKind, Fit)> = candidates
+            .par_iter()
+            .map(|(kind, c)| (*kind, self.fit(plan, scan, &candidate_pose(walls, search_scan, c, fallback_z))))
+            .collect();
+        for ((kind, c), (_, fit)) in candidates.iter().zip(&fits) {
+            let p = fit.icp.map_from_lidar.translation;
+            tracing::debug!(
+                "{kind:?} candidate ({:.2}, {:.2}, {:.1} deg) score {:.3} -> ICP ({:.2}, {:.2}) inliers {:.3} through {:.3} {:?}",
+                c.xy.x,
+                c.xy.y,
+                c.yaw_rad.to_degrees(),
+                c.score,
+                p.x,
+                p.y,
+                fit.inlier_share,
+                fit.see_through_share,
+                fit.icp.failure
             );
-            return Ok(self.take(hypotheses, Some(relocalisation), scan));
         }
-        Err(checked)
+        let good: Vec<(SearchKind, Fit)> = fits.into_iter().filter(|(_, fit)| self.is_good(fit)).collect();
+        let Some((kind, best_share)) =
+            good.iter().map(|(k, f)| (*k, f.inlier_share)).max_by(|a, b| a.1.total_cmp(&b.1))
+        else {
+            return Err(checked);
+        };
+        let hypotheses: Vec<(Hypothesis, Fit)> = good
+            .into_iter()
+            .filter(|(_, fit)| fit.inlier_share >= best_share - HYPOTHESIS_MARGIN)
+            .map(|(_, fit)| {
+                let h = Hypothesis { map_from_lidar: fit.icp.map_from_lidar, velocity, deficit: 0.0, coasting: false };
+                (h, fit)
+            })
+            .collect();
+        let ms = started.elapsed().as_secs_f64() * 1e3;
+        let relocalisation = Relocalisation { kind, found: true, ms, candidates_checked: checked };
+        tracing::info!(
+            "found by the {kind:?} search in {ms:.0} ms (inlier share {best_share:.2}, {} hypotheses of {checked} candidates)",
+            hypotheses.len()
+        );
+        Ok(self.take(hypotheses, Vec::new(), Some(relocalisation), scan))
     }
 
     fn stay_lost(
@@ -542,6 +659,7 @@ impl Localiser {
             health: ScanHealth {
                 state: TrackingState::Lost,
                 inlier_share: 0.0,
+                see_through_share: 0.0,
                 rms_residual_m: f64::NAN,
                 constraint: [0.0; 3],
                 weak_direction_xy: None,
@@ -573,6 +691,34 @@ pub fn inlier_share(
     inliers as f64 / scan.points_lidar.len() as f64
 }
 
+/// Sampled scan points tested by [`see_through_share`].
+const SEE_THROUGH_RAYS: usize = 256;
+
+/// A point this far behind the first plan surface on its ray is seen through it, metres.
+const SEE_THROUGH_MARGIN_M: f64 = 0.3;
+
+/// The share of the scan's points (a sample) that lie more than `SEE_THROUGH_MARGIN_M` behind
+/// the first plan surface on the ray from the sensor: a LiDAR cannot see through walls, so a
+/// pose that puts many returns behind them is suspicious. Reported in the health, not used to
+/// judge: in the generated building sites the true pose sees through unbuilt walls as much as
+/// a wrong one does, and rejecting search candidates on it lost the true pose there (measured,
+/// BENCHMARKS.md). Glass and open doors the plan draws closed are seen through too.
+pub fn see_through_share(plan: &Floorplan, scan: &PreparedScan, map_from_lidar: &Isometry3<f64>) -> f64 {
+    let origin = Point3::from(map_from_lidar.translation.vector);
+    let stride = scan.points_lidar.len().div_ceil(SEE_THROUGH_RAYS).max(1);
+    let (mut tested, mut through) = (0usize, 0usize);
+    for p in scan.points_lidar.iter().step_by(stride) {
+        let ray = map_from_lidar.rotation * p.coords;
+        let range = ray.norm();
+        if range < 2.0 * SEE_THROUGH_MARGIN_M {
+            continue;
+        }
+        tested += 1;
+        through += usize::from(plan.index.cast_ray(&origin, &(ray / range), range - SEE_THROUGH_MARGIN_M).is_some());
+    }
+    if tested == 0 { 0.0 } else { through as f64 / tested as f64 }
+}
+
 /// The horizontal direction a registration barely constrains, if any.
 fn weak_direction(constraint: &Constraint, icp: &IcpConfig) -> Option<[f64; 2]> {
     let d = constraint.weakest;
@@ -584,6 +730,7 @@ fn health_of(fit: &Fit, state: TrackingState, relocalisation: Option<Relocalisat
     ScanHealth {
         state,
         inlier_share: fit.inlier_share,
+        see_through_share: fit.see_through_share,
         rms_residual_m: fit.icp.rms_residual_m,
         constraint: fit.icp.constraint.weights,
         weak_direction_xy: weak_direction(&fit.icp.constraint, icp),
