@@ -428,13 +428,13 @@ mod tests {
         let (w, h) = (23, 17);
         let occupied: Vec<bool> = (0..w * h).map(|i| i % 37 == 5 || i == 200).collect();
         let fast = squared_distance_transform(&occupied, w, h);
-        for i in 0..w * h {
+        for (i, fast) in fast.iter().enumerate() {
             let (x, y) = ((i % w) as f64, (i / w) as f64);
             let brute = (0..w * h)
                 .filter(|&j| occupied[j])
                 .map(|j| (x - (j % w) as f64).powi(2) + (y - (j / w) as f64).powi(2))
                 .fold(f64::INFINITY, f64::min);
-            assert_eq!(fast[i], brute, "cell {i}");
+            assert_eq!(*fast, brute, "cell {i}");
         }
     }
 

@@ -406,7 +406,9 @@ impl Localiser {
     /// overruled by a confident share (a sharp turn the motion model did not expect).
     fn grade(&self, fit: &Fit) -> Grade {
         let jumped = matches!(fit.icp.failure, Some(IcpFailure::PoseJump { .. }));
-        if !(fit.converged() || jumped) || !(fit.inlier_share >= self.tracking.min_inlier_share) {
+        // A NaN share (an empty scan) is bad too.
+        let enough_inliers = fit.inlier_share >= self.tracking.min_inlier_share;
+        if !(fit.converged() || jumped) || !enough_inliers {
             return Grade::Bad;
         }
         let Some(median) = self.recent_median_share() else {

@@ -121,7 +121,7 @@ mod tests {
             (previous, current) = (current, step * prediction);
         }
         let drift = (current.rotation.quaternion().norm() - 1.0).abs();
-        assert!(!(drift < 1e-6), "the plain product stayed at unit norm ({drift:e})");
+        assert!(drift.is_nan() || drift >= 1e-6, "the plain product stayed at unit norm ({drift:e})");
     }
 
     #[test]

@@ -314,7 +314,7 @@ pub fn simulate(
             let points = scene.scan(&config.lidar, map_from_lidar, frame_seed);
             bag.write("/lidar/points", stamp_ns, &point_cloud(stamp_ns, &points))?;
             for (c, mount) in cameras.iter().enumerate() {
-                let map_from_camera = planloc_protocol::compose(&map_from_lidar, &mount.lidar_from_camera());
+                let map_from_camera = planloc_protocol::compose(map_from_lidar, &mount.lidar_from_camera());
                 let image =
                     scene.render_rays(&mount.camera, &rays[c], &map_from_camera, frame_seed.wrapping_add(c as u64 + 1));
                 for label in image.labels.labels() {

@@ -69,7 +69,7 @@ fn two_minute_drive(style: Style, seed: u64) -> Vec<String> {
             problems.push(format!("{style} seed {seed} {name}: {}", summary.describe()));
         }
         let p95 = summary.xy_error_mm.unwrap().p95;
-        if name == "gt" && !(p95 < 50.0) {
+        if name == "gt" && (p95.is_nan() || p95 >= 50.0) {
             problems.push(format!("{style} seed {seed} gt: p95 x-y error {p95:.1} mm"));
         }
     }
