@@ -237,9 +237,22 @@ impl EdgeNode {
     /// out to the cloud, the status after every scan, pending frames again every
     /// `resend_after_secs`.
     pub fn run_mission(&self, bag: &Path, pace: Pace) -> Result<MissionReport, EdgeError> {
+        self.run_mission_from(bag, pace, self.config.tracking.initial_pose)
+    }
+
+    /// A mission that starts from `initial_pose` (`[x_m, y_m, z_m, yaw_deg]`, as an operator
+    /// gives it; `None`: found by searching the plan) instead of the config's.
+    pub fn run_mission_from(
+        &self,
+        bag: &Path,
+        pace: Pace,
+        initial_pose: Option<[f64; 4]>,
+    ) -> Result<MissionReport, EdgeError> {
         let sensors = BagSensors::open(bag, &self.config.sensors)?;
+        let mut config = self.config.clone();
+        config.tracking.initial_pose = initial_pose;
         let mut hooks = NodeHooks { node: self, last_resend: Instant::now() };
-        Ok(run_mission(&self.plan, &sensors, &self.config, pace, &mut hooks)?)
+        Ok(run_mission(&self.plan, &sensors, &config, pace, &mut hooks)?)
     }
 
     /// Queues one labelled image in the outbox and sends it; false if it was dropped.

@@ -87,6 +87,22 @@ struct Building {
 }
 
 impl Building {
+    /// Where the robot starts a mission, as an operator gives it (`[x, y, z, yaw_deg]`, from the
+    /// drive's first ground-truth pose): the generated garages are symmetric, so a robot that
+    /// searched for itself would stay ambiguous, and an ambiguous robot labels nothing.
+    fn start(&self, mission: usize) -> Option<[f64; 4]> {
+        let poses: Vec<planloc_bag::messages::PoseStamped> = planloc_bag::BagReader::open(&self.bag(mission))
+            .ok()?
+            .read_topic("/ground_truth/pose")
+            .ok()?
+            .filter_map(|m| m.ok().map(|m| m.message))
+            .take(1)
+            .collect();
+        let pose = poses.first()?.pose.to_isometry()?;
+        let t = pose.translation.vector;
+        Some([t.x, t.y, t.z, pose.rotation.euler_angles().2.to_degrees()])
+    }
+
     fn bag(&self, mission: usize) -> PathBuf {
         self.dir.join(&self.world.trajectories[mission].bag)
     }
@@ -207,7 +223,9 @@ fn row(report: &MissionReport) -> serde_json::Value {
 fn evaluate(building: &Building, edge: &EdgeConfig, model: Option<Installed>) -> Result<MissionReport> {
     let plan = Floorplan::load(&building.floorplan())?;
     let sensors = BagSensors::open(&building.bag(1), &edge.sensors)?;
-    Ok(run_mission(&plan, &sensors, edge, Pace::Fastest, &mut FixedModel(model))?)
+    let mut edge = edge.clone();
+    edge.tracking.initial_pose = building.start(1);
+    Ok(run_mission(&plan, &sensors, &edge, Pace::Fastest, &mut FixedModel(model))?)
 }
 
 pub fn run(args: DemoArgs) -> Result<()> {
@@ -257,7 +275,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         let runs: Vec<_> = robots
             .iter()
             .zip(&buildings)
-            .map(|(robot, b)| scope.spawn(|| robot.run_mission(&b.bag(0), Pace::Fastest)))
+            .map(|(robot, b)| scope.spawn(|| robot.run_mission_from(&b.bag(0), Pace::Fastest, b.start(0))))
             .collect();
         runs.into_iter()
             .map(|run| {
@@ -299,7 +317,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         let runs: Vec<_> = robots
             .iter()
             .zip(&buildings)
-            .map(|(robot, b)| scope.spawn(|| robot.run_mission(&b.bag(1), Pace::Fastest)))
+            .map(|(robot, b)| scope.spawn(|| robot.run_mission_from(&b.bag(1), Pace::Fastest, b.start(1))))
             .collect();
         runs.into_iter()
             .map(|run| {

@@ -78,7 +78,7 @@ pub struct LocaliseArgs {
 /// where the bag has ground truth, and ICP's failure if any.
 pub const POSES_CSV_HEADER: &str = "index,stamp_ns,x_m,y_m,z_m,qx,qy,qz,qw,state,inlier_share,xy_error_mm,failure";
 
-fn parse_initial_pose(s: &str) -> Result<InitialPose, String> {
+pub fn parse_initial_pose(s: &str) -> Result<InitialPose, String> {
     if s == "gt" {
         return Ok(InitialPose::GroundTruth);
     }

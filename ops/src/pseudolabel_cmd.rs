@@ -77,9 +77,14 @@ pub struct PseudolabelArgs {
     #[arg(long)]
     out: PathBuf,
     /// Scan poses: ground-truth (the bag's), localise (run ICP over the bag first) or a CSV file
-    /// as `planloc localise --poses` writes it. Scans whose localisation failed are skipped.
+    /// as `planloc localise --poses` writes it. Scans whose localisation failed or that the
+    /// tracker flagged (weak, suspect, ambiguous, lost) are skipped.
     #[arg(long, value_parser = parse_poses, default_value = "ground-truth")]
     poses: PosesArg,
+    /// With `--poses localise`: the first scan's pose, X,Y,Z,YAW_DEG or gt (as `planloc
+    /// localise --initial-pose`); default: found by searching the plan.
+    #[arg(long, value_parser = crate::localise_cmd::parse_initial_pose, allow_hyphen_values = true)]
+    initial_pose: Option<InitialPose>,
     /// Label every N-th scan (default: the config's, 3 as in the paper).
     #[arg(long)]
     every: Option<usize>,
@@ -250,7 +255,7 @@ pub fn run(args: PseudolabelArgs) -> Result<()> {
                 icp: config.icp.clone(),
                 tracking: config.tracking.clone(),
                 segmentation,
-                initial: InitialPose::Search,
+                initial: args.initial_pose.unwrap_or(InitialPose::Search),
             };
             let bar = progress(sensors.scan_count(), "localise");
             let (frames, report) = localise_bag(&plan, &sensors, &options, |_| bar.inc(1))?;

@@ -73,13 +73,16 @@ fn pseudolabel_writes_image_label_pairs_a_jsonl_index_and_a_report() {
     }
 
     // Poses from a localisation CSV, and localising in the same run, label the same scans the
-    // same way, and nearly as the ground-truth poses do (both localise without segmentation).
+    // same way, and nearly as the ground-truth poses do (both localise without segmentation,
+    // from the first ground-truth pose: this garage is symmetric, so a search leaves the first
+    // scans ambiguous, and flagged poses label nothing).
     let csv = dir.path().join("poses.csv");
-    ok(planloc(&["localise", "--floorplan", floorplan, "--bag", bag, "--poses", csv.to_str().unwrap()]));
+    let localise = ["localise", "--floorplan", floorplan, "--bag", bag, "--initial-pose", "gt"];
+    ok(planloc(&[&localise[..], &["--poses", csv.to_str().unwrap()]].concat()));
     let mut mious = Vec::new();
     for (poses, name) in [(csv.to_str().unwrap(), "labels-csv"), ("localise", "labels-localise")] {
         let out = dir.path().join(name);
-        let args = ["--out", out.to_str().unwrap(), "--every", "2", "--poses", poses];
+        let args = ["--out", out.to_str().unwrap(), "--every", "2", "--poses", poses, "--initial-pose", "gt"];
         ok(planloc(&[&["pseudolabel", "--floorplan", floorplan, "--bag", bag][..], &args].concat()));
         let r = self::report(&out);
         assert_eq!(r["frames"], 3, "{poses}: {r}");
