@@ -49,8 +49,8 @@ pub struct IcpConfig {
     /// A direction of translation that the associations' plan normals face less than this
     /// much (the sum of cos^2 of their angles to it, in associations) is held at the prediction
     /// instead of solved (a corridor's length: noise would slide the pose along it), and the
-    /// pose is reported weak along it. 10 points with centimetre noise pin a direction to
-    /// about 3 mm.
+    /// pose is reported weak along it. 30 points with centimetre noise pin a direction to
+    /// about 2 mm.
     pub min_direction_weight: f64,
 }
 
@@ -71,7 +71,7 @@ impl Default for IcpConfig {
             max_pose_jump_m: 1.0,
             max_pose_jump_rad: 0.5,
             two_sided_plan: false,
-            min_direction_weight: 10.0,
+            min_direction_weight: 30.0,
         }
     }
 }

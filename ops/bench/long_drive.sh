@@ -33,6 +33,7 @@ print(f"  {r['frames']} scans: x-y mean {e['mean']:.1f} / median {e['median']:.1
       f"{100 * r['share_over_100mm']:.2f} % over 100 mm; yaw p95 {r['yaw_error_deg']['p95']:.2f} deg; "
       f"flagged losses {r['losses_flagged']}, unnoticed {r['unnoticed_losses']}; searches {len(r['relocalisations'])}; "
       f"localisation median {r['icp_ms']['median']:.1f} / p95 {r['icp_ms']['p95']:.1f} ms; "
-      f"memory {r['rss_mb_start']:.0f} MiB at the start, {r['rss_mb_end']:.0f} MiB at the end")
+      f"memory {r['rss_mb_start']:.0f} MiB at the start, {r['rss_mb_end']:.0f} MiB at the end "
+      f"(heap {r['rss_anon_mb_start']:.0f} -> {r['rss_anon_mb_end']:.0f} MiB; the rest is the memory-mapped bag)")
 PY
 done

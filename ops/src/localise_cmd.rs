@@ -177,8 +177,11 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
         bag.finish()?;
     }
     let mut json = serde_json::to_value(&report)?;
-    json["rss_mb_start"] = serde_json::json!(rss_mb_start);
-    json["rss_mb_end"] = serde_json::json!(resident_memory_mb());
+    let rss_mb_end = resident_memory_mb();
+    json["rss_mb_start"] = serde_json::json!(rss_mb_start.map(|m| m.0));
+    json["rss_mb_end"] = serde_json::json!(rss_mb_end.map(|m| m.0));
+    json["rss_anon_mb_start"] = serde_json::json!(rss_mb_start.map(|m| m.1));
+    json["rss_anon_mb_end"] = serde_json::json!(rss_mb_end.map(|m| m.1));
     if let Some(path) = &args.json {
         std::fs::write(path, serde_json::to_string_pretty(&json)?)
             .with_context(|| format!("writing {}", path.display()))?;
@@ -195,10 +198,15 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
     Ok(())
 }
 
-/// The process's resident memory (VmRSS), MiB; `None` where /proc is not there.
-fn resident_memory_mb() -> Option<f64> {
+/// The process's resident memory, MiB: all of it (VmRSS) and the anonymous part (RssAnon, the
+/// heap: the rest is the memory-mapped bag, file pages the kernel can drop). `None` where
+/// /proc is not there.
+fn resident_memory_mb() -> Option<(f64, f64)> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let kb: f64 =
-        status.lines().find_map(|l| l.strip_prefix("VmRSS:"))?.trim().trim_end_matches("kB").trim().parse().ok()?;
-    Some(kb / 1024.0)
+    let field = |name: &str| -> Option<f64> {
+        let kb: f64 =
+            status.lines().find_map(|l| l.strip_prefix(name))?.trim().trim_end_matches("kB").trim().parse().ok()?;
+        Some(kb / 1024.0)
+    };
+    Some((field("VmRSS:")?, field("RssAnon:")?))
 }

@@ -326,6 +326,10 @@ fn the_model_gate_refuses_a_version_that_does_worse_on_the_robots_own_pseudolabe
     let mut config = robot_config(dir.path(), "r1", &garage.join("floorplan.ply"), &endpoint, &key_file);
     config.segmentation.initial_model = Some(initial);
     config.model_gate.enabled = true;
+    // The sparse test LiDAR (16x360) keeps few points after segmentation, so the default
+    // treats these scans as weakly constrained and labels none of them; this test is about the
+    // gate, not about localisation, so trust directions that 10 associations face.
+    config.icp.min_direction_weight = 10.0;
     let robot = EdgeNode::start(config).unwrap_or_else(|e| panic!("{e}"));
     // Its own pseudolabels, from a first mission.
     let mission = robot.run_mission(&garage.join(&world.trajectories[0].bag), Pace::Fastest).unwrap();
