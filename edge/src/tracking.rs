@@ -3,12 +3,14 @@
 //!
 //! Health has three parts: the inlier share (scan points within `inlier_distance_m` of the plan
 //! after registration), the residual, and how well the associations constrain the translation
-//! ([`Constraint`]: a corridor leaves its length free). A scan is bad when ICP fails or its
-//! inlier share drops below an absolute floor or well below the recent good scans' median;
-//! `lost_after_bad_scans` bad scans in a row make the robot lost. A lost robot searches for
-//! itself ([`crate::relocalise`]): in windows around its last good pose, widening, and then
-//! over the whole plan; a candidate is taken only once ICP from it gives a good scan. With no
-//! initial pose the first scan is found the same way, as a real robot must.
+//! ([`Constraint`]: a corridor leaves its length free, and the pose is then `weak`). A scan is
+//! bad when ICP fails or its inlier share drops below an absolute floor or well below the recent
+//! good scans' median, and `suspect` when it sags; `lost_after_bad_scans` bad scans in a row make
+//! the robot lost. A lost robot searches for itself ([`crate::relocalise`]): in windows around
+//! its last poses, widening, and over the whole plan. Every candidate is checked by ICP, and
+//! every place that fits about as well as the best becomes a hypothesis: in a building of
+//! repeated rooms one scan fits several, so the pose is `ambiguous` (flagged) until the drive
+//! leaves one. With no initial pose the first scan is found the same way, as a real robot must.
 
 use crate::floorplan::Floorplan;
 use crate::icp::{Constraint, IcpFailure, IcpResult, PreparedScan, prepare_scan, register};
