@@ -111,8 +111,9 @@ fn a_kidnapped_robot_notices_within_3_scans_and_recovers_within_10() {
 }
 
 /// The same in a garage (`-- --ignored`). Known to fail: after the kidnap the search keeps
-/// aliases of the column grid and not the true place, which is found only 43 scans later, with
-/// 27 scans of unnoticed loss (BENCHMARKS.md, "Localisation over a whole mission").
+/// aliases of the column grid and not the true place, which was found 28 to 43 scans later,
+/// with 6 to 27 scans of unnoticed loss, in this session's variants of the tracker
+/// (BENCHMARKS.md, "Localisation over a whole mission").
 #[test]
 #[ignore = "fails in the garage (a known finding)"]
 fn a_kidnapped_robot_in_a_garage_notices_and_recovers() {
