@@ -62,7 +62,7 @@ fn bench_pseudolabel(c: &mut Criterion) {
     }
     // The same for SLIC of the real frames `--bench slic` times (its wall time on a quiet machine
     // is in BENCHMARKS.md), to scale CPU time to quiet wall time.
-    let real = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/real-rgbd/color");
+    let real = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../data/real-rgbd/color");
     let real: Vec<_> =
         (1..=5).filter_map(|i| image::open(real.join(format!("{i}.png"))).ok()).map(|i| i.to_rgb8()).collect();
     if let Some(real_cpu_ms) = cpu_ms_per_call(10, || {

@@ -1,5 +1,5 @@
 //! SLIC superpixels (paper parameters) on the five real 640x480 frames of
-//! `../shared/data/real-rgbd/color/`; `ops/bench/slic_skimage.py` times scikit-image on the same.
+//! `data/real-rgbd/color/`; `ops/bench/slic_skimage.py` times scikit-image on the same.
 //!
 //! `cargo bench -p planloc-edge --bench slic`
 
@@ -9,7 +9,7 @@ use std::hint::black_box;
 use std::path::PathBuf;
 
 fn frames() -> Vec<(String, Vec<u8>, usize, usize)> {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/real-rgbd/color");
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../data/real-rgbd/color");
     let mut frames = Vec::new();
     for i in 1..=5 {
         let path = dir.join(format!("{i}.png"));
@@ -28,7 +28,7 @@ fn frames() -> Vec<(String, Vec<u8>, usize, usize)> {
 fn bench_slic(c: &mut Criterion) {
     let frames = frames();
     if frames.is_empty() {
-        eprintln!("no frames under ../shared/data/real-rgbd/color: nothing to bench");
+        eprintln!("no frames under data/real-rgbd/color: nothing to bench");
         return;
     }
     let params = SlicParams::default();

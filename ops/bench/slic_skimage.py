@@ -2,7 +2,7 @@
 """SLIC superpixels: planloc-edge's `slic` against scikit-image's `slic`, speed and quality.
 
 Runs both with the paper's parameters (400 superpixels, compactness 10, sigma 0.2) on the five
-real 640x480 frames of ../shared/data/real-rgbd and on a synthetic image of flat regions, and
+real 640x480 frames of data/real-rgbd and on a synthetic image of flat regions, and
 prints one table. Run from the repository root:
 
     pip install scikit-image
@@ -47,7 +47,7 @@ from skimage.io import imread, imsave
 from skimage.segmentation import slic
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-DATA = os.path.join(REPO, "..", "shared", "data", "real-rgbd")
+DATA = os.path.join(REPO, "data", "real-rgbd")
 PARAMS = dict(n_segments=400, compactness=10, sigma=0.2, start_label=0)
 
 
