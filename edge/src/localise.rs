@@ -95,13 +95,10 @@ impl Stats {
         let n = values.len() as f64;
         let mean = values.iter().sum::<f64>() / n;
         let std = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt();
-        Some(Stats {
-            mean,
-            median: percentile(values, 0.5),
-            std,
-            p95: percentile(values, 0.95),
-            max: values.iter().copied().fold(f64::NEG_INFINITY, f64::max),
-        })
+        let mut sorted = values.to_vec();
+        sorted.sort_by(f64::total_cmp);
+        let max = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        Some(Stats { mean, median: nearest_rank(&sorted, 0.5), std, p95: nearest_rank(&sorted, 0.95), max })
     }
 }
 
@@ -215,6 +212,11 @@ impl TrackingSummary {
 pub fn percentile(values: &[f64], q: f64) -> f64 {
     let mut sorted = values.to_vec();
     sorted.sort_by(f64::total_cmp);
+    nearest_rank(&sorted, q)
+}
+
+/// The `q` quantile of sorted, non-empty values by nearest rank.
+fn nearest_rank(sorted: &[f64], q: f64) -> f64 {
     let rank = ((q * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len());
     sorted[rank - 1]
 }

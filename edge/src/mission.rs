@@ -136,7 +136,7 @@ pub fn run_mission(
             health.failures += 1;
             health.last_failure = Some(failure.clone());
         }
-        health.state = Some(state_name(pose.health.state).into());
+        health.state = Some(pose.health.state.name().into());
         health.losses += u64::from(pose.health.lost_declared);
         health.relocalisations += u64::from(pose.health.relocalisation.is_some_and(|r| r.found));
         if resolution.is_none() {
@@ -173,17 +173,6 @@ pub fn run_mission(
     report.pseudolabel_miou = label_iou.miou();
     report.duration_secs = started.elapsed().as_secs_f64();
     Ok(report)
-}
-
-/// The state's name on the wire (`RobotStatus`).
-fn state_name(state: TrackingState) -> &'static str {
-    match state {
-        TrackingState::Tracking => "tracking",
-        TrackingState::Weak => "weak",
-        TrackingState::Suspect => "suspect",
-        TrackingState::Ambiguous => "ambiguous",
-        TrackingState::Lost => "lost",
-    }
 }
 
 /// Pseudolabels one localised scan and hands each camera's labels to the hooks.

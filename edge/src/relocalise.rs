@@ -127,15 +127,6 @@ impl WallMap {
         Some(WallMap { origin, width, height, levels, floor_z_m: min.z })
     }
 
-    /// The likelihood at a point (level 0), 0 outside the map.
-    pub fn likelihood(&self, p: &Point2<f64>) -> f64 {
-        let (x, y) = ((p.x - self.origin.x) / WALL_MAP_CELL_M, (p.y - self.origin.y) / WALL_MAP_CELL_M);
-        if x < 0.0 || y < 0.0 || x >= self.width as f64 || y >= self.height as f64 {
-            return 0.0;
-        }
-        f64::from(self.levels[0][y as usize * self.width + x as usize])
-    }
-
     /// The map's extent, metres: (min corner, max corner).
     pub fn bounds(&self) -> (Point2<f64>, Point2<f64>) {
         let size = Vector2::new(self.width as f64, self.height as f64) * WALL_MAP_CELL_M;

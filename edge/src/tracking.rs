@@ -43,6 +43,17 @@ pub enum TrackingState {
 }
 
 impl TrackingState {
+    /// The state's name, as in reports, the poses CSV and `RobotStatus`.
+    pub fn name(self) -> &'static str {
+        match self {
+            TrackingState::Tracking => "tracking",
+            TrackingState::Weak => "weak",
+            TrackingState::Suspect => "suspect",
+            TrackingState::Ambiguous => "ambiguous",
+            TrackingState::Lost => "lost",
+        }
+    }
+
     /// Whether this pose is flagged as untrustworthy (everything but `Tracking`).
     pub fn flagged(self) -> bool {
         self != TrackingState::Tracking
@@ -347,7 +358,7 @@ impl Localiser {
                 let drift_m = self.tracking.recovery_growth_m_per_scan * self.uncertain_scans as f64;
                 let started = Instant::now();
                 let pose = result.map_from_lidar;
-                let (roll, pitch, yaw) = pose.rotation.euler_angles();
+                let yaw = pose.rotation.euler_angles().2;
                 let window = SearchWindow {
                     center_xy: Point2::new(pose.translation.x, pose.translation.y),
                     radius_m: drift_m + 0.5,
@@ -359,7 +370,7 @@ impl Localiser {
                     self.uncertain_scans
                 );
                 self.uncertain_scans = 0;
-                let search_scan = SearchScan::new(scan, &UnitQuaternion::from_euler_angles(roll, pitch, 0.0));
+                let search_scan = SearchScan::new(scan, &level_from_lidar(&pose));
                 let levels = [(SearchKind::Local, vec![window])];
                 self.search_levels(plan, scan, &search_scan, &levels, started).unwrap_or(result)
             }
@@ -375,8 +386,8 @@ impl Localiser {
     /// Cartographer runs a correlative match before refining), and take the best good fit.
     fn refit_by_search(&self, plan: &Floorplan, scan: &PreparedScan, prediction: &Isometry3<f64>) -> Option<Fit> {
         let walls = plan.walls.as_ref()?;
-        let (roll, pitch, yaw) = prediction.rotation.euler_angles();
-        let search_scan = SearchScan::new(scan, &UnitQuaternion::from_euler_angles(roll, pitch, 0.0));
+        let yaw = prediction.rotation.euler_angles().2;
+        let search_scan = SearchScan::new(scan, &level_from_lidar(prediction));
         let window = SearchWindow {
             center_xy: Point2::new(prediction.translation.x, prediction.translation.y),
             radius_m: REFIT_RADIUS_M,
@@ -457,11 +468,7 @@ impl Localiser {
         good.sort_by(|a, b| a.0.deficit.total_cmp(&b.0.deficit));
         let mut kept: Vec<(Hypothesis, Fit)> = Vec::new();
         for (h, fit) in good {
-            let same = |k: &(Hypothesis, Fit)| {
-                let d = relative(&k.0.map_from_lidar, &h.map_from_lidar);
-                d.translation.vector.norm() < SAME_HYPOTHESIS_M && d.rotation.angle() < SAME_HYPOTHESIS_RAD
-            };
-            if !kept.iter().any(same) {
+            if !kept.iter().any(|k| same_place(&k.0, &h)) {
                 kept.push((h, fit));
             }
         }
@@ -484,11 +491,7 @@ impl Localiser {
         }
         let mut hypotheses: Vec<Hypothesis> = kept.into_iter().map(|(h, _)| h).collect();
         for h in coasting {
-            let same = |k: &Hypothesis| {
-                let d = relative(&k.map_from_lidar, &h.map_from_lidar);
-                d.translation.vector.norm() < SAME_HYPOTHESIS_M && d.rotation.angle() < SAME_HYPOTHESIS_RAD
-            };
-            if h.deficit <= MAX_HYPOTHESIS_DEFICIT && !hypotheses.iter().any(same) {
+            if h.deficit <= MAX_HYPOTHESIS_DEFICIT && !hypotheses.iter().any(|k| same_place(k, &h)) {
                 hypotheses.push(h);
             }
         }
@@ -542,11 +545,8 @@ impl Localiser {
             };
         };
         // The scan levelled with the last known roll and pitch (a robot on a floor).
-        let level_from_lidar = self.last_good.map_or(UnitQuaternion::identity(), |pose| {
-            let (roll, pitch, _) = pose.rotation.euler_angles();
-            UnitQuaternion::from_euler_angles(roll, pitch, 0.0)
-        });
-        let search_scan = SearchScan::new(scan, &level_from_lidar);
+        let level = self.last_good.map_or(UnitQuaternion::identity(), |pose| level_from_lidar(&pose));
+        let search_scan = SearchScan::new(scan, &level);
         let fallback_z = self.last_good.map_or(walls.floor_z_m + 1.0, |p| p.translation.z);
         // Widening levels of windows, one window per anchor, then the whole plan.
         let mut levels: Vec<(SearchKind, Vec<SearchWindow>)> = Vec::new();
@@ -741,6 +741,18 @@ fn health_of(fit: &Fit, state: TrackingState, relocalisation: Option<Relocalisat
         relocalisation,
         lost_declared: false,
     }
+}
+
+/// The roll and pitch of `map_from_lidar`: what levels its scan for the search.
+fn level_from_lidar(map_from_lidar: &Isometry3<f64>) -> UnitQuaternion<f64> {
+    let (roll, pitch, _) = map_from_lidar.rotation.euler_angles();
+    UnitQuaternion::from_euler_angles(roll, pitch, 0.0)
+}
+
+/// Two hypotheses of one place (closer than `SAME_HYPOTHESIS_M` and `SAME_HYPOTHESIS_RAD`).
+fn same_place(a: &Hypothesis, b: &Hypothesis) -> bool {
+    let d = relative(&a.map_from_lidar, &b.map_from_lidar);
+    d.translation.vector.norm() < SAME_HYPOTHESIS_M && d.rotation.angle() < SAME_HYPOTHESIS_RAD
 }
 
 /// `previous_from_current` cut to the motion model's limits over `period_s`.

@@ -149,7 +149,6 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
         for p in &poses {
             let (t, q) = (p.map_from_lidar.translation.vector, p.map_from_lidar.rotation);
             let failure = p.failure.as_deref().unwrap_or("").replace(',', ";");
-            let state = serde_json::to_value(p.health.state)?;
             writeln!(
                 file,
                 "{},{},{},{},{},{},{},{},{},{},{:.4},{},{failure}",
@@ -162,7 +161,7 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
                 q.j,
                 q.k,
                 q.w,
-                state.as_str().unwrap_or(""),
+                p.health.state.name(),
                 p.health.inlier_share,
                 p.xy_error_mm().map_or(String::new(), |e| format!("{e:.1}"))
             )?;
