@@ -441,19 +441,19 @@ pub fn register(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use planloc_mesh::TriangleMesh;
     use rand::SeedableRng;
 
     /// The plan of a generated office, and scans of it by ray casting (no clutter, no noise).
-    fn office_plan() -> MeshIndex {
+    pub(crate) fn office_plan() -> MeshIndex {
         let building =
             planloc_sim::building::generate(planloc_sim::Style::Office, rand_chacha::ChaCha8Rng::seed_from_u64(2));
         MeshIndex::new(&building.plan_mesh()).unwrap()
     }
 
-    fn scan_of(plan: &MeshIndex, map_from_lidar: &Isometry3<f64>) -> Vec<Point3<f64>> {
+    pub(crate) fn scan_of(plan: &MeshIndex, map_from_lidar: &Isometry3<f64>) -> Vec<Point3<f64>> {
         let mut points = Vec::new();
         for ring in 0..16 {
             let elevation = (-15.0 + 2.0 * ring as f64).to_radians();

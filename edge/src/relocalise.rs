@@ -133,14 +133,21 @@ impl WallMap {
         (self.origin, self.origin + size)
     }
 
+    /// The summed likelihood of the points at `offsets` from cell (cx, cy) at `level`: at level
+    /// h, the most any pose in the block of 2^h cells from (cx, cy) up can score.
     fn score(&self, level: usize, cx: i64, cy: i64, offsets: &[(i64, i64)]) -> f32 {
         let grid = &self.levels[level];
         let (w, h) = (self.width as i64, self.height as i64);
+        let block = 1i64 << level;
+        // A block that starts below the map but reaches into it is bounded by the map's first
+        // cell's block, which covers the part inside.
+        let into_map =
+            |v: i64, size: i64| if v < 0 && v + block > 0 { Some(0) } else { (0..size).contains(&v).then_some(v) };
         offsets
             .iter()
-            .map(|&(ox, oy)| {
-                let (x, y) = (cx + ox, cy + oy);
-                if x >= 0 && y >= 0 && x < w && y < h { grid[(y * w + x) as usize] } else { 0.0 }
+            .map(|&(ox, oy)| match (into_map(cx + ox, w), into_map(cy + oy, h)) {
+                (Some(x), Some(y)) => grid[(y * w + x) as usize],
+                _ => 0.0,
             })
             .sum()
     }
@@ -304,88 +311,129 @@ pub fn search(map: &WallMap, scan: &SearchScan, window: &SearchWindow, keep: usi
         cell_of(clamp_y(window.center_xy.y + r), map.origin.y),
     );
 
+    // The answer is defined without regard to the order the threads meet the leaves: all
+    // leaves sorted by (score, yaw, x, y), each kept unless it is the same place as a better kept
+    // one, the first `keep`. Threads share a pruning threshold, the worst score of `keep` leaves
+    // that are pairwise at least twice the same-place distance apart: each answer leaf is the
+    // same place as at most one of them, so the answer's `keep`th leaf scores at least the
+    // threshold, and pruning only bounds strictly below it loses no leaf of the answer.
     let threshold = AtomicU64::new((min_score * n as f64).to_bits());
-    let best: Mutex<Vec<Candidate>> = Mutex::new(Vec::new());
+    let spread: Mutex<Vec<Candidate>> = Mutex::new(Vec::new());
     let top = 1i64 << TOP_LEVEL;
-    (0..yaw_count).into_par_iter().for_each(|k| {
-        let yaw = first_yaw + k as f64 * yaw_step;
-        let rotation = nalgebra::Rotation2::new(yaw);
-        let offsets: Vec<(i64, i64)> = scan
-            .points_xy
-            .iter()
-            .map(|p| {
-                let q = rotation * p / WALL_MAP_CELL_M;
-                (q.x.round() as i64, q.y.round() as i64)
-            })
-            .collect();
-        // Depth first, best child first (Hess et al., algorithm 3).
-        let mut stack: Vec<(usize, i64, i64, f32)> = Vec::new();
-        let mut y = y_range.0;
-        while y <= y_range.1 {
-            let mut x = x_range.0;
-            while x <= x_range.1 {
-                stack.push((TOP_LEVEL, x, y, map.score(TOP_LEVEL, x, y, &offsets)));
-                x += top;
-            }
-            y += top;
-        }
-        stack.sort_by(|a, b| a.3.total_cmp(&b.3));
-        while let Some((level, x, y, bound)) = stack.pop() {
-            if f64::from(bound) <= f64::from_bits(threshold.load(Ordering::Relaxed)) {
-                continue;
-            }
-            if level == 0 {
-                let candidate = Candidate {
-                    xy: Point2::new(
-                        map.origin.x + (x as f64 + 0.5) * WALL_MAP_CELL_M,
-                        map.origin.y + (y as f64 + 0.5) * WALL_MAP_CELL_M,
-                    ),
-                    yaw_rad: normalise_angle(yaw),
-                    score: f64::from(bound) / n as f64,
-                };
-                let mut best = best.lock().expect("invariant: no panic while holding the lock");
-                insert_distinct(&mut best, candidate, keep);
-                if best.len() == keep {
-                    let worst = best.iter().map(|c| c.score).fold(f64::INFINITY, f64::min);
-                    let floor = (worst * n as f64).max(min_score * n as f64);
-                    threshold.store(floor.to_bits(), Ordering::Relaxed);
-                }
-                continue;
-            }
-            let s = 1i64 << (level - 1);
-            let mut children: Vec<(usize, i64, i64, f32)> = [(0, 0), (s, 0), (0, s), (s, s)]
-                .into_iter()
-                .filter(|&(dx, dy)| x + dx <= x_range.1 && y + dy <= y_range.1)
-                .map(|(dx, dy)| (level - 1, x + dx, y + dy, map.score(level - 1, x + dx, y + dy, &offsets)))
+    let mut leaves: Vec<(f32, i64, i64, i64)> = (0..yaw_count)
+        .into_par_iter()
+        .flat_map_iter(|k| {
+            let yaw = first_yaw + k as f64 * yaw_step;
+            let rotation = nalgebra::Rotation2::new(yaw);
+            let offsets: Vec<(i64, i64)> = scan
+                .points_xy
+                .iter()
+                .map(|p| {
+                    let q = rotation * p / WALL_MAP_CELL_M;
+                    (q.x.round() as i64, q.y.round() as i64)
+                })
                 .collect();
-            children.sort_by(|a, b| a.3.total_cmp(&b.3));
-            stack.extend(children);
+            let below_threshold = |bound: f32| f64::from(bound) < f64::from_bits(threshold.load(Ordering::Relaxed));
+            let mut found: Vec<(f32, i64, i64, i64)> = Vec::new();
+            let mut tidy_at = 4096;
+            // Depth first, best child first (Hess et al., algorithm 3).
+            let mut stack: Vec<(usize, i64, i64, f32)> = Vec::new();
+            let mut y = y_range.0;
+            while y <= y_range.1 {
+                let mut x = x_range.0;
+                while x <= x_range.1 {
+                    stack.push((TOP_LEVEL, x, y, map.score(TOP_LEVEL, x, y, &offsets)));
+                    x += top;
+                }
+                y += top;
+            }
+            stack.sort_by(|a, b| a.3.total_cmp(&b.3));
+            while let Some((level, x, y, bound)) = stack.pop() {
+                if below_threshold(bound) {
+                    continue;
+                }
+                if level == 0 {
+                    found.push((bound, k, x, y));
+                    let mut spread = spread.lock().expect("invariant: no panic while holding the lock");
+                    insert_apart(&mut spread, leaf_candidate(map, bound, n, yaw, x, y), keep);
+                    if spread.len() == keep {
+                        let worst = spread.iter().map(|c| c.score).fold(f64::INFINITY, f64::min);
+                        let floor = (worst * n as f64).max(min_score * n as f64);
+                        threshold.fetch_max(floor.to_bits(), Ordering::Relaxed);
+                    }
+                    drop(spread);
+                    // Leaves found before the threshold rose: drop the ones now below it.
+                    if found.len() >= tidy_at {
+                        found.retain(|leaf| !below_threshold(leaf.0));
+                        tidy_at = (2 * found.len()).max(4096);
+                    }
+                    continue;
+                }
+                let s = 1i64 << (level - 1);
+                let mut children: Vec<(usize, i64, i64, f32)> = [(0, 0), (s, 0), (0, s), (s, s)]
+                    .into_iter()
+                    .filter(|&(dx, dy)| x + dx <= x_range.1 && y + dy <= y_range.1)
+                    .map(|(dx, dy)| (level - 1, x + dx, y + dy, map.score(level - 1, x + dx, y + dy, &offsets)))
+                    .collect();
+                children.sort_by(|a, b| a.3.total_cmp(&b.3));
+                stack.extend(children);
+            }
+            found
+        })
+        .collect();
+    leaves.sort_by(|a, b| b.0.total_cmp(&a.0).then((a.1, a.2, a.3).cmp(&(b.1, b.2, b.3))));
+    let mut best: Vec<Candidate> = Vec::new();
+    for &(bound, k, x, y) in &leaves {
+        let candidate = leaf_candidate(map, bound, n, first_yaw + k as f64 * yaw_step, x, y);
+        if !best.iter().any(|c| same_place(c, &candidate, 1.0)) {
+            best.push(candidate);
+            if best.len() == keep {
+                break;
+            }
         }
-    });
-    let mut best = best.into_inner().expect("invariant: no panic while holding the lock");
-    best.sort_by(|a, b| b.score.total_cmp(&a.score));
+    }
     best
 }
 
-/// Adds `candidate` to the `keep` best, merging it with a kept one of the same place.
-fn insert_distinct(best: &mut Vec<Candidate>, candidate: Candidate, keep: usize) {
-    let same_place = |c: &Candidate| {
-        (c.xy - candidate.xy).norm() < DISTINCT_M && normalise_angle(c.yaw_rad - candidate.yaw_rad).abs() < DISTINCT_RAD
-    };
-    if let Some(i) = best.iter().position(same_place) {
-        if candidate.score > best[i].score {
-            best[i] = candidate;
+/// The candidate at leaf cell (x, y) and `yaw` whose summed likelihood over `n` points is
+/// `bound`.
+fn leaf_candidate(map: &WallMap, bound: f32, n: usize, yaw: f64, x: i64, y: i64) -> Candidate {
+    Candidate {
+        xy: Point2::new(
+            map.origin.x + (x as f64 + 0.5) * WALL_MAP_CELL_M,
+            map.origin.y + (y as f64 + 0.5) * WALL_MAP_CELL_M,
+        ),
+        yaw_rad: normalise_angle(yaw),
+        score: f64::from(bound) / n as f64,
+    }
+}
+
+/// Whether `a` and `b` are closer than `scale` times the same-place distance and yaw.
+fn same_place(a: &Candidate, b: &Candidate, scale: f64) -> bool {
+    (a.xy - b.xy).norm() < scale * DISTINCT_M && normalise_angle(a.yaw_rad - b.yaw_rad).abs() < scale * DISTINCT_RAD
+}
+
+/// Adds `candidate` to at most `keep` leaves kept pairwise twice the same-place distance apart
+/// (of two closer ones, the better stays).
+fn insert_apart(kept: &mut Vec<Candidate>, candidate: Candidate, keep: usize) {
+    let close: Vec<usize> = (0..kept.len()).filter(|&i| same_place(&kept[i], &candidate, 2.0)).collect();
+    if !close.is_empty() {
+        if close.iter().all(|&i| candidate.score > kept[i].score) {
+            for &i in close.iter().rev() {
+                kept.swap_remove(i);
+            }
+            kept.push(candidate);
         }
         return;
     }
-    if best.len() < keep {
-        best.push(candidate);
+    if kept.len() < keep {
+        kept.push(candidate);
         return;
     }
     let (worst, worst_score) =
-        best.iter().enumerate().map(|(i, c)| (i, c.score)).min_by(|a, b| a.1.total_cmp(&b.1)).expect("keep > 0");
+        kept.iter().enumerate().map(|(i, c)| (i, c.score)).min_by(|a, b| a.1.total_cmp(&b.1)).expect("keep > 0");
     if candidate.score > worst_score {
-        best[worst] = candidate;
+        kept[worst] = candidate;
     }
 }
 
@@ -426,6 +474,57 @@ mod tests {
                 .map(|j| (x - (j % w) as f64).powi(2) + (y - (j / w) as f64).powi(2))
                 .fold(f64::INFINITY, f64::min);
             assert_eq!(*fast, brute, "cell {i}");
+        }
+    }
+
+    /// Branch and bound is exact only if a block's score bounds every pose in it, at the map's
+    /// edges too, where part of a block lies off the map.
+    #[test]
+    fn a_block_bounds_every_pose_in_it() {
+        use crate::icp::tests::office_plan;
+        let walls = WallMap::new(office_plan().mesh()).expect("an office has walls");
+        let offsets: Vec<(i64, i64)> = (0..40).map(|i| ((i * 37 % 90) - 45, (i * 53 % 70) - 35)).collect();
+        for level in 1..=TOP_LEVEL {
+            let size = 1i64 << level;
+            for (bx, by) in [(-size / 2, -size / 2), (-3, 10), (10, -size + 1), (40, 40), (walls.width as i64 - 2, 5)] {
+                let bound = walls.score(level, bx, by, &offsets);
+                for x in bx..bx + size {
+                    for y in by..by + size {
+                        let leaf = walls.score(0, x, y, &offsets);
+                        assert!(
+                            leaf <= bound,
+                            "level {level} block ({bx}, {by}): leaf ({x}, {y}) scores {leaf} > {bound}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// The threads share a pruning bound and meet the leaves in any order; the answer must not
+    /// depend on it (a robot's relocalisation and a replayed mission must be reproducible).
+    #[test]
+    fn the_search_gives_the_same_candidates_on_any_number_of_threads() {
+        use crate::icp::tests::{office_plan, scan_of};
+        use nalgebra::{Isometry3, Translation3};
+        let plan = office_plan();
+        let walls = WallMap::new(plan.mesh()).expect("an office has walls");
+        let truth =
+            Isometry3::from_parts(Translation3::new(6.0, 7.0, 1.0), UnitQuaternion::from_euler_angles(0.0, 0.0, 0.4));
+        let scan = crate::icp::prepare_scan(&scan_of(&plan, &truth), &planloc_config::IcpConfig::default());
+        let search_scan = SearchScan::new(&scan, &UnitQuaternion::identity());
+        let on_threads = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| search(&walls, &search_scan, &SearchWindow::GLOBAL, 16, 0.1))
+        };
+        let one = on_threads(1);
+        assert_eq!(one.len(), 16);
+        let found = one.iter().any(|c| {
+            (c.xy.coords - truth.translation.vector.xy()).norm() < 0.15 && normalise_angle(c.yaw_rad - 0.4).abs() < 0.05
+        });
+        assert!(found, "the true pose is not among {one:?}");
+        for threads in [2, 3, 4, 4] {
+            assert_eq!(on_threads(threads), one, "{threads} threads");
         }
     }
 
