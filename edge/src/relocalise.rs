@@ -239,9 +239,11 @@ impl SearchScan {
         let stride = walls.len().div_ceil(MAX_SEARCH_POINTS).max(1);
         let points_xy: Vec<Vector2<f64>> = walls.into_iter().step_by(stride).collect();
         let max_range_m = points_xy.iter().map(|p| p.norm()).fold(0.0, f64::max);
+        // The floor is the lowest level surface; desks and seats are higher (their median put a
+        // LiDAR 0.23 m low in an office), a stray return below the floor is rare.
         let lidar_height_m = (!floor_depths.is_empty()).then(|| {
             floor_depths.sort_by(f64::total_cmp);
-            floor_depths[floor_depths.len() / 2]
+            floor_depths[floor_depths.len() * 9 / 10]
         });
         SearchScan { points_xy, max_range_m, lidar_height_m }
     }

@@ -1,5 +1,6 @@
-//! Tracking the robot through a mission, scan by scan: ICP from a constant-velocity prediction,
-//! a health score for every scan, and recovery when the robot is lost.
+//! Tracking the robot through a mission, scan by scan: ICP from a constant-velocity prediction
+//! in x, y and yaw (the robot stays on its floor), a health score for every scan, and recovery
+//! when the robot is lost.
 //!
 //! Health has three parts: the inlier share (scan points within `inlier_distance_m` of the plan
 //! after registration), the residual, and how well the associations constrain the translation
@@ -141,6 +142,9 @@ const MAX_HYPOTHESIS_DEFICIT: f64 = 0.6;
 /// aliases ([`Localiser::check_after_uncertain`]).
 const ALIAS_CHECK_SCANS: usize = 3;
 
+/// After this many suspect scans in a row the plan is searched (once per run of them).
+const SUSPECT_SEARCH_SCANS: usize = 3;
+
 /// The window around a prediction that [`Localiser::refit_by_search`] searches.
 const REFIT_RADIUS_M: f64 = 1.0;
 const REFIT_YAW_RAD: f64 = std::f64::consts::FRAC_PI_4;
@@ -187,6 +191,9 @@ pub struct Localiser {
     last_velocity: Isometry3<f64>,
     /// Weak or suspect scans since the last confident one.
     uncertain_scans: usize,
+    /// Suspect scans in a row, and whether the plan was searched in this run of them.
+    suspect_in_row: usize,
+    searched_while_suspect: bool,
     recent_inlier_shares: VecDeque<f64>,
 }
 
@@ -225,6 +232,8 @@ impl Localiser {
             bad_in_row: 0,
             last_velocity: Isometry3::identity(),
             uncertain_scans: 0,
+            suspect_in_row: 0,
+            searched_while_suspect: false,
             recent_inlier_shares: VecDeque::with_capacity(RECENT_SCANS),
         }
     }
@@ -278,13 +287,23 @@ impl Localiser {
         let predictions: Vec<Isometry3<f64>> = self
             .hypotheses
             .iter()
-            .map(|h| compose(&h.map_from_lidar, &limit_motion(&h.velocity, &self.tracking, period_s)))
+            .map(|h| predict(&h.map_from_lidar, &limit_motion(&h.velocity, &self.tracking, period_s)))
             .collect();
         let fits: Vec<Fit> = predictions
             .iter()
             .map(|prediction| {
                 let fit = self.fit(plan, &scan, prediction);
-                if self.is_good(&fit) { fit } else { self.refit_by_search(plan, &scan, prediction).unwrap_or(fit) }
+                match self.grade(&fit) {
+                    Grade::Confident => fit,
+                    // A doubtful fit may be ICP held along a weak direction at a prediction
+                    // that went wrong (the robot turned round in a corridor): a confident fit
+                    // found by search nearby replaces it.
+                    Grade::Doubtful => self
+                        .refit_by_search(plan, &scan, prediction)
+                        .filter(|refit| self.grade(refit) == Grade::Confident)
+                        .unwrap_or(fit),
+                    Grade::Bad => self.refit_by_search(plan, &scan, prediction).unwrap_or(fit),
+                }
             })
             .collect();
         let mut good: Vec<(Hypothesis, Fit)> = Vec::new();
@@ -352,6 +371,12 @@ impl Localiser {
         match result.health.state {
             TrackingState::Weak | TrackingState::Suspect => {
                 self.uncertain_scans += 1;
+                self.suspect_in_row =
+                    if result.health.state == TrackingState::Suspect { self.suspect_in_row + 1 } else { 0 };
+                if self.suspect_in_row >= SUSPECT_SEARCH_SCANS && !self.searched_while_suspect {
+                    self.searched_while_suspect = true;
+                    return self.search_while_suspect(plan, scan, result);
+                }
                 result
             }
             TrackingState::Tracking if self.uncertain_scans >= ALIAS_CHECK_SCANS => {
@@ -370,12 +395,40 @@ impl Localiser {
                     self.uncertain_scans
                 );
                 self.uncertain_scans = 0;
+                (self.suspect_in_row, self.searched_while_suspect) = (0, false);
                 let search_scan = SearchScan::new(scan, &level_from_lidar(&pose));
                 let levels = [(SearchKind::Local, vec![window])];
                 self.search_levels(plan, scan, &search_scan, &levels, started).unwrap_or(result)
             }
             _ => {
                 self.uncertain_scans = 0;
+                (self.suspect_in_row, self.searched_while_suspect) = (0, false);
+                result
+            }
+        }
+    }
+
+    /// A run of suspect scans: the fit is passable but worse than it was, as after a kidnap to
+    /// a place that looks alike (a garage's bays). Search the whole plan once; a place that fits
+    /// confidently replaces the suspect one, else tracking goes on as it was.
+    fn search_while_suspect(&mut self, plan: &Floorplan, scan: &PreparedScan, result: StepResult) -> StepResult {
+        let before = self.clone();
+        let started = Instant::now();
+        tracing::info!("{} suspect scans in a row: searching the plan", self.suspect_in_row);
+        let search_scan = SearchScan::new(scan, &level_from_lidar(&result.map_from_lidar));
+        let levels = [(SearchKind::Global, vec![SearchWindow::GLOBAL])];
+        match self.search_levels(plan, scan, &search_scan, &levels, started) {
+            // Only places elsewhere: if the suspect place is found again, it fits as well as
+            // what else was found, and its lookalikes are no news.
+            Ok(found)
+                if !self.hypotheses.iter().any(|h| same_pose(&h.map_from_lidar, &result.map_from_lidar))
+                    && (matches!(found.health.state, TrackingState::Tracking | TrackingState::Weak)
+                        || found.health.inlier_share > result.health.inlier_share) =>
+            {
+                found
+            }
+            _ => {
+                *self = before;
                 result
             }
         }
@@ -751,8 +804,27 @@ fn level_from_lidar(map_from_lidar: &Isometry3<f64>) -> UnitQuaternion<f64> {
 
 /// Two hypotheses of one place (closer than `SAME_HYPOTHESIS_M` and `SAME_HYPOTHESIS_RAD`).
 fn same_place(a: &Hypothesis, b: &Hypothesis) -> bool {
-    let d = relative(&a.map_from_lidar, &b.map_from_lidar);
+    same_pose(&a.map_from_lidar, &b.map_from_lidar)
+}
+
+fn same_pose(a: &Isometry3<f64>, b: &Isometry3<f64>) -> bool {
+    let d = relative(a, b);
     d.translation.vector.norm() < SAME_HYPOTHESIS_M && d.rotation.angle() < SAME_HYPOTHESIS_RAD
+}
+
+/// The pose after `motion` from `last`, for a robot on a floor: x, y and heading move, height,
+/// roll and pitch stay as they were. Where the floor is barely seen ICP holds the height at
+/// the prediction, and a velocity in z would carry one scan's error on and on (office seed 106:
+/// 0.24 m a scan, until the true hypothesis lost to its mirror image).
+fn predict(last: &Isometry3<f64>, motion: &Isometry3<f64>) -> Isometry3<f64> {
+    let moved = compose(last, motion);
+    let (roll, pitch, _) = last.rotation.euler_angles();
+    let (_, _, yaw) = moved.rotation.euler_angles();
+    let xy = moved.translation.vector.xy();
+    Isometry3::from_parts(
+        Translation3::new(xy.x, xy.y, last.translation.z),
+        UnitQuaternion::from_euler_angles(roll, pitch, yaw),
+    )
 }
 
 /// `previous_from_current` cut to the motion model's limits over `period_s`.

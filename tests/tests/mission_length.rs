@@ -76,8 +76,9 @@ fn two_minute_drive(style: Style, seed: u64) -> Vec<String> {
     problems
 }
 
-/// A two-minute drive in each target style with oracle and with no segmentation: no unnoticed
-/// loss, unit quaternions, and with oracle segmentation a p95 x-y error under 50 mm.
+/// A two-minute drive in each target style, two seeds each, with oracle and with no
+/// segmentation: no unnoticed loss, unit quaternions, and with oracle segmentation a p95 x-y
+/// error under 50 mm.
 #[test]
 fn two_minute_drives_hold_in_every_style_with_no_unnoticed_loss() {
     let problems: Vec<String> = [(Style::Garage, 101), (Style::Construction, 103), (Style::Office, 105)]
@@ -87,13 +88,10 @@ fn two_minute_drives_hold_in_every_style_with_no_unnoticed_loss() {
     assert!(problems.is_empty(), "{problems:#?}");
 }
 
-/// The same on a second seed of each style (`cargo test --release -p planloc-tests --test
-/// mission_length -- --ignored`). Known to fail: in office seed 106 with oracle segmentation
-/// the search at the start keeps the true pose and a mirrored alias of it in the repeated
-/// rooms, and the alias outlives the truth along the corridor (BENCHMARKS.md, "Localisation
-/// over a whole mission").
+/// The second seed of each style. Office seed 106 once lost itself for good here: with the floor
+/// barely seen, a velocity in z carried the height away and the true hypothesis lost to its
+/// mirror image (the motion model now keeps the robot on its floor).
 #[test]
-#[ignore = "a second seed per style, about a minute; fails in office seed 106 (a known finding)"]
 fn two_minute_drives_on_second_seeds() {
     let problems: Vec<String> = [(Style::Garage, 102), (Style::Construction, 104), (Style::Office, 106)]
         .into_iter()
@@ -110,12 +108,10 @@ fn a_kidnapped_robot_notices_within_3_scans_and_recovers_within_10() {
     kidnap(Style::Office, 111);
 }
 
-/// The same in a garage (`-- --ignored`). Known to fail: after the kidnap the search keeps
-/// aliases of the column grid and not the true place, which was found 28 to 43 scans later,
-/// with 6 to 27 scans of unnoticed loss, in this session's variants of the tracker
-/// (BENCHMARKS.md, "Localisation over a whole mission").
+/// The same in a garage, whose bays look alike: the pose after the kidnap fits passably, so the
+/// tracker is only suspect, not lost, and it is a search of the plan after a run of suspect scans
+/// that finds the robot again.
 #[test]
-#[ignore = "fails in the garage (a known finding)"]
 fn a_kidnapped_robot_in_a_garage_notices_and_recovers() {
     kidnap(Style::Garage, 112);
 }
