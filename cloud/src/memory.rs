@@ -30,6 +30,10 @@ impl BufferKey for FrameKey {
     fn identity(&self, out: &mut Vec<u8>) {
         out.extend_from_slice(&(self.robot.len() as u64).to_le_bytes());
         out.extend_from_slice(self.robot.as_bytes());
+        // Keys of before incarnations keep their bytes (and so their priorities).
+        if self.incarnation != 0 {
+            out.extend_from_slice(&self.incarnation.to_le_bytes());
+        }
         out.extend_from_slice(&self.seq.to_le_bytes());
     }
 }
@@ -144,7 +148,7 @@ mod tests {
     use super::*;
 
     fn keys(n: u64) -> Vec<FrameKey> {
-        (1..=n).map(|seq| FrameKey::new(if seq % 3 == 0 { "r2" } else { "r1" }, seq)).collect()
+        (1..=n).map(|seq| FrameKey::new(if seq % 3 == 0 { "r2" } else { "r1" }, 1, seq)).collect()
     }
 
     #[test]

@@ -14,7 +14,7 @@ use crate::stage::{StageData, StageError, adaptation_config, evaluate_tasks, run
 use crate::store::{Appended, DatasetStore, FrameKey, StoreError};
 use planloc_config::CloudConfig;
 use planloc_model::{FastScnn, Sample};
-use planloc_protocol::{Ack, FloorplanId, Key, ModelManifest, PseudolabelFrame, WIRE_SCHEMA, decode, encode, keys};
+use planloc_protocol::{Ack, FloorplanId, Key, Message, ModelManifest, PseudolabelFrame, decode, encode, keys};
 use std::collections::BTreeMap;
 use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -141,12 +141,21 @@ impl CloudNode {
             training: Mutex::new(()),
         });
 
-        let (frames_tx, frames_rx) = mpsc::channel::<(String, Vec<u8>)>();
+        // Bounded in frames and, before a payload is copied, in its size: a frame over the limit
+        // or past a full queue is let go, and its robot sends it again (it has no answer).
+        let (frames_tx, frames_rx) = mpsc::sync_channel::<(String, Vec<u8>)>(INGEST_QUEUE_FRAMES);
         let subscriber = shared
             .session
             .declare_subscriber(keys::all_pseudolabels(&fleet))
             .callback(move |sample| {
-                let _ = frames_tx.send((sample.key_expr().to_string(), sample.payload().to_bytes().into_owned()));
+                let key = sample.key_expr().to_string();
+                if sample.payload().len() > PseudolabelFrame::MAX_BYTES {
+                    tracing::warn!("frame on {key} refused: {} bytes, over the limit", sample.payload().len());
+                    return;
+                }
+                if frames_tx.try_send((key, sample.payload().to_bytes().into_owned())).is_err() {
+                    tracing::debug!("ingest queue full: a frame waits for its resend");
+                }
             })
             .wait()
             .map_err(zenoh_error)?;
@@ -230,32 +239,46 @@ fn lock<T>(mutex: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     mutex.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
-/// Decodes, checks and stores each frame, then acks the robot's highest contiguous seq.
+/// Frames received and not yet stored, at most (at 16 MiB a frame at most, 1 GiB).
+const INGEST_QUEUE_FRAMES: usize = 64;
+
+/// Decodes, checks and stores each frame, then answers the robot: stored (now or before), or
+/// refused for good with the reason. A frame that could not be stored for now (the store is
+/// full, the disk failed) gets no answer: the robot keeps it and sends it again later.
 fn run_ingest(shared: &Shared, frames: mpsc::Receiver<(String, Vec<u8>)>) {
     while !shared.stop.load(Ordering::Relaxed) {
         let Ok((key, bytes)) = frames.recv_timeout(Duration::from_millis(100)) else { continue };
-        let refuse = |why: String| {
+        // The key says who sent it (access control guards keys).
+        let Ok(Key::Pseudolabel { robot, seq, floorplan, .. }) = Key::parse(&key) else {
+            shared.counters.refused.fetch_add(1, Ordering::Relaxed);
+            tracing::warn!("frame on {key} refused: not a pseudolabel key");
+            continue;
+        };
+        let refuse = |incarnation: u64, why: String| {
             shared.counters.refused.fetch_add(1, Ordering::Relaxed);
             tracing::warn!("frame on {key} refused: {why}");
+            send_ack(shared, &Ack::refused(&robot, incarnation, seq, &why));
         };
         let frame = match decode::<PseudolabelFrame>(&bytes) {
             Ok(frame) => frame,
             Err(e) => {
-                refuse(e.to_string());
+                refuse(0, e.to_string());
                 continue;
             }
         };
-        // The key says who sent it (access control guards keys): the body must agree.
-        match Key::parse(&key) {
-            Ok(Key::Pseudolabel { robot, seq, floorplan, .. })
-                if robot == frame.robot && seq == frame.seq && floorplan == frame.floorplan => {}
-            _ => {
-                refuse("the key does not match the frame's robot, seq and floorplan".into());
-                continue;
-            }
+        if robot != frame.robot || seq != frame.seq || floorplan != frame.floorplan {
+            refuse(frame.incarnation, "the key does not match the frame's robot, seq and floorplan".into());
+            continue;
+        }
+        // A frame that cannot be trained on is refused now, not found out at every round.
+        if let Err(e) = crate::samples::decode_frame_images(&frame) {
+            refuse(frame.incarnation, e.to_string());
+            continue;
         }
         let mut store = lock(&shared.store);
-        match store.append(&frame) {
+        let appended = store.append(&frame);
+        drop(store);
+        match appended {
             Ok(Appended::Stored { .. }) => {
                 shared.counters.stored.fetch_add(1, Ordering::Relaxed);
                 lock(&shared.curriculum).observe(&frame.floorplan);
@@ -264,22 +287,30 @@ fn run_ingest(shared: &Shared, frames: mpsc::Receiver<(String, Vec<u8>)>) {
             Ok(Appended::Duplicate) => {
                 shared.counters.duplicates.fetch_add(1, Ordering::Relaxed);
             }
+            Err(e @ (StoreError::Invalid { .. } | StoreError::Conflict { .. })) => {
+                refuse(frame.incarnation, e.to_string());
+                continue;
+            }
             Err(e) => {
-                // Not stored, so not acked: the robot keeps it and sends it again.
-                refuse(e.to_string());
+                // Not stored for now, so not answered: the robot sends it again.
+                shared.counters.refused.fetch_add(1, Ordering::Relaxed);
+                tracing::warn!("frame on {key} not stored for now: {e}");
                 continue;
             }
         }
-        let ack = Ack {
-            schema: WIRE_SCHEMA,
-            robot: frame.robot.clone(),
-            highest_contiguous_seq: store.highest_contiguous_seq(&frame.robot),
-        };
-        drop(store);
-        let ack_key = Key::Ack { fleet: shared.fleet.clone(), robot: frame.robot }.to_string();
-        if let Ok(bytes) = encode(&ack) {
-            let _ = shared.session.put(ack_key, bytes).encoding(Encoding::APPLICATION_CBOR).wait();
+        send_ack(shared, &Ack::stored(&frame.robot, frame.incarnation, frame.seq));
+    }
+}
+
+fn send_ack(shared: &Shared, ack: &Ack) {
+    let ack_key = Key::Ack { fleet: shared.fleet.clone(), robot: ack.robot.clone() }.to_string();
+    match encode(ack) {
+        Ok(bytes) => {
+            if let Err(e) = shared.session.put(ack_key, bytes).encoding(Encoding::APPLICATION_CBOR).wait() {
+                tracing::warn!("ack to {} not sent: {e}", ack.robot);
+            }
         }
+        Err(e) => tracing::warn!("ack to {} not encodable: {e}", ack.robot),
     }
 }
 

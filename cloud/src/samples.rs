@@ -29,11 +29,11 @@ pub enum SampleError {
     },
 }
 
-/// Decodes a frame's image and labels and resizes both to `height` x `width` (bilinear for the
-/// image, nearest for the labels, so no label is ever blended).
-pub fn frame_to_sample(frame: &PseudolabelFrame, height: usize, width: usize) -> Result<Sample, SampleError> {
+/// A frame's image and labels, decoded (sizes bounded) and checked to be the same size: the
+/// cloud checks every frame so before it stores it.
+pub fn decode_frame_images(frame: &PseudolabelFrame) -> Result<(image::RgbImage, LabelMask), SampleError> {
     let key = || FrameKey::of(frame);
-    let rgb = image::load_from_memory_with_format(&frame.rgb_png, image::ImageFormat::Png)
+    let rgb = planloc_protocol::load_png(&frame.rgb_png)
         .map_err(|source| SampleError::Rgb { key: key(), source })?
         .into_rgb8();
     let labels = LabelMask::from_png(&frame.label_png).map_err(|source| SampleError::Labels { key: key(), source })?;
@@ -47,6 +47,15 @@ pub fn frame_to_sample(frame: &PseudolabelFrame, height: usize, width: usize) ->
             label_h: labels.height(),
         });
     }
+    Ok((rgb, labels))
+}
+
+/// Decodes a frame's image and labels and resizes both to `height` x `width` (bilinear for the
+/// image, nearest for the labels, so no label is ever blended).
+pub fn frame_to_sample(frame: &PseudolabelFrame, height: usize, width: usize) -> Result<Sample, SampleError> {
+    let key = || FrameKey::of(frame);
+    let (rgb, labels) = decode_frame_images(frame)?;
+    let (w, h) = rgb.dimensions();
     let resize = |source| SampleError::Resize { key: key(), source };
     let rgb =
         planloc_model::resize_rgb_bilinear(rgb.as_raw(), h as usize, w as usize, height, width).map_err(resize)?;

@@ -7,8 +7,10 @@
 //! - **Crash-safe.** A crash (SIGKILL, power loss) mid-append loses at most the frame being
 //!   written; on open, a torn tail is found by its checksum and cut off, and everything before it
 //!   is read back intact.
-//! - **Deduplicated** by (robot, seq) across all floorplans: a resent frame is reported as
-//!   [`Appended::Duplicate`] and acked again, never stored twice.
+//! - **Deduplicated** by (robot, incarnation, seq) across all floorplans: a resent frame is
+//!   reported as [`Appended::Duplicate`] and acked again, never stored twice; a frame under a
+//!   stored key whose content differs is refused ([`StoreError::Conflict`]), never taken for
+//!   the one stored.
 //! - **Bounded.** The logs never grow past `store.max_bytes`: a frame that does not fit is
 //!   refused with [`StoreError::Full`] and not acked (the robot keeps it in its outbox), the
 //!   policy `planloc_config::StoreConfig` documents. Space is freed by [`DatasetStore::retain`]
@@ -57,26 +59,35 @@ const MAX_PAYLOAD_BYTES: u64 = PseudolabelFrame::MAX_BYTES as u64;
 const SEQUENCES_FILE: &str = "sequences.json";
 const LOG_EXTENSION: &str = "log";
 
-/// Which frame: the robot that sent it and its sequence number (from 1, per robot).
+/// Which frame: the robot that sent it, the robot's incarnation (see
+/// [`PseudolabelFrame::incarnation`]) and its sequence number (from 1, per incarnation).
 #[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub struct FrameKey {
     pub robot: String,
+    #[serde(default)]
+    pub incarnation: u64,
     pub seq: u64,
 }
 
 impl FrameKey {
-    pub fn new(robot: impl Into<String>, seq: u64) -> Self {
-        FrameKey { robot: robot.into(), seq }
+    pub fn new(robot: impl Into<String>, incarnation: u64, seq: u64) -> Self {
+        FrameKey { robot: robot.into(), incarnation, seq }
     }
 
     pub fn of(frame: &PseudolabelFrame) -> Self {
-        FrameKey { robot: frame.robot.clone(), seq: frame.seq }
+        FrameKey { robot: frame.robot.clone(), incarnation: frame.incarnation, seq: frame.seq }
+    }
+
+    /// The sequence numbering the frame belongs to: the robot, and its incarnation if it has
+    /// one (robots of before incarnations had one numbering under their name).
+    fn numbering(&self) -> String {
+        if self.incarnation == 0 { self.robot.clone() } else { format!("{}@{:016x}", self.robot, self.incarnation) }
     }
 }
 
 impl std::fmt::Display for FrameKey {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{}/{}", self.robot, self.seq)
+        write!(f, "{}/{}", self.numbering(), self.seq)
     }
 }
 
@@ -100,6 +111,11 @@ pub enum StoreError {
     Full { key: FrameKey, needed: u64, used: u64, max_bytes: u64 },
     #[error("frame {key} is not storable: {reason}")]
     Invalid { key: FrameKey, reason: String },
+    #[error(
+        "frame {key} differs from the frame stored under that key: the robot reused a sequence number \
+         (its outbox was restored from a backup?); not stored"
+    )]
+    Conflict { key: FrameKey },
     #[error("{path} is not a planloc store log ({what}); move it out of the store folder")]
     BadFile { path: PathBuf, what: String },
     #[error("{path}: record at byte {offset} is corrupt: {what}")]
@@ -119,7 +135,7 @@ fn io_err<'a>(path: &'a Path, action: &'static str) -> impl FnOnce(io::Error) ->
 pub enum Appended {
     /// Written and fsynced; `bytes` on disk.
     Stored { bytes: u64 },
-    /// This (robot, seq) was stored before: nothing written (ack it again).
+    /// This frame was stored before: nothing written (ack it again).
     Duplicate,
 }
 
@@ -300,7 +316,7 @@ impl DatasetStore {
                     continue;
                 }
                 self.index.insert(frame.key.clone(), (i, kept.len()));
-                self.robots.entry(frame.key.robot.clone()).or_default().insert(frame.key.seq);
+                self.robots.entry(frame.key.numbering()).or_default().insert(frame.key.seq);
                 kept.push(frame);
             }
             log.frames = kept;
@@ -392,8 +408,13 @@ impl DatasetStore {
     /// already. Refuses invalid frames and frames that would take the store past its bound.
     pub fn append(&mut self, frame: &PseudolabelFrame) -> Result<Appended, StoreError> {
         let key = FrameKey::of(frame);
-        if self.robots.get(&frame.robot).is_some_and(|s| s.contains(frame.seq)) {
-            return Ok(Appended::Duplicate);
+        if self.has_seen(&key) {
+            // A resend is the same frame; anything else under its key is a reused number. A
+            // frame that `retain` dropped can no longer be compared and counts as the same.
+            return match self.read(&key)? {
+                Some(stored) if stored != *frame => Err(StoreError::Conflict { key }),
+                _ => Ok(Appended::Duplicate),
+            };
         }
         frame.validate().map_err(|e| StoreError::Invalid { key: key.clone(), reason: e.0 })?;
         let payload = planloc_protocol::encode(frame)
@@ -420,7 +441,7 @@ impl DatasetStore {
         self.used_bytes += record.len() as u64;
         let frame_index = log.frames.len();
         log.frames.push(StoredFrame { key: key.clone(), stamp_ns: frame.stamp_ns, offset, len: payload.len() as u32 });
-        self.robots.entry(key.robot.clone()).or_default().insert(key.seq);
+        self.robots.entry(key.numbering()).or_default().insert(key.seq);
         self.index.insert(key, (log_index, frame_index));
         Ok(Appended::Stored { bytes: record.len() as u64 })
     }
@@ -447,15 +468,15 @@ impl DatasetStore {
         Ok(i)
     }
 
-    /// The highest `n` such that frames `1..=n` of `robot` are all stored (0: none): what the
-    /// ack carries.
-    pub fn highest_contiguous_seq(&self, robot: &str) -> u64 {
-        self.robots.get(robot).map_or(0, |s| s.contiguous)
+    /// The highest `n` such that frames `1..=n` of one robot incarnation are all stored (0:
+    /// none).
+    pub fn highest_contiguous_seq(&self, robot: &str, incarnation: u64) -> u64 {
+        self.robots.get(&FrameKey::new(robot, incarnation, 0).numbering()).map_or(0, |s| s.contiguous)
     }
 
-    /// Whether (robot, seq) was ever stored (also after [`DatasetStore::retain`] dropped it).
+    /// Whether the frame was ever stored (also after [`DatasetStore::retain`] dropped it).
     pub fn has_seen(&self, key: &FrameKey) -> bool {
-        self.robots.get(&key.robot).is_some_and(|s| s.contains(key.seq))
+        self.robots.get(&key.numbering()).is_some_and(|s| s.contains(key.seq))
     }
 
     /// The floorplans in the order their first frame arrived (task order).
@@ -700,10 +721,10 @@ mod tests {
         let store = DatasetStore::open(dir.path(), 1 << 30).unwrap();
         assert_eq!(store.floorplans().cloned().collect::<Vec<_>>(), vec![b.clone(), a.clone()]);
         assert_eq!(store.frames(&b).len(), 3);
-        assert_eq!(store.read(&FrameKey::new("r1", 2)).unwrap().unwrap(), frame("r1", 2, &b, 100));
-        assert_eq!(store.highest_contiguous_seq("r1"), 3);
-        assert_eq!(store.highest_contiguous_seq("r2"), 1);
-        assert_eq!(store.highest_contiguous_seq("nobody"), 0);
+        assert_eq!(store.read(&FrameKey::new("r1", 1, 2)).unwrap().unwrap(), frame("r1", 2, &b, 100));
+        assert_eq!(store.highest_contiguous_seq("r1", 1), 3);
+        assert_eq!(store.highest_contiguous_seq("r2", 1), 1);
+        assert_eq!(store.highest_contiguous_seq("nobody", 1), 0);
         assert_eq!(store.open_report(), &OpenReport { floorplans: 2, frames: 4, ..OpenReport::default() });
     }
 
@@ -715,13 +736,31 @@ mod tests {
         store.append(&frame("r1", 1, &a, 50)).unwrap();
         let used = store.used_bytes();
         assert_eq!(store.append(&frame("r1", 1, &a, 50)).unwrap(), Appended::Duplicate);
-        // The same (robot, seq) under another floorplan is still the same frame.
-        assert_eq!(store.append(&frame("r1", 1, &fp("b"), 50)).unwrap(), Appended::Duplicate);
         assert_eq!((store.len(), store.used_bytes()), (1, used));
         drop(store);
         let mut store = DatasetStore::open(dir.path(), 1 << 30).unwrap();
         assert_eq!(store.append(&frame("r1", 1, &a, 50)).unwrap(), Appended::Duplicate);
         assert_eq!(store.len(), 1);
+    }
+
+    #[test]
+    fn a_reused_number_is_refused_and_a_new_incarnation_is_not_a_duplicate() {
+        let dir = tempfile::tempdir().unwrap();
+        let a = fp("a");
+        let mut store = DatasetStore::open(dir.path(), 1 << 30).unwrap();
+        store.append(&frame("r1", 1, &a, 50)).unwrap();
+        // Same key, other content (another building, other pixels): not taken for the stored one.
+        for other in [frame("r1", 1, &fp("b"), 50), frame("r1", 1, &a, 51)] {
+            assert!(matches!(store.append(&other), Err(StoreError::Conflict { .. })));
+        }
+        // The robot's data folder was wiped: it numbers from 1 again under a new incarnation.
+        let reborn = PseudolabelFrame { incarnation: 2, ..frame("r1", 1, &a, 51) };
+        assert!(matches!(store.append(&reborn).unwrap(), Appended::Stored { .. }));
+        assert_eq!(store.len(), 2);
+        drop(store);
+        let mut store = DatasetStore::open(dir.path(), 1 << 30).unwrap();
+        assert_eq!(store.append(&reborn).unwrap(), Appended::Duplicate);
+        assert_eq!(store.read(&FrameKey::of(&reborn)).unwrap().unwrap(), reborn);
     }
 
     #[test]
@@ -732,9 +771,9 @@ mod tests {
         for seq in [1, 2, 4, 5] {
             store.append(&frame("r1", seq, &a, 10)).unwrap();
         }
-        assert_eq!(store.highest_contiguous_seq("r1"), 2);
+        assert_eq!(store.highest_contiguous_seq("r1", 1), 2);
         store.append(&frame("r1", 3, &a, 10)).unwrap();
-        assert_eq!(store.highest_contiguous_seq("r1"), 5);
+        assert_eq!(store.highest_contiguous_seq("r1", 1), 5);
     }
 
     #[test]
@@ -755,12 +794,12 @@ mod tests {
             std::fs::write(&path, &original[..cut as usize]).unwrap();
             let mut store = DatasetStore::open(dir.path(), 1 << 30).unwrap();
             assert_eq!(store.len(), 2, "cut at {cut}");
-            assert_eq!(store.highest_contiguous_seq("r1"), 2);
+            assert_eq!(store.highest_contiguous_seq("r1", 1), 2);
             assert_eq!(store.open_report().truncated_bytes, cut - last_start, "cut at {cut}");
             assert_eq!(std::fs::metadata(&path).unwrap().len(), last_start);
             // The log takes appends again where the torn record was.
             store.append(&frame("r1", 3, &a, 64)).unwrap();
-            assert_eq!(store.read(&FrameKey::new("r1", 3)).unwrap().unwrap(), frame("r1", 3, &a, 64));
+            assert_eq!(store.read(&FrameKey::new("r1", 1, 3)).unwrap().unwrap(), frame("r1", 3, &a, 64));
         }
     }
 
@@ -827,7 +866,7 @@ mod tests {
         assert_eq!((key.seq, m), (stored + 1, max_bytes));
         assert!(used + needed > max_bytes && used <= max_bytes);
         assert!(stored >= 3, "only {stored} frames fit in {max_bytes} bytes");
-        assert_eq!(store.highest_contiguous_seq("r1"), stored, "a refused frame is not acked");
+        assert_eq!(store.highest_contiguous_seq("r1", 1), stored, "a refused frame is not acked");
         let on_disk: u64 = std::fs::read_dir(dir.path())
             .unwrap()
             .map(|e| e.unwrap().path())
@@ -853,15 +892,15 @@ mod tests {
             let kept = store.retain(&a, |k| k.seq % 4 == 0).unwrap();
             assert_eq!((kept.kept, kept.dropped), (2, 8));
             assert_eq!(store.used_bytes(), before - kept.freed_bytes);
-            assert!(store.read(&FrameKey::new("r1", 3)).unwrap().is_none());
-            assert_eq!(store.read(&FrameKey::new("r1", 8)).unwrap().unwrap(), frame("r1", 8, &a, 100));
+            assert!(store.read(&FrameKey::new("r1", 1, 3)).unwrap().is_none());
+            assert_eq!(store.read(&FrameKey::new("r1", 1, 8)).unwrap().unwrap(), frame("r1", 8, &a, 100));
             store.append(&frame("r1", 12, &a, 100)).unwrap();
         }
         let mut store = DatasetStore::open(dir.path(), 1 << 30).unwrap();
         let seqs: Vec<u64> = store.frames(&a).iter().map(|f| f.key.seq).collect();
         assert_eq!(seqs, vec![4, 8, 12]);
         assert_eq!(store.floorplans().cloned().collect::<Vec<_>>(), vec![a.clone(), b]);
-        assert_eq!(store.highest_contiguous_seq("r1"), 12);
+        assert_eq!(store.highest_contiguous_seq("r1", 1), 12);
         assert_eq!(store.append(&frame("r1", 3, &a, 100)).unwrap(), Appended::Duplicate);
     }
 

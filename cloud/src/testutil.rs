@@ -8,6 +8,7 @@ pub fn frame(robot: &str, seq: u64, floorplan: &FloorplanId, png_bytes: usize) -
     PseudolabelFrame {
         schema: WIRE_SCHEMA,
         robot: robot.into(),
+        incarnation: 1,
         seq,
         floorplan: floorplan.clone(),
         stamp_ns: 1_000 * seq,

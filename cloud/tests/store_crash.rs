@@ -25,6 +25,7 @@ fn frame(seq: u64) -> PseudolabelFrame {
     PseudolabelFrame {
         schema: WIRE_SCHEMA,
         robot: ROBOT.into(),
+        incarnation: 1,
         seq,
         floorplan: floorplan(),
         stamp_ns: seq * 200_000_000,
@@ -44,7 +45,7 @@ fn child() {
         return; // not the child: nothing to do
     };
     let mut store = DatasetStore::open(dir, 1 << 40).expect("open the store");
-    let mut seq = store.highest_contiguous_seq(ROBOT);
+    let mut seq = store.highest_contiguous_seq(ROBOT, 1);
     loop {
         seq += 1;
         assert!(matches!(store.append(&frame(seq)).expect("append"), Appended::Stored { .. }));
@@ -98,12 +99,12 @@ fn a_store_killed_mid_append_keeps_every_completed_frame_once() {
         let store = DatasetStore::open(dir.path(), 1 << 40).unwrap();
         torn_tails += u64::from(store.open_report().truncated_bytes > 0);
         let seqs: Vec<u64> = store.frames(&floorplan()).iter().map(|f| f.key.seq).collect();
-        let stored = store.highest_contiguous_seq(ROBOT);
+        let stored = store.highest_contiguous_seq(ROBOT, 1);
         // Every reported frame is there, and at most the one being written when killed beyond.
         assert!(stored >= reported && stored <= reported + 1, "round {round}: reported {reported}, stored {stored}");
         assert_eq!(seqs, (1..=stored).collect::<Vec<_>>(), "round {round}: each frame once, in order");
         for seq in [1, reported, stored] {
-            assert_eq!(store.read(&FrameKey::new(ROBOT, seq)).unwrap().unwrap(), frame(seq), "round {round}");
+            assert_eq!(store.read(&FrameKey::new(ROBOT, 1, seq)).unwrap().unwrap(), frame(seq), "round {round}");
         }
         assert_eq!(store.open_report().corrupt_regions, 0);
     }

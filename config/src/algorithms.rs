@@ -84,12 +84,13 @@ impl IcpConfig {
         require_positive("icp.max_density_points_per_m3", self.max_density_points_per_m3)?;
         require_positive("icp.max_association_distance_m", self.max_association_distance_m)?;
         require_range("icp.trimmed_ratio", self.trimmed_ratio, 0.01..=1.0)?;
-        if self.normal_neighbours < 3 {
-            return Err(Problem::new("icp.normal_neighbours", "must be at least 3 to fit a plane"));
+        // Upper bounds too: each is a size allocated or a loop run per scan.
+        if !(3..=100).contains(&self.normal_neighbours) {
+            return Err(Problem::new("icp.normal_neighbours", "must be 3 to 100 (at least 3 to fit a plane)"));
         }
         require_range("icp.max_normal_angle_rad", self.max_normal_angle_rad, 0.0..=std::f64::consts::PI)?;
-        if self.max_iterations == 0 {
-            return Err(Problem::new("icp.max_iterations", "must be at least 1"));
+        if !(1..=1000).contains(&self.max_iterations) {
+            return Err(Problem::new("icp.max_iterations", "must be 1 to 1000"));
         }
         require_positive("icp.min_rotation_step_rad", self.min_rotation_step_rad)?;
         require_positive("icp.min_translation_step_m", self.min_translation_step_m)?;

@@ -108,10 +108,28 @@ impl Validate for FleetConfig {
         }
         if let Some(rules) = &z.access_control {
             require_file("fleet.zenoh.access_control", rules)?;
-            if z.tls.is_none() {
+            // The rules name peers by their certificates: a peer without one (plain TCP, TLS
+            // that does not ask for the client's certificate) would be anonymous, and the rules
+            // could not hold it.
+            match &z.tls {
+                None => {
+                    return Err(Problem::new(
+                        "fleet.zenoh.access_control",
+                        "names peers by their certificates: it needs fleet.zenoh.tls",
+                    ));
+                }
+                Some(tls) if !tls.mutual => {
+                    return Err(Problem::new(
+                        "fleet.zenoh.tls.mutual",
+                        "is false, but access_control needs every peer's certificate (mutual TLS)",
+                    ));
+                }
+                Some(_) => {}
+            }
+            if let Some(plain) = z.listen.iter().chain(&z.connect).find(|e| !e.starts_with("tls/")) {
                 return Err(Problem::new(
-                    "fleet.zenoh.access_control",
-                    "names peers by their certificates: it needs fleet.zenoh.tls",
+                    "fleet.zenoh",
+                    format!("endpoint {plain} is not tls/: with access_control every endpoint must be mutual TLS"),
                 ));
             }
         }

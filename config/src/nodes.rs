@@ -141,6 +141,14 @@ impl Validate for EdgeConfig {
         if self.sensors.cameras.is_empty() {
             return Err(Problem::new("sensors.cameras", "is empty; name at least one camera"));
         }
+        // The wire carries camera names of 1 to 64 characters (a longer one would be refused by
+        // the cloud, frame after frame).
+        if let Some(name) = self.sensors.cameras.iter().find(|name| name.is_empty() || name.len() > 64) {
+            return Err(Problem::new(
+                "sensors.cameras",
+                format!("{name:?} has {} characters; a camera name has 1 to 64", name.len()),
+            ));
+        }
         require_range("sensors.image_tolerance_ms", self.sensors.image_tolerance_ms, 0.0..=10_000.0)?;
         let s = &self.segmentation;
         for (key, size) in [("segmentation.input_height", s.input_height), ("segmentation.input_width", s.input_width)]

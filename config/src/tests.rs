@@ -74,6 +74,12 @@ fn invalid_values_say_what_is_wrong() {
         ("[fleet.zenoh]\nconnect = [\"udp/1.2.3.4:1\"]\n", "fleet.zenoh.connect"),
         ("[fleet.zenoh]\nconnect = [\"tls/127.0.0.1:7447\"]\n", "fleet.zenoh.tls"),
         ("[segmentation]\ninput_height = 100\n", "segmentation.input_height"),
+        ("[icp]\nnormal_neighbours = 1000000000\n", "icp.normal_neighbours"),
+        ("[icp]\nmax_iterations = 18446744073709551615\n", "icp.max_iterations"),
+        (
+            "[sensors]\ncameras = [\"cam0\", \"a-camera-name-of-sixty-five-characters-is-one-too-long-for-the-wire\"]\n",
+            "sensors.cameras",
+        ),
     ];
     for (text, key) in cases {
         match parse_edge(text) {
@@ -97,6 +103,21 @@ fn access_rules_need_tls_and_an_existing_file() {
             assert!(reason.contains("fleet.zenoh.tls"), "{reason}");
         }
         other => panic!("{other:?}"),
+    }
+    // Access rules with a peer that has no certificate: TLS that does not ask for one, or a
+    // plain TCP endpoint.
+    let file = format!("{:?}", rules.display().to_string());
+    let tls = format!("[fleet.zenoh.tls]\nroot_ca_certificate = {file}\ncertificate = {file}\nprivate_key = {file}\n");
+    let secure = format!("[fleet.zenoh]\nlisten = [\"tls/127.0.0.1:7447\"]\naccess_control = {file}\n{tls}");
+    assert!(parse_edge(&secure).is_ok(), "{secure}");
+    for (text, key) in [
+        (format!("{secure}mutual = false\n"), "fleet.zenoh.tls.mutual"),
+        (secure.replace("[\"tls/127.0.0.1:7447\"]", "[\"tls/127.0.0.1:7447\", \"tcp/127.0.0.1:7448\"]"), "fleet.zenoh"),
+    ] {
+        match parse_edge(&text) {
+            Err(ConfigError::Invalid { key: got, .. }) => assert_eq!(got, key, "{text}"),
+            other => panic!("{text}: {other:?}"),
+        }
     }
     match parse_edge("[fleet.zenoh]\naccess_control = \"no-such-rules.json5\"\n") {
         Err(ConfigError::MissingFile { key, .. }) => assert_eq!(key, "fleet.zenoh.access_control"),

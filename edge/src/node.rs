@@ -80,7 +80,45 @@ struct Shared {
     gate: ModelGateConfig,
     /// The last `gate.frames` pseudolabelled images, when the gate is on.
     recent: Mutex<VecDeque<GateFrame>>,
+    /// When unacked frames go out again.
+    resend: Mutex<ResendPacer>,
     stop: AtomicBool,
+}
+
+/// At most this many unacked frames, oldest first, are sent again at a time.
+const RESEND_BATCH: usize = 32;
+/// The longest wait between resends, seconds.
+const MAX_RESEND_SECS: f64 = 60.0;
+
+/// When to send unacked frames again: every `resend_after_secs` while acks come back, twice as
+/// long after each resend that brought none (up to [`MAX_RESEND_SECS`]), so a cloud that is away
+/// or refuses is not sent the whole backlog every few seconds.
+struct ResendPacer {
+    base_secs: f64,
+    interval_secs: f64,
+    last: Instant,
+    acked_since_last: bool,
+}
+
+impl ResendPacer {
+    fn new(base_secs: f64) -> ResendPacer {
+        ResendPacer { base_secs, interval_secs: base_secs, last: Instant::now(), acked_since_last: false }
+    }
+
+    /// Whether a resend is due now; if so, the next one is scheduled.
+    fn due(&mut self) -> bool {
+        if self.last.elapsed().as_secs_f64() < self.interval_secs {
+            return false;
+        }
+        self.interval_secs = if self.acked_since_last {
+            self.base_secs
+        } else {
+            (self.interval_secs * 2.0).min(MAX_RESEND_SECS.max(self.base_secs))
+        };
+        self.acked_since_last = false;
+        self.last = Instant::now();
+        true
+    }
 }
 
 /// A running robot node. Dropping it stops its threads and closes its session.
@@ -122,6 +160,7 @@ impl EdgeNode {
             events: Mutex::new(Vec::new()),
             gate: config.model_gate.clone(),
             recent: Mutex::new(VecDeque::new()),
+            resend: Mutex::new(ResendPacer::new(config.outbox.resend_after_secs)),
             stop: AtomicBool::new(false),
         });
         let (fleet, robot) = (shared.fleet.clone(), shared.robot.clone());
@@ -137,11 +176,14 @@ impl EdgeNode {
             .session
             .declare_subscriber(Key::Ack { fleet: fleet.clone(), robot: robot.clone() }.to_string())
             .callback(move |sample| match decode::<Ack>(&sample.payload().to_bytes()) {
-                Ok(ack) if ack.robot == ack_shared.robot => {
-                    if let Err(e) = lock(&ack_shared.outbox).ack(ack.highest_contiguous_seq) {
-                        tracing::warn!("outbox: {e}");
+                Ok(ack) if ack.robot == ack_shared.robot => match lock(&ack_shared.outbox).apply(&ack) {
+                    Ok(applied) => {
+                        if applied.stored + applied.refused > 0 {
+                            lock(&ack_shared.resend).acked_since_last = true;
+                        }
                     }
-                }
+                    Err(e) => tracing::warn!("outbox: {e}"),
+                },
                 Ok(ack) => tracing::warn!("ack for robot {} on our key ignored", ack.robot),
                 Err(e) => tracing::warn!("undecodable ack ignored: {e}"),
             })
@@ -210,27 +252,23 @@ impl EdgeNode {
         lock(&self.shared.outbox).depth()
     }
 
-    /// Waits until the outbox is empty (everything acked), resending what is pending every
-    /// `resend_after_secs`; false if `timeout` passed first.
+    /// Frames set aside as undeliverable (see [`crate::outbox`]).
+    pub fn dead_letters(&self) -> u64 {
+        lock(&self.shared.outbox).dead_letters()
+    }
+
+    /// Waits until the outbox is empty (everything answered), resending what is pending as the
+    /// pacer allows; false if `timeout` passed first.
     pub fn flush(&self, timeout: Duration) -> bool {
         let deadline = Instant::now() + timeout;
-        let resend_every = Duration::from_secs_f64(self.config.outbox.resend_after_secs);
-        loop {
+        while Instant::now() < deadline {
             if self.outbox_depth() == 0 {
                 return true;
             }
-            self.resend_pending();
-            let wait_until = (Instant::now() + resend_every).min(deadline);
-            while Instant::now() < wait_until {
-                if self.outbox_depth() == 0 {
-                    return true;
-                }
-                std::thread::sleep(Duration::from_millis(20));
-            }
-            if Instant::now() >= deadline {
-                return false;
-            }
+            self.resend_if_due();
+            std::thread::sleep(Duration::from_millis(20));
         }
+        self.outbox_depth() == 0
     }
 
     /// Runs one mission over a recording (see [`crate::mission`]): labels go into the outbox and
@@ -251,7 +289,7 @@ impl EdgeNode {
         let sensors = BagSensors::open(bag, &self.config.sensors)?;
         let mut config = self.config.clone();
         config.tracking.initial_pose = initial_pose;
-        let mut hooks = NodeHooks { node: self, last_resend: Instant::now() };
+        let mut hooks = NodeHooks { node: self };
         Ok(run_mission(&self.plan, &sensors, &config, pace, &mut hooks)?)
     }
 
@@ -273,9 +311,11 @@ impl EdgeNode {
             tracing::warn!("{}: PNG encoding failed for a {} image", self.shared.robot, camera.calibration.name);
             return false;
         };
+        let incarnation = lock(&self.shared.outbox).incarnation();
         let message = |seq| PseudolabelFrame {
             schema: WIRE_SCHEMA,
             robot: self.shared.robot.clone(),
+            incarnation,
             seq,
             floorplan: self.plan.id.clone(),
             stamp_ns: image.stamp_ns,
@@ -288,8 +328,8 @@ impl EdgeNode {
         };
         let mut bytes = Vec::new();
         let pushed = lock(&self.shared.outbox).push(|seq| {
-            bytes = encode(&message(seq)).unwrap_or_default();
-            bytes.clone()
+            bytes = encode(&message(seq)).map_err(|e| e.to_string())?;
+            Ok(bytes.clone())
         });
         match pushed {
             Ok(Pushed::Queued { seq }) => {
@@ -297,6 +337,10 @@ impl EdgeNode {
                 true
             }
             Ok(Pushed::Dropped) => false,
+            Ok(Pushed::DeadLetter { seq, reason }) => {
+                tracing::warn!("{}: frame {seq} cannot be sent and is set aside: {reason}", self.shared.robot);
+                false
+            }
             Err(e) => {
                 tracing::warn!("{}: {e}", self.shared.robot);
                 false
@@ -328,11 +372,15 @@ impl EdgeNode {
         }
     }
 
-    /// Sends every queued frame again (at-least-once delivery: the cloud dedupes).
-    fn resend_pending(&self) {
+    /// Sends the oldest unacked frames again if the pacer says so (at-least-once delivery: the
+    /// cloud dedupes).
+    fn resend_if_due(&self) {
+        if !lock(&self.shared.resend).due() {
+            return;
+        }
         let outbox = lock(&self.shared.outbox);
         let pending: Vec<(u64, Result<Vec<u8>, OutboxError>)> =
-            outbox.pending().map(|seq| (seq, outbox.read(seq))).collect();
+            outbox.pending().take(RESEND_BATCH).map(|seq| (seq, outbox.read(seq))).collect();
         drop(outbox);
         for (seq, bytes) in pending {
             match bytes {
@@ -352,6 +400,7 @@ impl EdgeNode {
             health: health.clone(),
             model_version: self.model_version(),
             outbox_depth: self.outbox_depth(),
+            dead_letters: self.dead_letters(),
         };
         let key = Key::Status { fleet: self.shared.fleet.clone(), robot: self.shared.robot.clone() }.to_string();
         if let Ok(bytes) = encode(&status)
@@ -364,7 +413,6 @@ impl EdgeNode {
 
 struct NodeHooks<'a> {
     node: &'a EdgeNode,
-    last_resend: Instant,
 }
 
 impl MissionHooks for NodeHooks<'_> {
@@ -378,10 +426,7 @@ impl MissionHooks for NodeHooks<'_> {
 
     fn after_scan(&mut self, pose: &FramePose, health: &LocalisationHealth) {
         self.node.publish_status(Some(pose), health);
-        if self.last_resend.elapsed().as_secs_f64() >= self.node.config.outbox.resend_after_secs {
-            self.node.resend_pending();
-            self.last_resend = Instant::now();
-        }
+        self.node.resend_if_due();
     }
 }
 

@@ -6,23 +6,85 @@ use crate::keys::validate_name;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
-/// "Every frame of `robot` up to and including `highest_contiguous_seq` is on disk" (key
-/// `robot/<robot>/ack`). 0 means none yet, since sequence numbers start at 1.
+/// The cloud's answer to pseudolabel frames of one robot incarnation (key
+/// `robot/<robot>/ack`): which are on disk (stored now or before) and which it will never
+/// store, with why. It names frames, not a prefix, so one frame that is refused or lost never
+/// holds back the acks of the frames after it.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Ack {
     pub schema: u16,
     pub robot: String,
-    pub highest_contiguous_seq: u64,
+    /// The robot's incarnation the frames came from (0: not known, the frame did not decode).
+    pub incarnation: u64,
+    /// Inclusive ranges `[first, last]` of stored sequence numbers.
+    pub stored: Vec<[u64; 2]>,
+    /// Frames refused for good: the robot moves them to its dead letters.
+    pub refused: Vec<Refusal>,
+}
+
+/// A frame the cloud will never store, and why.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Refusal {
+    pub seq: u64,
+    pub reason: String,
+}
+
+impl Ack {
+    /// At most this many ranges and refusals in one ack.
+    pub const MAX_ENTRIES: usize = 64;
+    /// Refusal reasons are cut to this many bytes.
+    pub const MAX_REASON_BYTES: usize = 512;
+
+    /// Frame `seq` is stored.
+    pub fn stored(robot: &str, incarnation: u64, seq: u64) -> Ack {
+        Ack {
+            schema: crate::codec::WIRE_SCHEMA,
+            robot: robot.into(),
+            incarnation,
+            stored: vec![[seq, seq]],
+            refused: Vec::new(),
+        }
+    }
+
+    /// Frame `seq` is refused for `reason` (cut to [`Ack::MAX_REASON_BYTES`]).
+    pub fn refused(robot: &str, incarnation: u64, seq: u64, reason: &str) -> Ack {
+        let mut end = reason.len().min(Ack::MAX_REASON_BYTES);
+        while !reason.is_char_boundary(end) {
+            end -= 1;
+        }
+        Ack {
+            schema: crate::codec::WIRE_SCHEMA,
+            robot: robot.into(),
+            incarnation,
+            stored: Vec::new(),
+            refused: vec![Refusal { seq, reason: reason[..end].into() }],
+        }
+    }
+
+    /// Whether `seq` is among the stored ranges.
+    pub fn has_stored(&self, seq: u64) -> bool {
+        self.stored.iter().any(|[first, last]| (*first..=*last).contains(&seq))
+    }
 }
 
 impl Message for Ack {
     const NAME: &'static str = "ack";
-    const MAX_BYTES: usize = 4 << 10;
+    const MAX_BYTES: usize = 64 << 10;
     fn schema(&self) -> u16 {
         self.schema
     }
     fn validate(&self) -> Result<(), Invalid> {
-        validate_name("robot", &self.robot).map_err(|e| Invalid(e.to_string()))
+        validate_name("robot", &self.robot).map_err(|e| Invalid(e.to_string()))?;
+        if self.stored.len() > Ack::MAX_ENTRIES || self.refused.len() > Ack::MAX_ENTRIES {
+            return Err(Invalid(format!("more than {} ranges or refusals", Ack::MAX_ENTRIES)));
+        }
+        if self.stored.iter().any(|[first, last]| *first == 0 || first > last) {
+            return Err(Invalid("a stored range is empty or starts at 0".into()));
+        }
+        if self.refused.iter().any(|r| r.seq == 0 || r.reason.len() > Ack::MAX_REASON_BYTES) {
+            return Err(Invalid("a refusal names seq 0 or has an over-long reason".into()));
+        }
+        Ok(())
     }
 }
 

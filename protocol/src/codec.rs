@@ -105,6 +105,7 @@ mod tests {
         PseudolabelFrame {
             schema: WIRE_SCHEMA,
             robot: "rover-1".into(),
+            incarnation: 1,
             seq: 17,
             floorplan: FloorplanId::from_mesh_bytes(b"garage"),
             stamp_ns: 1_700_000_000_123_456_789,
@@ -140,8 +141,11 @@ mod tests {
     fn every_message_round_trips() {
         let f = frame();
         assert_eq!(decode::<PseudolabelFrame>(&encode(&f).unwrap()).unwrap(), f);
-        let a = Ack { schema: WIRE_SCHEMA, robot: "r".into(), highest_contiguous_seq: 9 };
+        let a = Ack::stored("r", 7, 9);
         assert_eq!(decode::<Ack>(&encode(&a).unwrap()).unwrap(), a);
+        let refused = Ack::refused("r", 7, 3, &"é".repeat(400));
+        assert_eq!(refused.refused[0].reason.len(), 512, "cut at a character boundary");
+        assert_eq!(decode::<Ack>(&encode(&refused).unwrap()).unwrap(), refused);
         let s = RobotStatus::new("r", 12);
         assert_eq!(decode::<RobotStatus>(&encode(&s).unwrap()).unwrap(), s);
         let m = manifest();
@@ -184,7 +188,7 @@ mod tests {
 
     #[test]
     fn a_message_of_one_kind_is_not_taken_for_another() {
-        let ack = encode(&Ack { schema: WIRE_SCHEMA, robot: "r".into(), highest_contiguous_seq: 1 }).unwrap();
+        let ack = encode(&Ack::stored("r", 1, 1)).unwrap();
         assert!(decode::<ModelManifest>(&ack).is_err());
         assert!(decode::<PseudolabelFrame>(&ack).is_err());
     }

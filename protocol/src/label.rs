@@ -88,10 +88,25 @@ impl LabelMask {
 
     /// Reads a label PNG (8-bit grayscale) and checks every value.
     pub fn from_png(png: &[u8]) -> Result<Self, LabelError> {
-        let image = image::load_from_memory_with_format(png, ImageFormat::Png)?.into_luma8();
+        let image = load_png(png)?.into_luma8();
         let (width, height) = image.dimensions();
         Self::from_raw(width, height, image.into_raw())
     }
+}
+
+/// Images on the wire are at most this many pixels a side.
+pub const MAX_IMAGE_SIDE: u32 = 8192;
+
+/// Decodes a PNG from the wire with its size bounded before any pixel is allocated: a few
+/// hundred kilobytes of PNG can claim gigabytes of pixels.
+pub fn load_png(png: &[u8]) -> image::ImageResult<image::DynamicImage> {
+    let mut reader = image::ImageReader::with_format(std::io::Cursor::new(png), ImageFormat::Png);
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_IMAGE_SIDE);
+    limits.max_image_height = Some(MAX_IMAGE_SIDE);
+    limits.max_alloc = Some(256 << 20);
+    reader.limits(limits);
+    reader.decode()
 }
 
 #[cfg(test)]
@@ -113,5 +128,33 @@ mod tests {
         assert!(matches!(err, LabelError::BadValue { value: 7, index: 1 }));
         assert!(matches!(LabelMask::from_raw(2, 2, vec![0; 3]), Err(LabelError::WrongSize { .. })));
         assert!(LabelMask::from_png(b"not a png").is_err());
+    }
+
+    #[test]
+    fn a_png_that_claims_a_huge_image_is_refused_before_decoding() {
+        // A valid header for 100000 x 100000 pixels (40 GB of RGBA), and no pixel data.
+        let mut png = Vec::new();
+        png.extend_from_slice(b"\x89PNG\r\n\x1a\n");
+        let mut ihdr = Vec::new();
+        ihdr.extend_from_slice(b"IHDR");
+        ihdr.extend_from_slice(&100_000u32.to_be_bytes());
+        ihdr.extend_from_slice(&100_000u32.to_be_bytes());
+        ihdr.extend_from_slice(&[8, 6, 0, 0, 0]);
+        png.extend_from_slice(&13u32.to_be_bytes());
+        png.extend_from_slice(&ihdr);
+        png.extend_from_slice(&crc32(&ihdr).to_be_bytes());
+        let err = load_png(&png).unwrap_err();
+        assert!(matches!(err, image::ImageError::Limits(_)), "{err}");
+    }
+
+    fn crc32(bytes: &[u8]) -> u32 {
+        let mut crc = 0xffff_ffffu32;
+        for &b in bytes {
+            crc ^= u32::from(b);
+            for _ in 0..8 {
+                crc = if crc & 1 == 1 { (crc >> 1) ^ 0xedb8_8320 } else { crc >> 1 };
+            }
+        }
+        !crc
     }
 }

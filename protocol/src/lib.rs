@@ -17,10 +17,10 @@ pub mod pose;
 pub mod robot_to_cloud;
 
 pub use camera::{Distortion, PinholeCamera};
-pub use cloud_to_robot::{Ack, ModelManifest};
+pub use cloud_to_robot::{Ack, ModelManifest, Refusal};
 pub use codec::{DecodeError, EncodeError, Message, WIRE_SCHEMA, decode, encode};
 pub use floorplan::{FloorplanId, FloorplanIdError};
 pub use keys::{Key, KeyError};
-pub use label::{LabelError, LabelMask};
+pub use label::{LabelError, LabelMask, load_png};
 pub use pose::{Pose, compose, relative, renormalised};
 pub use robot_to_cloud::{LocalisationHealth, PseudolabelFrame, RobotStatus};

@@ -7,12 +7,17 @@ use crate::pose::Pose;
 use serde::{Deserialize, Serialize};
 
 /// One camera image with the labels the robot made for it (key
-/// `env/<floorplan>/robot/<robot>/pseudolabel/<seq>`). Sequence numbers start at 1 per robot and
-/// grow by one per frame, so the cloud can acknowledge "everything up to n".
+/// `env/<floorplan>/robot/<robot>/pseudolabel/<seq>`). Sequence numbers start at 1 per robot
+/// incarnation and grow by one per frame; (robot, incarnation, seq) names a frame for good.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PseudolabelFrame {
     pub schema: u16,
     pub robot: String,
+    /// A random number the robot drew when its outbox was created: a robot whose data folder is
+    /// wiped numbers its frames from 1 again under a new incarnation, and nothing is taken for a
+    /// duplicate. 0 in frames from robots of before it.
+    #[serde(default)]
+    pub incarnation: u64,
     pub seq: u64,
     pub floorplan: FloorplanId,
     pub stamp_ns: u64,
@@ -91,6 +96,10 @@ pub struct RobotStatus {
     pub model_version: Option<u64>,
     /// Frames waiting in the durable outbox for an ack.
     pub outbox_depth: u64,
+    /// Frames the robot could not deliver and set aside (refused by the cloud, or too large to
+    /// send), since the outbox was created: its `dead-letter/` folder says why.
+    #[serde(default)]
+    pub dead_letters: u64,
 }
 
 impl RobotStatus {
@@ -104,6 +113,7 @@ impl RobotStatus {
             health: LocalisationHealth::default(),
             model_version: None,
             outbox_depth: 0,
+            dead_letters: 0,
         }
     }
 }

@@ -158,6 +158,73 @@ fn two_robots_in_one_building_make_one_task_and_both_run_the_new_version() {
     wait_until("the late robot runs version 1", Duration::from_secs(30), || late.model_version() == Some(1));
 }
 
+/// A frame the cloud will never store (its PNGs do not decode) sits first in the robot's outbox.
+/// The cloud refuses it with its reason, the robot sets it aside in its dead letters, and every
+/// frame after it is acked: nothing stalls. Then the robot's data folder is wiped and the same
+/// drive runs again: its numbers start from 1 under a new incarnation, and every frame is
+/// stored, none taken for a duplicate of the first run's.
+#[test]
+fn a_refused_frame_is_set_aside_and_a_wiped_robot_loses_nothing() {
+    use planloc_protocol::{Pose, PseudolabelFrame, WIRE_SCHEMA, encode};
+    let dir = tempfile::tempdir().unwrap();
+    let garage = dir.path().join("garage");
+    let world = simulate_small(Style::Garage, 15, 3, &garage);
+    let endpoint = free_loopback_endpoint().unwrap();
+    let initial = FastScnnConfig::new().with_input_height(INPUT.0 as usize).with_input_width(INPUT.1 as usize);
+    let cloud =
+        CloudNode::start(cloud_config(dir.path(), &endpoint), Vec::new(), Some(initial.init(&cpu_device())), false)
+            .unwrap();
+    let key = public_key_file(&cloud, dir.path());
+    let floorplan = garage.join("floorplan.ply");
+    let bag = garage.join(&world.trajectories[0].bag);
+    let config = robot_config(dir.path(), "r1", &floorplan, &endpoint, &key);
+    {
+        let mut outbox = planloc_edge::outbox::Outbox::open(&config.robot.data_dir.join("outbox"), 1 << 30).unwrap();
+        let incarnation = outbox.incarnation();
+        let plan = planloc_edge::floorplan::Floorplan::load(&floorplan).unwrap();
+        outbox
+            .push(|seq| {
+                let poison = PseudolabelFrame {
+                    schema: WIRE_SCHEMA,
+                    robot: "r1".into(),
+                    incarnation,
+                    seq,
+                    floorplan: plan.id.clone(),
+                    stamp_ns: 1,
+                    camera: "cam0".into(),
+                    map_from_camera: Pose::IDENTITY,
+                    model_version: None,
+                    rgb_png: b"not a png".to_vec(),
+                    label_png: b"nor this".to_vec(),
+                    fov_mask_png: Vec::new(),
+                };
+                Ok(encode(&poison).unwrap())
+            })
+            .unwrap();
+    }
+    let robot = EdgeNode::start(config.clone()).unwrap();
+    let first = robot.run_mission(&bag, Pace::Fastest).unwrap();
+    assert!(first.frames_queued > 0, "no pseudolabels made");
+    assert!(robot.flush(Duration::from_secs(30)), "the outbox stalled behind the refused frame");
+    assert_eq!(robot.dead_letters(), 1);
+    let reason =
+        std::fs::read_to_string(config.robot.data_dir.join("outbox/dead-letter/00000000000000000001.reason")).unwrap();
+    assert!(reason.contains("PNG"), "{reason}");
+    assert_eq!(cloud.frames_per_task()[0].1 as u64, first.frames_queued);
+    drop(robot);
+
+    std::fs::remove_dir_all(&config.robot.data_dir).unwrap();
+    let robot = EdgeNode::start(config).unwrap();
+    let second = robot.run_mission(&bag, Pace::Fastest).unwrap();
+    assert!(robot.flush(Duration::from_secs(30)), "the wiped robot's frames were not all acked");
+    assert_eq!(robot.dead_letters(), 0);
+    assert_eq!(
+        cloud.frames_per_task()[0].1 as u64,
+        first.frames_queued + second.frames_queued,
+        "frames of the wiped robot were taken for duplicates"
+    );
+}
+
 #[test]
 fn a_robot_refuses_a_bundle_that_is_not_what_the_cloud_signed_and_keeps_its_model() {
     use planloc_protocol::{Key, encode};
@@ -451,6 +518,7 @@ fn over_mutual_tls_with_the_access_rules_only_fleet_members_connect_and_no_robot
         let frame = PseudolabelFrame {
             schema: WIRE_SCHEMA,
             robot: robot.into(),
+            incarnation: 1,
             seq,
             floorplan: task.0.clone(),
             stamp_ns: 1,

@@ -10,6 +10,7 @@ fn python_cbor2_decodes_a_pseudolabel_frame_field_by_field() {
     let frame = PseudolabelFrame {
         schema: WIRE_SCHEMA,
         robot: "rover-7".into(),
+        incarnation: 1,
         seq: 123_456,
         floorplan: FloorplanId::from_mesh_bytes(b"a garage"),
         stamp_ns: 1_765_000_000_987_654_321,
