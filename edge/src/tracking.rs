@@ -447,10 +447,13 @@ impl Localiser {
             yaw_rad: yaw,
             yaw_half_range_rad: REFIT_YAW_RAD,
         };
+        // A fit with a weak direction keeps the candidate's grid cell along it: a guess, not a
+        // re-seed (office, 9,000 scans: a turn in a corridor re-seeded 0.7 m off and tracked on
+        // from there, one scan unnoticed).
         search(walls, &search_scan, &window, 3, 0.1)
             .iter()
             .map(|c| self.fit(plan, scan, &candidate_pose(walls, &search_scan, c, prediction.translation.z)))
-            .filter(|fit| self.is_good(fit))
+            .filter(|fit| self.is_good(fit) && weak_direction(&fit.icp.constraint, &self.icp).is_none())
             .max_by(|a, b| a.inlier_share.total_cmp(&b.inlier_share))
     }
 

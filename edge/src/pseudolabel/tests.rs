@@ -82,6 +82,18 @@ fn the_lidar_resolution_is_recovered_from_a_scan_with_missing_returns() {
     assert!(LidarResolution::estimate(&points[..10]).is_none());
 }
 
+/// Images one pixel wide or high are odd but valid: they are labelled, not a crash.
+#[test]
+fn images_a_pixel_across_project_without_panicking() {
+    let room = MeshIndex::new(&room()).unwrap();
+    let points = scan(&room, 256);
+    for (width, height) in [(1, 1), (1, 48), (64, 1), (2, 2)] {
+        let calibration = forward_camera(width, height, [0.0; 3]);
+        let projection = project_points(&points, &LidarToCamera::new(&calibration), &resolution_16x1024());
+        assert_eq!(projection.fov_mask().len(), (width * height) as usize);
+    }
+}
+
 #[test]
 fn the_fov_mask_is_the_band_between_the_top_and_bottom_rings() {
     let room = MeshIndex::new(&room()).unwrap();

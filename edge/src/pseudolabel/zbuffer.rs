@@ -77,7 +77,9 @@ pub fn project_points(
             projector.camera.fy * resolution.elevation_step_rad,
         ],
     };
-    let (max_half_width, max_half_height) = (MAX_FOOTPRINT_SHARE * width as f64, MAX_FOOTPRINT_SHARE * height as f64);
+    // At least the point's own pixel, also in images a pixel or two across.
+    let (max_half_width, max_half_height) =
+        ((MAX_FOOTPRINT_SHARE * width as f64).max(0.5), (MAX_FOOTPRINT_SHARE * height as f64).max(0.5));
     for (i, p_lidar) in points_lidar.iter().enumerate() {
         let Some(([u, v], p_camera)) = projector.project(p_lidar) else { continue };
         let range_m = p_camera.coords.norm() as f32;
@@ -89,6 +91,9 @@ pub fn project_points(
         let col1 = ((u + half_width).floor() as usize).min(width as usize - 1);
         let row0 = (v - half_height).ceil().max(0.0) as usize;
         let row1 = ((v + half_height).floor() as usize).min(height as usize - 1);
+        if col0 > col1 || row0 > row1 {
+            continue;
+        }
         for row in row0..=row1 {
             for nearest in &mut nearest_range_m[row * width as usize + col0..=row * width as usize + col1] {
                 *nearest = nearest.min(range_m);
