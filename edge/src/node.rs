@@ -13,7 +13,10 @@ use crate::outbox::{Outbox, OutboxError, Pushed};
 use crate::pseudolabel::{gray_png, rgb_png};
 use crate::segmenter::ModelSegmenter;
 use crate::sensors::BagSensors;
-use crate::update::{GateFrame, Installed, ModelSlot, Refused, check_manifest, gate, load_bundle, read_public_key};
+use crate::update::{
+    GateFrame, HighestVersion, Installed, ModelSlot, Refused, check_manifest, choose_manifest, gate, load_bundle,
+    read_public_key,
+};
 use ed25519_dalek::VerifyingKey;
 use planloc_config::{EdgeConfig, ModelGateConfig};
 use planloc_protocol::{
@@ -39,6 +42,8 @@ pub enum EdgeError {
     Outbox(#[from] OutboxError),
     #[error(transparent)]
     KeyFile(#[from] crate::update::KeyFileError),
+    #[error(transparent)]
+    VersionFile(#[from] crate::update::VersionFileError),
     #[error("initial model {path}: {source}")]
     InitialModel {
         path: PathBuf,
@@ -82,6 +87,9 @@ struct Shared {
     recent: Mutex<VecDeque<GateFrame>>,
     /// When unacked frames go out again.
     resend: Mutex<ResendPacer>,
+    /// The highest model version this robot ever verified and ran, kept on disk: an older one
+    /// is refused after a restart too (a replayed manifest cannot downgrade the robot).
+    highest_version: Mutex<HighestVersion>,
     stop: AtomicBool,
 }
 
@@ -161,6 +169,7 @@ impl EdgeNode {
             gate: config.model_gate.clone(),
             recent: Mutex::new(VecDeque::new()),
             resend: Mutex::new(ResendPacer::new(config.outbox.resend_after_secs)),
+            highest_version: Mutex::new(HighestVersion::open(&config.robot.data_dir.join("highest_model_version"))?),
             stop: AtomicBool::new(false),
         });
         let (fleet, robot) = (shared.fleet.clone(), shared.robot.clone());
@@ -486,16 +495,18 @@ fn run_updater(shared: &Shared, cloud_key: Option<VerifyingKey>, manifests: mpsc
         let Ok((mut manifest, mut announced_secs)) = manifests.recv_timeout(Duration::from_millis(100)) else {
             continue;
         };
-        // A burst of announcements: only the newest matters.
-        while let Ok(newer) = manifests.try_recv() {
-            if newer.0.version > manifest.version {
-                (manifest, announced_secs) = newer;
-            }
+        let mut burst = vec![(manifest, announced_secs)];
+        burst.extend(std::iter::from_fn(|| manifests.try_recv().ok()));
+        let running = shared.models.version();
+        let highest = lock(&shared.highest_version).version();
+        let choice = choose_manifest(burst, cloud_key.as_ref(), running, highest, &shared.robot);
+        for (version, announced_secs, why) in choice.refused {
+            tracing::warn!("{}: model version {version} refused: {why}", shared.robot);
+            let swapped_secs = shared.started.elapsed().as_secs_f64();
+            lock(&shared.events).push(ModelEvent { version, announced_secs, swapped_secs, outcome: Err(why) });
         }
-        let running = shared.models.version().unwrap_or(0);
-        if manifest.version <= running {
-            continue;
-        }
+        let Some(chosen) = choice.chosen else { continue };
+        (manifest, announced_secs) = chosen;
         let outcome = (|| -> Result<(), String> {
             let key = cloud_key.as_ref().ok_or("no cloud public key configured (robot.cloud_public_key)")?;
             check_manifest(&manifest, key).map_err(|e| e.to_string())?;
@@ -522,6 +533,7 @@ fn run_updater(shared: &Shared, cloud_key: Option<VerifyingKey>, manifests: mpsc
                     );
                 }
             }
+            lock(&shared.highest_version).raise(manifest.version).map_err(|e| e.to_string())?;
             shared.models.install(Installed { version: Some(manifest.version), segmenter: Arc::new(segmenter) });
             Ok(())
         })();

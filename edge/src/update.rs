@@ -43,13 +43,124 @@ pub enum KeyFileError {
     Malformed { path: PathBuf },
 }
 
+#[derive(Debug, thiserror::Error)]
+pub enum VersionFileError {
+    #[error("model version file {path}: {action} failed: {source}")]
+    Io {
+        path: PathBuf,
+        action: &'static str,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("model version file {path} holds {content:?}, not a version number; restore or delete it")]
+    Malformed { path: PathBuf, content: String },
+}
+
+/// The highest model version a robot verified and installed, in a file of its own (written to
+/// a temporary name, synced, renamed, the folder synced), so it survives restarts and power
+/// loss. Versions only grow (a rollback is a new version), so an older one is a replay.
+#[derive(Debug)]
+pub struct HighestVersion {
+    path: PathBuf,
+    version: u64,
+}
+
+impl HighestVersion {
+    /// Reads `path` (0 if it does not exist yet).
+    pub fn open(path: &Path) -> Result<HighestVersion, VersionFileError> {
+        let io = |action| move |source| VersionFileError::Io { path: path.into(), action, source };
+        let version = match std::fs::read_to_string(path) {
+            Ok(text) => text.trim().parse().map_err(|_| VersionFileError::Malformed {
+                path: path.into(),
+                content: text.chars().take(40).collect(),
+            })?,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => 0,
+            Err(e) => return Err(io("read")(e)),
+        };
+        Ok(HighestVersion { path: path.into(), version })
+    }
+
+    pub fn version(&self) -> u64 {
+        self.version
+    }
+
+    /// Records `version` if it is higher, durably, before the robot runs it.
+    pub fn raise(&mut self, version: u64) -> Result<(), VersionFileError> {
+        if version <= self.version {
+            return Ok(());
+        }
+        let path = &self.path;
+        let io = |action| move |source| VersionFileError::Io { path: path.clone(), action, source };
+        let folder = path.parent().unwrap_or(Path::new("."));
+        std::fs::create_dir_all(folder).map_err(io("create folder"))?;
+        let tmp = path.with_extension("tmp");
+        let mut file = std::fs::File::create(&tmp).map_err(io("create"))?;
+        std::io::Write::write_all(&mut file, version.to_string().as_bytes()).map_err(io("write"))?;
+        file.sync_all().map_err(io("sync"))?;
+        std::fs::rename(&tmp, path).map_err(io("rename"))?;
+        std::fs::File::open(folder).and_then(|d| d.sync_all()).map_err(io("sync folder"))?;
+        self.version = version;
+        Ok(())
+    }
+}
+
+/// What to make of a burst of announcements.
+#[derive(Debug)]
+pub struct Choice<T> {
+    /// The manifest to try (and when it arrived), if any.
+    pub chosen: Option<(ModelManifest, T)>,
+    /// Manifests refused for their signature, with why.
+    pub refused: Vec<(u64, T, String)>,
+}
+
+/// Which of a burst of announcements (manifest, when it arrived) to try: the highest version
+/// whose signature checks, if it is newer than the `running` one and not older than the
+/// `highest` this robot ever ran. Signatures are checked on every one before any is dropped,
+/// so a forged high version cannot push a real one out. With no key, none is verified and the
+/// highest is chosen, to be refused with that reason.
+pub fn choose_manifest<T>(
+    burst: Vec<(ModelManifest, T)>,
+    cloud_key: Option<&VerifyingKey>,
+    running: Option<u64>,
+    highest: u64,
+    robot: &str,
+) -> Choice<T> {
+    let Some(key) = cloud_key else {
+        return Choice { chosen: burst.into_iter().max_by_key(|(m, _)| m.version), refused: Vec::new() };
+    };
+    let (mut signed, mut refused) = (Vec::new(), Vec::new());
+    for (manifest, at) in burst {
+        match check_manifest(&manifest, key) {
+            Ok(()) => signed.push((manifest, at)),
+            Err(e) => refused.push((manifest.version, at, e.to_string())),
+        }
+    }
+    let chosen = signed.into_iter().max_by_key(|(m, _)| m.version).filter(|(manifest, _)| {
+        if running.is_some_and(|running| manifest.version <= running) {
+            return false;
+        }
+        if manifest.version < highest {
+            tracing::warn!(
+                "{robot}: model version {} refused: this robot ran version {highest} before (versions only grow; \
+                 a rollback is a new version)",
+                manifest.version
+            );
+            return false;
+        }
+        true
+    });
+    Choice { chosen, refused }
+}
+
 /// Reads the cloud's public key: 64 hex digits in a text file (what the cloud writes beside
 /// its signing key as `<key>.pub`).
 pub fn read_public_key(path: &Path) -> Result<VerifyingKey, KeyFileError> {
     let text = std::fs::read_to_string(path).map_err(|source| KeyFileError::Io { path: path.into(), source })?;
     let malformed = || KeyFileError::Malformed { path: path.into() };
     let bytes: [u8; 32] = hex::decode(text.trim()).ok().and_then(|b| b.try_into().ok()).ok_or_else(malformed)?;
-    VerifyingKey::from_bytes(&bytes).map_err(|_| malformed())
+    // A weak (small-order) key, all zeros for one, verifies nothing the cloud signs: the robot
+    // would never update, silently.
+    VerifyingKey::from_bytes(&bytes).ok().filter(|key| !key.is_weak()).ok_or_else(malformed)
 }
 
 /// Whether the manifest is signed by `cloud_key` (before any weights are fetched).
@@ -180,5 +291,75 @@ impl ModelSlot {
     fn lock(&self) -> std::sync::MutexGuard<'_, SlotState> {
         // A panic elsewhere while holding the lock leaves valid data: two Option<Arc>s.
         self.state.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ed25519_dalek::{Signer, SigningKey};
+
+    fn manifest(version: u64, signer: &SigningKey) -> ModelManifest {
+        let mut m = ModelManifest {
+            schema: planloc_protocol::WIRE_SCHEMA,
+            version,
+            parent: None,
+            created_ns: version,
+            architecture: planloc_model::ARCHITECTURE.into(),
+            input_height: 64,
+            input_width: 64,
+            parameter_count: 1,
+            weights_sha256: "0f".repeat(32),
+            weights_bytes: 1,
+            floorplans: Vec::new(),
+            strategy: "replay".into(),
+            metrics: Default::default(),
+            signature: Vec::new(),
+        };
+        m.signature = signer.sign(&m.signed_bytes()).to_bytes().to_vec();
+        m
+    }
+
+    #[test]
+    fn a_forged_high_version_does_not_push_out_a_signed_one_and_older_ones_are_replays() {
+        let (cloud, forger) = (SigningKey::from_bytes(&[7; 32]), SigningKey::from_bytes(&[8; 32]));
+        let key = cloud.verifying_key();
+        let versions = |burst: Vec<ModelManifest>, running, highest| {
+            let burst = burst.into_iter().map(|m| (m, ())).collect();
+            choose_manifest(burst, Some(&key), running, highest, "r").chosen.map(|(m, ())| m.version)
+        };
+        assert_eq!(versions(vec![manifest(3, &cloud), manifest(99, &forger)], None, 0), Some(3));
+        assert_eq!(versions(vec![manifest(99, &forger)], None, 0), None);
+        let choice = choose_manifest(vec![(manifest(99, &forger), ())], Some(&key), None, 0, "r");
+        assert_eq!(choice.refused.len(), 1, "a refused manifest is reported");
+        // After a restart (nothing running) the version it ran last is taken again, an older
+        // one is not.
+        assert_eq!(versions(vec![manifest(3, &cloud)], None, 3), Some(3));
+        assert_eq!(versions(vec![manifest(1, &cloud)], None, 3), None);
+        assert_eq!(versions(vec![manifest(3, &cloud)], Some(3), 3), None);
+        assert_eq!(versions(vec![manifest(4, &cloud), manifest(2, &cloud)], Some(3), 3), Some(4));
+    }
+
+    #[test]
+    fn the_highest_version_survives_a_restart_and_never_goes_down() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("robot").join("highest_model_version");
+        let mut highest = HighestVersion::open(&path).unwrap();
+        assert_eq!(highest.version(), 0);
+        highest.raise(3).unwrap();
+        highest.raise(2).unwrap();
+        assert_eq!(HighestVersion::open(&path).unwrap().version(), 3);
+        std::fs::write(&path, "three").unwrap();
+        assert!(matches!(HighestVersion::open(&path), Err(VersionFileError::Malformed { .. })));
+    }
+
+    #[test]
+    fn an_all_zero_public_key_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("cloud.pub");
+        std::fs::write(&path, "00".repeat(32)).unwrap();
+        assert!(matches!(read_public_key(&path), Err(KeyFileError::Malformed { .. })));
+        std::fs::write(&path, hex::encode(SigningKey::from_bytes(&[7; 32]).verifying_key().to_bytes())).unwrap();
+        assert!(read_public_key(&path).is_ok());
     }
 }
