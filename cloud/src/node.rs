@@ -70,6 +70,8 @@ struct Shared {
     /// The model rounds start from when the registry is empty.
     initial: Mutex<Option<FastScnn>>,
     counters: IngestCounters,
+    /// Signs acks (the registry's key).
+    ack_signer: CloudKey,
     stop: AtomicBool,
     training: Mutex<()>,
 }
@@ -108,6 +110,7 @@ impl CloudNode {
     ) -> Result<CloudNode, CloudError> {
         let store = DatasetStore::open_for(&config)?;
         let key = CloudKey::load_or_generate(&config.cloud.signing_key)?;
+        let ack_signer = key.clone();
         let registry = Registry::open(config.cloud.data_dir.join("registry"), key)?;
         let initial = match (initial, &config.cloud.initial_model) {
             (Some(model), _) => Some(model),
@@ -137,6 +140,7 @@ impl CloudNode {
             source,
             initial: Mutex::new(initial),
             counters: IngestCounters::default(),
+            ack_signer,
             stop: AtomicBool::new(false),
             training: Mutex::new(()),
         });
@@ -304,7 +308,8 @@ fn run_ingest(shared: &Shared, frames: mpsc::Receiver<(String, Vec<u8>)>) {
 
 fn send_ack(shared: &Shared, ack: &Ack) {
     let ack_key = Key::Ack { fleet: shared.fleet.clone(), robot: ack.robot.clone() }.to_string();
-    match encode(ack) {
+    let signed = Ack { signature: shared.ack_signer.sign(&ack.signed_bytes()).to_bytes().to_vec(), ..ack.clone() };
+    match encode(&signed) {
         Ok(bytes) => {
             if let Err(e) = shared.session.put(ack_key, bytes).encoding(Encoding::APPLICATION_CBOR).wait() {
                 tracing::warn!("ack to {} not sent: {e}", ack.robot);

@@ -181,10 +181,20 @@ impl EdgeNode {
             .map_err(zenoh_error)?;
 
         let ack_shared = Arc::clone(&shared);
+        let ack_key = cloud_key;
+        if ack_key.is_none() {
+            tracing::warn!(
+                "{robot}: no robot.cloud_public_key: acks are taken unsigned and no model update is accepted"
+            );
+        }
         let acks = shared
             .session
             .declare_subscriber(Key::Ack { fleet: fleet.clone(), robot: robot.clone() }.to_string())
             .callback(move |sample| match decode::<Ack>(&sample.payload().to_bytes()) {
+                // An ack deletes frames: only the cloud's counts.
+                Ok(ack) if ack_key.is_some_and(|key| !ack_is_signed(&ack, &key)) => {
+                    tracing::warn!("ack not signed by the cloud's key ignored")
+                }
                 Ok(ack) if ack.robot == ack_shared.robot => match lock(&ack_shared.outbox).apply(&ack) {
                     Ok(applied) => {
                         if applied.stored + applied.refused > 0 {
@@ -447,6 +457,12 @@ impl Drop for EdgeNode {
         }
         let _ = self.shared.session.close().wait();
     }
+}
+
+/// Whether the ack carries the cloud's signature.
+fn ack_is_signed(ack: &Ack, cloud_key: &ed25519_dalek::VerifyingKey) -> bool {
+    ed25519_dalek::Signature::from_slice(&ack.signature)
+        .is_ok_and(|signature| cloud_key.verify_strict(&ack.signed_bytes(), &signature).is_ok())
 }
 
 fn lock<T>(mutex: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {

@@ -20,6 +20,10 @@ pub struct Ack {
     pub stored: Vec<[u64; 2]>,
     /// Frames refused for good: the robot moves them to its dead letters.
     pub refused: Vec<Refusal>,
+    /// ed25519 signature by the cloud key over [`Ack::signed_bytes`]: an ack makes a robot
+    /// delete frames, so one from anyone but the cloud must not count. Empty: unsigned.
+    #[serde(with = "serde_bytes", default)]
+    pub signature: Vec<u8>,
 }
 
 /// A frame the cloud will never store, and why.
@@ -43,6 +47,7 @@ impl Ack {
             incarnation,
             stored: vec![[seq, seq]],
             refused: Vec::new(),
+            signature: Vec::new(),
         }
     }
 
@@ -58,7 +63,13 @@ impl Ack {
             incarnation,
             stored: Vec::new(),
             refused: vec![Refusal { seq, reason: reason[..end].into() }],
+            signature: Vec::new(),
         }
+    }
+
+    /// The bytes the signature covers: the ack's CBOR with the signature left empty.
+    pub fn signed_bytes(&self) -> Vec<u8> {
+        encode_unchecked(&Ack { signature: Vec::new(), ..self.clone() })
     }
 
     /// Whether `seq` is among the stored ranges.
@@ -83,6 +94,9 @@ impl Message for Ack {
         }
         if self.refused.iter().any(|r| r.seq == 0 || r.reason.len() > Ack::MAX_REASON_BYTES) {
             return Err(Invalid("a refusal names seq 0 or has an over-long reason".into()));
+        }
+        if !self.signature.is_empty() && self.signature.len() != 64 {
+            return Err(Invalid(format!("signature has {} bytes, ed25519 needs 64", self.signature.len())));
         }
         Ok(())
     }

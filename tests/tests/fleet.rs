@@ -225,6 +225,47 @@ fn a_refused_frame_is_set_aside_and_a_wiped_robot_loses_nothing() {
     );
 }
 
+/// An ack makes a robot delete frames, so only the cloud's counts: acks unsigned or signed by
+/// another key leave the outbox as it is, the cloud's empties it.
+#[test]
+fn a_forged_ack_deletes_nothing() {
+    use planloc_protocol::{Ack, Key, encode};
+    use zenoh::Wait;
+    let dir = tempfile::tempdir().unwrap();
+    let garage = dir.path().join("garage");
+    let world = simulate_small(Style::Garage, 16, 3, &garage);
+    let endpoint = free_loopback_endpoint().unwrap();
+    // A hand-made cloud: a bare session, and the cloud's key, whose public half the robot has.
+    let session = listening_session(&endpoint);
+    let cloud_key = planloc_cloud::CloudKey::from_secret([5; 32]);
+    let key_file = dir.path().join("cloud.pub");
+    std::fs::write(&key_file, cloud_key.public_hex()).unwrap();
+    let config = robot_config(dir.path(), "r1", &garage.join("floorplan.ply"), &endpoint, &key_file);
+    let incarnation =
+        planloc_edge::outbox::Outbox::open(&config.robot.data_dir.join("outbox"), 1 << 30).unwrap().incarnation();
+    let robot = EdgeNode::start(config).unwrap();
+    let mission = robot.run_mission(&garage.join(&world.trajectories[0].bag), Pace::Fastest).unwrap();
+    assert!(mission.frames_queued > 0);
+    let queued = robot.outbox_depth();
+    let everything = Ack { stored: vec![[1, 1_000_000]], ..Ack::stored("r1", incarnation, 1) };
+    let ack_key = Key::Ack { fleet: "test".into(), robot: "r1".into() }.to_string();
+    let forger = planloc_cloud::CloudKey::from_secret([6; 32]);
+    let forged = Ack { signature: forger.sign(&everything.signed_bytes()).to_bytes().to_vec(), ..everything.clone() };
+    for ack in [&everything, &forged] {
+        for _ in 0..5 {
+            session.put(&ack_key, encode(ack).unwrap()).wait().unwrap();
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+    assert_eq!(robot.outbox_depth(), queued, "an ack not signed by the cloud deleted frames");
+    let genuine = Ack { signature: cloud_key.sign(&everything.signed_bytes()).to_bytes().to_vec(), ..everything };
+    wait_until("the cloud's ack empties the outbox", Duration::from_secs(10), || {
+        session.put(&ack_key, encode(&genuine).unwrap()).wait().unwrap();
+        std::thread::sleep(Duration::from_millis(100));
+        robot.outbox_depth() == 0
+    });
+}
+
 #[test]
 fn a_robot_refuses_a_bundle_that_is_not_what_the_cloud_signed_and_keeps_its_model() {
     use planloc_protocol::{Key, encode};
