@@ -511,7 +511,8 @@ fn over_mutual_tls_with_the_access_rules_only_fleet_members_connect_and_no_robot
     use zenoh::Wait;
     let dir = tempfile::tempdir().unwrap();
     let (certs, stranger_certs) = (dir.path().join("certs"), dir.path().join("stranger"));
-    make_certs(&certs, &["cloud", "robot-1", "robot-2"]);
+    // robot-3 has a certificate of the fleet CA but is enrolled nowhere.
+    make_certs(&certs, &["cloud", "robot-1", "robot-2", "robot-3"]);
     // Someone else's CA, and a certificate from it that claims to be robot-1.
     make_certs(&stranger_certs, &["robot-1"]);
     let acl = |file: &str| Path::new(env!("CARGO_MANIFEST_DIR")).join("../ops/config").join(file);
@@ -573,9 +574,19 @@ fn over_mutual_tls_with_the_access_rules_only_fleet_members_connect_and_no_robot
         let key = Key::Pseudolabel { fleet: "test".into(), floorplan: task.0.clone(), robot: robot.into(), seq };
         (key.to_string(), encode(&frame).unwrap())
     };
-    // Frames in robot-1's name from robot-2 and from the stranger, then robot-2's own.
+    // Frames in robot-1's name from robot-2, the stranger and unenrolled robot-3, robot-3's own,
+    // then robot-2's own.
+    let robot_3 = tls_session(&certs, "robot-3", &[&cloud_endpoint]);
+    wait_until("robot-3 has a session with the cloud", Duration::from_secs(10), || {
+        robot_3.info().peers_zid().wait().count() == 1
+    });
     let stored_before = cloud.frames_per_task()[0].1;
-    for (session, (key, bytes)) in [(&robot_2, frame("robot-1", 1000)), (&stranger, frame("robot-1", 1001))] {
+    for (session, (key, bytes)) in [
+        (&robot_2, frame("robot-1", 1000)),
+        (&stranger, frame("robot-1", 1001)),
+        (&robot_3, frame("robot-1", 1002)),
+        (&robot_3, frame("robot-3", 1)),
+    ] {
         session.put(key, bytes).wait().unwrap();
     }
     std::thread::sleep(Duration::from_millis(500));
@@ -585,7 +596,11 @@ fn over_mutual_tls_with_the_access_rules_only_fleet_members_connect_and_no_robot
         cloud.frames_per_task()[0].1 > stored_before
     });
     std::thread::sleep(Duration::from_millis(500));
-    assert_eq!(cloud.frames_per_task()[0].1, stored_before + 1, "a frame in another robot's name was stored");
+    assert_eq!(
+        cloud.frames_per_task()[0].1,
+        stored_before + 1,
+        "a frame in another robot's name, or from an unenrolled certificate, was stored"
+    );
 
     // A manifest from robot-2 never reaches robot-1; the same from the cloud's certificate does
     // (and is refused there for its signature: nobody but the cloud holds the key).
