@@ -109,9 +109,10 @@ impl CloudNode {
         automatic_rounds: bool,
     ) -> Result<CloudNode, CloudError> {
         let store = DatasetStore::open_for(&config)?;
-        let key = CloudKey::load_or_generate(&config.cloud.signing_key)?;
+        let registry_dir = config.cloud.data_dir.join("registry");
+        let key = CloudKey::for_registry(&config.cloud.signing_key, &registry_dir, false)?;
         let ack_signer = key.clone();
-        let registry = Registry::open(config.cloud.data_dir.join("registry"), key)?;
+        let registry = Registry::open(registry_dir, key)?;
         let initial = match (initial, &config.cloud.initial_model) {
             (Some(model), _) => Some(model),
             (None, Some(path)) => Some(planloc_model::load(path, &planloc_model::cpu_device())?),

@@ -39,6 +39,12 @@ pub enum KeyError {
     Malformed { path: PathBuf },
     #[error("signing key {path} is readable by others (mode {mode:o}); run `chmod 600 {path}`")]
     Permissions { path: PathBuf, mode: u32 },
+    #[error(
+        "signing key {path} is missing, but the registry {registry} holds {versions} versions signed with it: \
+         restore the key from its backup; or, to sign from now on with a new key (every robot then needs the new \
+         public key), start the cloud once with --new-signing-key"
+    )]
+    Lost { path: PathBuf, registry: PathBuf, versions: usize },
 }
 
 /// The cloud's ed25519 identity: it signs every model version.
@@ -54,6 +60,28 @@ impl std::fmt::Debug for CloudKey {
 }
 
 impl CloudKey {
+    /// The key of a cloud whose registry is `registry`: loaded from `path`; made there if there
+    /// is none and the registry is empty (a new cloud) or `new_key` says so. A key that is
+    /// missing while the registry holds versions it signed is an error, never silently
+    /// replaced: robots would refuse every later version.
+    pub fn for_registry(path: &Path, registry: &Path, new_key: bool) -> Result<Self, KeyError> {
+        if path.exists() || new_key {
+            return Self::load_or_generate(path);
+        }
+        let versions = std::fs::read_dir(registry)
+            .map(|entries| {
+                entries
+                    .filter_map(Result::ok)
+                    .filter(|e| e.file_name().to_str().is_some_and(|n| version_of(n).is_some() && n.ends_with(".json")))
+                    .count()
+            })
+            .unwrap_or(0);
+        if versions > 0 {
+            return Err(KeyError::Lost { path: path.into(), registry: registry.into(), versions });
+        }
+        Self::load_or_generate(path)
+    }
+
     /// Loads the key at `path`, or makes a new one there (and `<path>.pub`) if there is none.
     pub fn load_or_generate(path: &Path) -> Result<Self, KeyError> {
         match std::fs::metadata(path) {
@@ -249,8 +277,9 @@ impl Registry {
     /// The registry of a cloud configuration: `<cloud.data_dir>/registry`, signed with the key
     /// at `cloud.signing_key` (generated there on first start).
     pub fn open_for(config: &planloc_config::CloudConfig) -> Result<Self, RegistryError> {
-        let key = CloudKey::load_or_generate(&config.cloud.signing_key)?;
-        Self::open(config.cloud.data_dir.join("registry"), key)
+        let dir = config.cloud.data_dir.join("registry");
+        let key = CloudKey::for_registry(&config.cloud.signing_key, &dir, false)?;
+        Self::open(dir, key)
     }
 
     /// Registers a model as the newest version.
@@ -511,6 +540,22 @@ mod tests {
         ));
         assert!(registry.latest().is_none());
         assert!(matches!(registry.rollback(1), Err(RegistryError::UnknownVersion(1))));
+    }
+
+    #[test]
+    fn a_lost_key_is_an_error_unless_a_new_one_is_asked_for() {
+        let dir = tempfile::tempdir().unwrap();
+        let (path, registry_dir) = (dir.path().join("signing.key"), dir.path().join("registry"));
+        let first = CloudKey::for_registry(&path, &registry_dir, false).unwrap();
+        let mut registry = Registry::open(&registry_dir, first.clone()).unwrap();
+        registry.register_model(&tiny_model(1), lineage(None, "a")).unwrap();
+        drop(registry);
+        std::fs::remove_file(&path).unwrap();
+        let err = CloudKey::for_registry(&path, &registry_dir, false).unwrap_err();
+        assert!(matches!(err, KeyError::Lost { versions: 1, .. }), "{err}");
+        assert!(!path.exists(), "no key was made in its place");
+        let new = CloudKey::for_registry(&path, &registry_dir, true).unwrap();
+        assert_ne!(new.public_hex(), first.public_hex());
     }
 
     #[test]

@@ -488,7 +488,18 @@ fn query_manifest(session: &zenoh::Session, fleet: &str) -> Option<ModelManifest
     None
 }
 
-fn fetch_weights(session: &zenoh::Session, fleet: &str, version: u64) -> Result<Vec<u8>, String> {
+/// A weight bundle is at most this large (Fast-SCNN is about 7 MB).
+const MAX_WEIGHTS_BYTES: u64 = 256 << 20;
+
+/// The bundle of `manifest`, refused before it is copied if its size is not the signed one.
+fn fetch_weights(session: &zenoh::Session, fleet: &str, manifest: &ModelManifest) -> Result<Vec<u8>, String> {
+    let version = manifest.version;
+    if manifest.weights_bytes > MAX_WEIGHTS_BYTES {
+        return Err(format!(
+            "version {version}: {} bytes of weights, over {MAX_WEIGHTS_BYTES}",
+            manifest.weights_bytes
+        ));
+    }
     let key = Key::Weights { fleet: fleet.into(), version }.to_string();
     let replies = session
         .get(&key)
@@ -498,6 +509,11 @@ fn fetch_weights(session: &zenoh::Session, fleet: &str, version: u64) -> Result<
         .map_err(|e| e.to_string())?;
     match replies.recv() {
         Ok(reply) => match reply.result() {
+            Ok(sample) if sample.payload().len() as u64 != manifest.weights_bytes => Err(format!(
+                "{key}: {} bytes, the signed manifest says {}",
+                sample.payload().len(),
+                manifest.weights_bytes
+            )),
             Ok(sample) => Ok(sample.payload().to_bytes().into_owned()),
             Err(e) => Err(format!("{key}: the cloud answered with an error: {:?}", e.payload().to_bytes())),
         },
@@ -526,7 +542,7 @@ fn run_updater(shared: &Shared, cloud_key: Option<VerifyingKey>, manifests: mpsc
         let outcome = (|| -> Result<(), String> {
             let key = cloud_key.as_ref().ok_or("no cloud public key configured (robot.cloud_public_key)")?;
             check_manifest(&manifest, key).map_err(|e| e.to_string())?;
-            let weights = fetch_weights(&shared.session, &shared.fleet, manifest.version)?;
+            let weights = fetch_weights(&shared.session, &shared.fleet, &manifest)?;
             let segmenter = load_bundle(&manifest, &weights).map_err(|e: Refused| e.to_string())?;
             if shared.gate.enabled {
                 let recent: Vec<GateFrame> = lock(&shared.recent).iter().cloned().collect();

@@ -55,6 +55,9 @@ const FUSION_CHANNELS: usize = 128;
 /// The whole network downsamples by this much; inputs must be multiples of it.
 pub const INPUT_MULTIPLE: usize = 32;
 
+/// The largest input side a network may have (a 4K image's height is 2160).
+pub const MAX_INPUT_SIDE: usize = 4096;
+
 /// Shape and initialisation of a [`FastScnn`].
 #[derive(Config, Debug)]
 pub struct FastScnnConfig {
@@ -109,7 +112,8 @@ impl FastScnnConfig {
         self.build(device, None)
     }
 
-    /// Checks the fields `init` needs; the message names the field.
+    /// Checks the fields `init` needs; the message names the field. Sizes are bounded too: a
+    /// weight file's header must not be able to ask for more memory than any real network.
     pub fn check(&self) -> Result<(), String> {
         for (name, value) in [
             ("num_classes", self.num_classes),
@@ -125,8 +129,20 @@ impl FastScnnConfig {
             return Err(format!("num_classes is {}, label masks hold at most 255", self.num_classes));
         }
         for (name, value) in [("input_height", self.input_height), ("input_width", self.input_width)] {
-            if value == 0 || !value.is_multiple_of(INPUT_MULTIPLE) {
-                return Err(format!("{name} is {value}, must be a positive multiple of {INPUT_MULTIPLE}"));
+            if value == 0 || !value.is_multiple_of(INPUT_MULTIPLE) || value > MAX_INPUT_SIDE {
+                return Err(format!(
+                    "{name} is {value}, must be a positive multiple of {INPUT_MULTIPLE} up to {MAX_INPUT_SIDE}"
+                ));
+            }
+        }
+        // Also bounded: every one is a width or a count of tensors allocated at load.
+        for (name, value, max) in [
+            ("input_channels", self.input_channels, 16),
+            ("max_groups", self.max_groups, 1024),
+            ("expansion", self.expansion, 64),
+        ] {
+            if value > max {
+                return Err(format!("{name} is {value}, at most {max}"));
             }
         }
         if !(self.group_norm_epsilon > 0.0 && self.group_norm_epsilon.is_finite()) {

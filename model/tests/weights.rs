@@ -112,6 +112,22 @@ fn a_record_for_a_different_shape_is_refused_even_with_a_matching_hash() {
     assert!(matches!(err, ModelError::BadRecord { .. }), "{err}");
 }
 
+/// A header that asks for a huge network is refused before anything is allocated (an input of
+/// 2^31 - 32 rows took 51.5 GB and aborted the process).
+#[test]
+fn a_header_asking_for_a_huge_network_is_refused_before_allocating() {
+    let bytes = to_bytes(&model()).unwrap();
+    let (_, mut manifest) = header(&bytes);
+    manifest.input_height = (1 << 31) - 32;
+    manifest.config.input_height = (1 << 31) - 32;
+    let err = from_bytes(&with_header(&bytes, &manifest), &cpu_device()).unwrap_err();
+    assert!(err.to_string().contains("input_height"), "{err}");
+    let (_, mut manifest) = header(&bytes);
+    manifest.config.max_groups = 1 << 40;
+    let err = from_bytes(&with_header(&bytes, &manifest), &cpu_device()).unwrap_err();
+    assert!(err.to_string().contains("max_groups"), "{err}");
+}
+
 #[test]
 fn something_that_is_not_a_weight_file_is_refused() {
     let err = from_bytes(b"PK\x03\x04 a zip file, say, or anything else", &cpu_device()).unwrap_err();

@@ -20,7 +20,7 @@ enum PaceArg {
 /// cloud over Zenoh (kept in a durable outbox until acked), and take the cloud's model updates.
 #[derive(Debug, Args)]
 pub struct EdgeArgs {
-    /// Robot config (TOML; `planloc config defaults --kind edge` prints one).
+    /// Robot config (TOML; `planloc config defaults edge` prints one).
     #[arg(long)]
     config: PathBuf,
     /// Missions to run, one bag (rosbag2 folder or .mcap) each, in order.
@@ -85,7 +85,7 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
 /// Runs until Ctrl-C.
 #[derive(Debug, Args)]
 pub struct CloudArgs {
-    /// Cloud config (TOML; `planloc config defaults --kind cloud` prints one).
+    /// Cloud config (TOML; `planloc config defaults cloud` prints one).
     #[arg(long)]
     config: PathBuf,
     /// The model the first round starts from (overrides cloud.initial_model).
@@ -95,6 +95,11 @@ pub struct CloudArgs {
     /// any dataset `planloc train` reads (ground-truth labels).
     #[arg(long)]
     source: Option<PathBuf>,
+    /// Make a new signing key if `cloud.signing_key` is missing, even though the registry holds
+    /// versions signed with the lost one (without it, that is an error). Every robot then needs
+    /// the new public key (`<key>.pub`).
+    #[arg(long)]
+    new_signing_key: bool,
 }
 
 pub fn run_cloud(args: CloudArgs) -> Result<()> {
@@ -116,6 +121,14 @@ pub fn run_cloud(args: CloudArgs) -> Result<()> {
         }
         None => Vec::new(),
     };
+    if args.new_signing_key && !config.cloud.signing_key.exists() {
+        let key = planloc_cloud::CloudKey::generate_at(&config.cloud.signing_key)?;
+        tracing::warn!(
+            "made a new signing key {}: give every robot its public key {}",
+            config.cloud.signing_key.display(),
+            key.public_hex()
+        );
+    }
     let cloud = CloudNode::start(config, source, None, true).context("starting the cloud node")?;
     tracing::info!("cloud running; robots need its public key {}", cloud.public_key_hex());
     tokio::runtime::Builder::new_current_thread()
