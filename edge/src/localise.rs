@@ -243,6 +243,9 @@ pub struct LocaliseReport {
     pub failures: usize,
     /// Scans that could not be read (malformed messages).
     pub skipped_frames: usize,
+    /// Why the bag stopped before its end (a corrupt chunk, a truncated file): the work is
+    /// partial. `None`: read to the end.
+    pub ended_early: Option<String>,
     /// Errors, tails, health and searches (`xy_error_mm` and the rest at the top level).
     #[serde(flatten)]
     pub tracking: TrackingSummary,
@@ -367,6 +370,7 @@ pub fn localise_bag(
     }
     let mut poses: Vec<FramePose> = Vec::new();
     let mut skipped = 0;
+    let mut ended_early = None;
     let mut segment_ms: Vec<f64> = Vec::new();
     let mut localiser: Option<Localiser> = None;
     for frame in sensors.frames() {
@@ -374,7 +378,11 @@ pub fn localise_bag(
             Ok(frame) => frame,
             Err(e) => {
                 tracing::warn!("skipping: {e}");
-                skipped += 1;
+                if matches!(e, crate::sensors::SensorError::Bag(_)) {
+                    ended_early = Some(e.to_string());
+                } else {
+                    skipped += 1;
+                }
                 continue;
             }
         };
@@ -408,6 +416,7 @@ pub fn localise_bag(
         frames: poses.len(),
         failures: poses.iter().filter(|p| p.failure.is_some()).count(),
         skipped_frames: skipped,
+        ended_early,
         tracking,
         icp_ms: Timing::of(&times),
         segmentation_ms: Timing::of(&segment_ms),

@@ -194,6 +194,17 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
         report.icp_ms.map_or(0.0, |t| t.median),
         report.icp_ms.map_or(0.0, |t| t.p95)
     );
+    check_complete(report.frames, report.skipped_frames, report.ended_early.as_deref())
+}
+
+/// The work is partial (the outputs hold what was done): an error, so the exit status says so.
+pub fn check_complete(done: usize, skipped: usize, ended_early: Option<&str>) -> Result<()> {
+    if let Some(why) = ended_early {
+        bail!("partial: the bag ended early after {done} scans ({skipped} more skipped): {why}");
+    }
+    if done == 0 && skipped > 0 {
+        bail!("no scan could be read: all {skipped} were skipped (see the warnings above)");
+    }
     Ok(())
 }
 

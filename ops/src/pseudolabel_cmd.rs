@@ -12,7 +12,7 @@ use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use planloc_config::EdgeConfig;
 use planloc_edge::floorplan::Floorplan;
 use planloc_edge::localise::{InitialPose, LocaliseOptions, Segmentation, localise_bag};
-use planloc_edge::pseudolabel::run::{LabelledImage, PoseSource, PseudolabelRun, PseudolabelSummary};
+use planloc_edge::pseudolabel::run::{LabelledImage, PoseSource, PseudolabelRun, PseudolabelSummary, SkippedFrame};
 use planloc_edge::pseudolabel::{gray_png, rgb_png};
 use planloc_edge::segmenter::ModelSegmenter;
 use planloc_edge::sensors::BagSensors;
@@ -280,6 +280,7 @@ pub fn run(args: PseudolabelArgs) -> Result<()> {
     let mut jsonl = std::fs::File::create(&jsonl_path).with_context(|| format!("creating {}", jsonl_path.display()))?;
     let floorplan_id = plan.id.as_str().to_owned();
     let mut summary = PseudolabelSummary::default();
+    let mut ended_early: Option<String> = None;
     let mut write_ms = Vec::new();
     let bar = progress(sensors.scan_count().div_ceil(pseudolabel.every_nth_frame as u64), "pseudolabel");
     for frame in PseudolabelRun::new(&plan.index, &sensors, &poses, &pseudolabel) {
@@ -288,7 +289,11 @@ pub fn run(args: PseudolabelArgs) -> Result<()> {
             Ok(frame) => frame,
             Err(e) => {
                 tracing::warn!("skipping: {e}");
-                summary.skip();
+                if matches!(e, SkippedFrame::Unreadable(planloc_edge::sensors::SensorError::Bag(_))) {
+                    ended_early = Some(e.to_string());
+                } else {
+                    summary.skip();
+                }
                 continue;
             }
         };
@@ -337,7 +342,7 @@ pub fn run(args: PseudolabelArgs) -> Result<()> {
     if report.frames == 0 {
         bail!("no scan could be labelled (see the warnings above)");
     }
-    Ok(())
+    crate::localise_cmd::check_complete(report.frames, report.skipped_frames, ended_early.as_deref())
 }
 
 fn progress(len: u64, what: &str) -> ProgressBar {

@@ -202,6 +202,43 @@ fn localise_with_a_model_writes_csv_bag_and_report_that_agree() {
     }
 }
 
+/// A corrupt chunk in the middle of a bag stops reading there: the scans before it are
+/// localised and written, and the exit status and the last line say the work is partial.
+#[test]
+fn a_bag_that_ends_early_is_partial_work_and_exits_1() {
+    let dir = tempfile::tempdir().unwrap();
+    let (floorplan, bag) = small_recording(dir.path(), "10");
+    let file = std::path::Path::new(&bag).join("drive-0.mcap");
+    let mut bytes = std::fs::read(&file).unwrap();
+    let chunks = mcap::Summary::read(&bytes).unwrap().unwrap().chunk_indexes;
+    assert!(chunks.len() >= 2, "{} chunks", chunks.len());
+    let last = &chunks[chunks.len() - 1];
+    for b in &mut bytes[last.chunk_start_offset as usize + 80..last.chunk_start_offset as usize + 200] {
+        *b ^= 0x5a;
+    }
+    let corrupt = dir.path().join("corrupt.mcap");
+    std::fs::write(&corrupt, &bytes).unwrap();
+    let poses = dir.path().join("poses.csv");
+    let result = planloc(&[
+        "localise",
+        "--floorplan",
+        &floorplan,
+        "--bag",
+        corrupt.to_str().unwrap(),
+        "--segmentation",
+        "none",
+        "--initial-pose",
+        "gt",
+        "--poses",
+        poses.to_str().unwrap(),
+    ]);
+    assert_eq!(result.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert!(stderr.lines().last().unwrap_or_default().contains("partial"), "{stderr}");
+    let written = std::fs::read_to_string(&poses).unwrap().lines().count() - 1;
+    assert!(written > 0 && written < 10, "{written} poses written");
+}
+
 #[test]
 fn localise_refuses_a_broken_model_with_one_line() {
     let dir = tempfile::tempdir().unwrap();
