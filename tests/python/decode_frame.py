@@ -11,6 +11,7 @@ with open(sys.argv[1], "rb") as f:
 print(json.dumps({
     "schema": frame["schema"],
     "robot": frame["robot"],
+    "incarnation": frame["incarnation"],
     "seq": frame["seq"],
     "floorplan": frame["floorplan"],
     "stamp_ns": frame["stamp_ns"],

@@ -10,7 +10,7 @@ fn python_cbor2_decodes_a_pseudolabel_frame_field_by_field() {
     let frame = PseudolabelFrame {
         schema: WIRE_SCHEMA,
         robot: "rover-7".into(),
-        incarnation: 1,
+        incarnation: 0xfeed_beef_0000_0001,
         seq: 123_456,
         floorplan: FloorplanId::from_mesh_bytes(b"a garage"),
         stamp_ns: 1_765_000_000_987_654_321,
@@ -29,6 +29,7 @@ fn python_cbor2_decodes_a_pseudolabel_frame_field_by_field() {
         serde_json::from_str(&run_python("decode_frame.py", &[path.to_str().unwrap()])).unwrap();
     assert_eq!(out["schema"], WIRE_SCHEMA);
     assert_eq!(out["robot"], "rover-7");
+    assert_eq!(out["incarnation"], 0xfeed_beef_0000_0001u64);
     assert_eq!(out["seq"], 123_456);
     assert_eq!(out["floorplan"], frame.floorplan.as_str());
     assert_eq!(out["stamp_ns"], 1_765_000_000_987_654_321u64);
@@ -47,6 +48,7 @@ fn python_cbor2_decodes_a_pseudolabel_frame_field_by_field() {
             "camera",
             "floorplan",
             "fov_mask_png",
+            "incarnation",
             "label_png",
             "map_from_camera",
             "model_version",
