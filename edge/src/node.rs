@@ -97,10 +97,14 @@ struct Shared {
 const RESEND_BATCH: usize = 32;
 /// The longest wait between resends, seconds.
 const MAX_RESEND_SECS: f64 = 60.0;
+/// The wait before the next batch when the last one was acked, seconds.
+const NEXT_BATCH_SECS: f64 = 0.2;
 
-/// When to send unacked frames again: every `resend_after_secs` while acks come back, twice as
-/// long after each resend that brought none (up to [`MAX_RESEND_SECS`]), so a cloud that is away
-/// or refuses is not sent the whole backlog every few seconds.
+/// When to send unacked frames again: a batch every `resend_after_secs`; the next batch soon
+/// ([`NEXT_BATCH_SECS`]) when the last one brought acks, so a backlog drains as fast as the
+/// cloud answers; twice as long after each resend that brought none (up to
+/// [`MAX_RESEND_SECS`]), so a cloud that is away or refuses is not sent the whole backlog again
+/// and again.
 struct ResendPacer {
     base_secs: f64,
     interval_secs: f64,
@@ -115,16 +119,20 @@ impl ResendPacer {
 
     /// Whether a resend is due now; if so, the next one is scheduled.
     fn due(&mut self) -> bool {
-        if self.last.elapsed().as_secs_f64() < self.interval_secs {
+        self.due_at(Instant::now())
+    }
+
+    fn due_at(&mut self, now: Instant) -> bool {
+        if now.duration_since(self.last).as_secs_f64() < self.interval_secs {
             return false;
         }
         self.interval_secs = if self.acked_since_last {
-            self.base_secs
+            NEXT_BATCH_SECS.min(self.base_secs)
         } else {
-            (self.interval_secs * 2.0).min(MAX_RESEND_SECS.max(self.base_secs))
+            (self.interval_secs * 2.0).max(self.base_secs).min(MAX_RESEND_SECS.max(self.base_secs))
         };
         self.acked_since_last = false;
-        self.last = Instant::now();
+        self.last = now;
         true
     }
 }
@@ -583,5 +591,34 @@ fn run_updater(shared: &Shared, cloud_key: Option<VerifyingKey>, manifests: mpsc
             swapped_secs: shared.started.elapsed().as_secs_f64(),
             outcome,
         });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resends_back_off_while_nothing_is_acked_and_speed_up_when_acks_come() {
+        let mut pacer = ResendPacer::new(5.0);
+        let start = pacer.last;
+        let at = |secs: f64| start + Duration::from_secs_f64(secs);
+        assert!(!pacer.due_at(at(4.9)));
+        assert!(pacer.due_at(at(5.0)));
+        // No ack: 10 s, then 20 s, ... up to 60 s.
+        assert!(!pacer.due_at(at(14.9)));
+        assert!(pacer.due_at(at(15.0)));
+        assert!(!pacer.due_at(at(34.9)));
+        assert!(pacer.due_at(at(35.0)));
+        for _ in 0..5 {
+            let last = pacer.last;
+            pacer.due_at(last + Duration::from_secs(1000));
+        }
+        assert_eq!(pacer.interval_secs, MAX_RESEND_SECS);
+        // Acks came back: the next batch goes soon.
+        pacer.acked_since_last = true;
+        let last = pacer.last;
+        assert!(pacer.due_at(last + Duration::from_secs(60)));
+        assert_eq!(pacer.interval_secs, NEXT_BATCH_SECS);
     }
 }

@@ -12,6 +12,10 @@
 //! every place that fits about as well as the best becomes a hypothesis: in a building of
 //! repeated rooms one scan fits several, so the pose is `ambiguous` (flagged) until the drive
 //! leaves one. With no initial pose the first scan is found the same way, as a real robot must.
+//! A run of suspect scans searches the plan once too: a robot carried to a place that looks
+//! alike (a garage's bays) fits there passably and would otherwise never call itself lost. A
+//! badly fitting or doubtful scan is first re-seeded by a small search around its prediction
+//! (a sharp turn, a U-turn in a corridor).
 
 use crate::floorplan::Floorplan;
 use crate::icp::{Constraint, IcpFailure, IcpResult, PreparedScan, prepare_scan, register};
