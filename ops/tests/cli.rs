@@ -239,6 +239,32 @@ fn a_bag_that_ends_early_is_partial_work_and_exits_1() {
     assert!(written > 0 && written < 10, "{written} poses written");
 }
 
+/// Logs into a pipe or a file carry no colour codes.
+#[test]
+fn logs_to_a_pipe_are_plain_text() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("garage");
+    let result = planloc(&[
+        "sim",
+        "--style",
+        "garage",
+        "--seed",
+        "5",
+        "--frames",
+        "2",
+        "--image-size",
+        "48x64",
+        "--lidar",
+        "16x360",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(result.status.success());
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert!(stderr.contains("INFO"), "{stderr}");
+    assert!(!stderr.contains('\x1b'), "colour codes in a pipe: {stderr:?}");
+}
+
 #[test]
 fn localise_refuses_a_broken_model_with_one_line() {
     let dir = tempfile::tempdir().unwrap();
