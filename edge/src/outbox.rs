@@ -235,7 +235,9 @@ impl Outbox {
         let to = self.dir.join(DEAD_LETTERS).join(format!("{seq:020}.cbor"));
         self.write_reason(seq, reason)?;
         fs::rename(&from, &to).map_err(io(&from, "move to the dead letters"))?;
+        // Both folders' entries changed.
         sync_dir(&self.dir)?;
+        sync_dir(&self.dir.join(DEAD_LETTERS))?;
         self.queued_bytes -= self.queued.remove(&seq).unwrap_or(0);
         tracing::warn!("frame {seq} set aside in {}: {reason}", to.display());
         Ok(())
