@@ -78,13 +78,13 @@ fn io(path: &Path, action: &'static str) -> impl FnOnce(std::io::Error) -> Outbo
 }
 
 /// Syncs a folder, so the names created or renamed in it survive a power loss.
-fn sync_dir(dir: &Path) -> Result<(), OutboxError> {
+pub(crate) fn sync_dir(dir: &Path) -> Result<(), OutboxError> {
     fs::File::open(dir).and_then(|d| d.sync_all()).map_err(io(dir, "sync folder"))
 }
 
 /// Writes `bytes` to `path` so that a crash or power loss leaves the old file or the new one,
-/// whole.
-fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), OutboxError> {
+/// whole (also used for the robot's other small state files).
+pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), OutboxError> {
     let tmp = path.with_extension("tmp");
     let mut file = fs::File::create(&tmp).map_err(io(&tmp, "create"))?;
     file.write_all(bytes).map_err(io(&tmp, "write"))?;

@@ -52,6 +52,12 @@ pub enum VersionFileError {
         #[source]
         source: std::io::Error,
     },
+    #[error("model version file {path}: writing failed: {source}")]
+    Write {
+        path: PathBuf,
+        #[source]
+        source: Box<crate::outbox::OutboxError>,
+    },
     #[error("model version file {path} holds {content:?}, not a version number; restore or delete it")]
     Malformed { path: PathBuf, content: String },
 }
@@ -89,16 +95,14 @@ impl HighestVersion {
         if version <= self.version {
             return Ok(());
         }
-        let path = &self.path;
-        let io = |action| move |source| VersionFileError::Io { path: path.clone(), action, source };
-        let folder = path.parent().unwrap_or(Path::new("."));
-        std::fs::create_dir_all(folder).map_err(io("create folder"))?;
-        let tmp = path.with_extension("tmp");
-        let mut file = std::fs::File::create(&tmp).map_err(io("create"))?;
-        std::io::Write::write_all(&mut file, version.to_string().as_bytes()).map_err(io("write"))?;
-        file.sync_all().map_err(io("sync"))?;
-        std::fs::rename(&tmp, path).map_err(io("rename"))?;
-        std::fs::File::open(folder).and_then(|d| d.sync_all()).map_err(io("sync folder"))?;
+        let folder = self.path.parent().unwrap_or(Path::new("."));
+        std::fs::create_dir_all(folder).map_err(|source| VersionFileError::Io {
+            path: self.path.clone(),
+            action: "create folder",
+            source,
+        })?;
+        crate::outbox::write_atomically(&self.path, version.to_string().as_bytes())
+            .map_err(|e| VersionFileError::Write { path: self.path.clone(), source: Box::new(e) })?;
         self.version = version;
         Ok(())
     }

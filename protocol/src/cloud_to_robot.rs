@@ -71,11 +71,6 @@ impl Ack {
     pub fn signed_bytes(&self) -> Vec<u8> {
         encode_unchecked(&Ack { signature: Vec::new(), ..self.clone() })
     }
-
-    /// Whether `seq` is among the stored ranges.
-    pub fn has_stored(&self, seq: u64) -> bool {
-        self.stored.iter().any(|[first, last]| (*first..=*last).contains(&seq))
-    }
 }
 
 impl Message for Ack {

@@ -65,6 +65,12 @@ fn wait_until(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
     }
 }
 
+/// A cloud at `endpoint` with an untrained network of the test size, rounds by hand.
+fn start_cloud(dir: &Path, endpoint: &str) -> CloudNode {
+    let initial = FastScnnConfig::new().with_input_height(INPUT.0 as usize).with_input_width(INPUT.1 as usize);
+    CloudNode::start(cloud_config(dir, endpoint), Vec::new(), Some(initial.init(&cpu_device())), false).unwrap()
+}
+
 fn public_key_file(cloud: &CloudNode, dir: &Path) -> std::path::PathBuf {
     let path = dir.join("cloud.pub");
     std::fs::write(&path, cloud.public_key_hex()).unwrap();
@@ -117,10 +123,7 @@ fn two_robots_in_one_building_make_one_task_and_both_run_the_new_version() {
     let garage = dir.path().join("garage");
     let world = simulate_small(Style::Garage, 11, 4, &garage);
     let endpoint = free_loopback_endpoint().unwrap();
-    let initial = FastScnnConfig::new().with_input_height(INPUT.0 as usize).with_input_width(INPUT.1 as usize);
-    let cloud =
-        CloudNode::start(cloud_config(dir.path(), &endpoint), Vec::new(), Some(initial.init(&cpu_device())), false)
-            .unwrap();
+    let cloud = start_cloud(dir.path(), &endpoint);
     let key = public_key_file(&cloud, dir.path());
     let floorplan = garage.join("floorplan.ply");
     let bag = garage.join(&world.trajectories[0].bag);
@@ -170,10 +173,7 @@ fn a_refused_frame_is_set_aside_and_a_wiped_robot_loses_nothing() {
     let garage = dir.path().join("garage");
     let world = simulate_small(Style::Garage, 15, 3, &garage);
     let endpoint = free_loopback_endpoint().unwrap();
-    let initial = FastScnnConfig::new().with_input_height(INPUT.0 as usize).with_input_width(INPUT.1 as usize);
-    let cloud =
-        CloudNode::start(cloud_config(dir.path(), &endpoint), Vec::new(), Some(initial.init(&cpu_device())), false)
-            .unwrap();
+    let cloud = start_cloud(dir.path(), &endpoint);
     let key = public_key_file(&cloud, dir.path());
     let floorplan = garage.join("floorplan.ply");
     let bag = garage.join(&world.trajectories[0].bag);
@@ -330,10 +330,7 @@ fn a_robot_refuses_a_bundle_that_is_not_what_the_cloud_signed_and_keeps_its_mode
 fn robots_in_two_buildings_make_two_tasks_and_the_second_round_replays_the_first() {
     let dir = tempfile::tempdir().unwrap();
     let endpoint = free_loopback_endpoint().unwrap();
-    let initial = FastScnnConfig::new().with_input_height(INPUT.0 as usize).with_input_width(INPUT.1 as usize);
-    let cloud =
-        CloudNode::start(cloud_config(dir.path(), &endpoint), Vec::new(), Some(initial.init(&cpu_device())), false)
-            .unwrap();
+    let cloud = start_cloud(dir.path(), &endpoint);
     let key = public_key_file(&cloud, dir.path());
     let mut robots = Vec::new();
     for (id, style, seed) in [("r1", Style::Garage, 21), ("r2", Style::Office, 22)] {
