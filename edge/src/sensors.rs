@@ -222,7 +222,9 @@ fn read_points(cloud: &PointCloud2) -> Result<Vec<Point3<f64>>, String> {
 fn decode_image(message_type: &str, data: &[u8]) -> Result<(u64, Rgb), String> {
     if message_type == CompressedImage::TYPE {
         let image: CompressedImage = decode(data).map_err(|e| e.to_string())?;
-        let rgb = image::load_from_memory(&image.data).map_err(|e| format!("{} image: {e}", image.format))?.into_rgb8();
+        // Bounded like wire PNGs: a few hundred bytes of JPEG can claim gigabytes of pixels.
+        let rgb =
+            planloc_protocol::load_image(&image.data).map_err(|e| format!("{} image: {e}", image.format))?.into_rgb8();
         let (w, h) = rgb.dimensions();
         return Ok((image.header.stamp.to_ns(), (w, h, rgb.into_raw())));
     }

@@ -96,17 +96,30 @@ impl LabelMask {
 
 /// Images on the wire are at most this many pixels a side.
 pub const MAX_IMAGE_SIDE: u32 = 8192;
+/// The most pixel bytes a decoder may allocate for one image (an 8192 x 8192 RGBA is 256 MiB).
+const MAX_IMAGE_BYTES: u64 = 256 << 20;
 
 /// Decodes a PNG from the wire with its size bounded before any pixel is allocated: a few
 /// hundred kilobytes of PNG can claim gigabytes of pixels.
 pub fn load_png(png: &[u8]) -> image::ImageResult<image::DynamicImage> {
-    let mut reader = image::ImageReader::with_format(std::io::Cursor::new(png), ImageFormat::Png);
+    bounded(image::ImageReader::with_format(Cursor::new(png), ImageFormat::Png)).decode()
+}
+
+/// Decodes a camera image, PNG or JPEG as its first bytes say (a bag's `CompressedImage`),
+/// with the bounds of [`load_png`]: a JPEG header of a few hundred bytes can claim 16000 x
+/// 16000 pixels, which the image crate's default limits let through.
+pub fn load_image(bytes: &[u8]) -> image::ImageResult<image::DynamicImage> {
+    // This build of the image crate decodes only PNG and JPEG: anything else is `Unsupported`.
+    bounded(image::ImageReader::new(Cursor::new(bytes)).with_guessed_format()?).decode()
+}
+
+fn bounded<R: std::io::BufRead + std::io::Seek>(mut reader: image::ImageReader<R>) -> image::ImageReader<R> {
     let mut limits = image::Limits::default();
     limits.max_image_width = Some(MAX_IMAGE_SIDE);
     limits.max_image_height = Some(MAX_IMAGE_SIDE);
-    limits.max_alloc = Some(256 << 20);
+    limits.max_alloc = Some(MAX_IMAGE_BYTES);
     reader.limits(limits);
-    reader.decode()
+    reader
 }
 
 #[cfg(test)]
@@ -145,6 +158,24 @@ mod tests {
         png.extend_from_slice(&crc32(&ihdr).to_be_bytes());
         let err = load_png(&png).unwrap_err();
         assert!(matches!(err, image::ImageError::Limits(_)), "{err}");
+    }
+
+    #[test]
+    fn a_jpeg_that_claims_a_huge_image_is_refused_before_decoding() {
+        // A 16 x 16 grey JPEG whose frame header (SOF0: length, precision, height, width) is
+        // made to claim 16000 x 16000: 256 MB of pixels, under the image crate's default limit
+        // of 512 MiB. Through `image::load_from_memory` and `into_rgb8`, as robots decoded bag
+        // images before, these 334 bytes took 1.0 GB and 4.1 s.
+        let mut jpeg = Vec::new();
+        GrayImage::from_pixel(16, 16, image::Luma([90]))
+            .write_to(&mut Cursor::new(&mut jpeg), ImageFormat::Jpeg)
+            .unwrap();
+        assert!(load_image(&jpeg).is_ok());
+        let sof = jpeg.windows(2).position(|w| w == [0xff, 0xc0]).unwrap();
+        jpeg[sof + 5..sof + 9].copy_from_slice(&[0x3e, 0x80, 0x3e, 0x80]);
+        let err = load_image(&jpeg).unwrap_err();
+        assert!(matches!(err, image::ImageError::Limits(_)), "{err}");
+        assert!(load_image(b"GIF89a, or anything else").is_err());
     }
 
     fn crc32(bytes: &[u8]) -> u32 {
