@@ -7,6 +7,7 @@ use std::marker::PhantomData;
 use std::path::{Path, PathBuf};
 
 use mcap::sans_io::indexed_reader::{IndexedReadEvent, IndexedReader, IndexedReaderOptions};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use memmap2::Mmap;
 
 use crate::cdr::{RosMessage, decode};
@@ -82,6 +83,7 @@ impl BagReader {
             return Err(bag_error("does not start with the MCAP magic bytes; not an MCAP file".into()));
         }
         let mcap_error = |doing, source| BagError::Mcap { path: mcap_path.clone(), doing, source };
+        check_summary_strings(&mmap).map_err(bag_error)?;
         let summary = mcap::Summary::read(&mmap).map_err(|e| {
             mcap_error(
                 "reading the summary (a recording cut off before its end has none; \
@@ -106,6 +108,7 @@ impl BagReader {
                 }
             }
             None => {
+                check_strings_in(&mmap, scan_options(&mmap)).map_err(bag_error)?;
                 scan_messages(&mmap, |message| {
                     channels.entry(message.channel.id).or_insert_with(|| channel_info(&message.channel));
                     *counts.entry(message.channel.id).or_default() += 1;
@@ -180,10 +183,8 @@ fn same_type(a: &str, b: &str) -> bool {
 /// `MessageStream` trusts record lengths, so a corrupt length inside a chunk would make it
 /// allocate exabytes; this bounds every record by what the file could plausibly hold.
 fn scan_messages(file: &[u8], mut on_message: impl FnMut(mcap::Message<'static>)) -> Result<(), mcap::McapError> {
-    use mcap::sans_io::{LinearReaderOptions, MessageReadEvent, MessageReader};
-    let plausible = (file.len() as u64).saturating_mul(64).clamp(64 << 20, MAX_CHUNK_BYTES);
-    let options = LinearReaderOptions::default().with_record_length_limit(plausible as usize);
-    let mut reader = MessageReader::new_with_options(options);
+    use mcap::sans_io::{MessageReadEvent, MessageReader};
+    let mut reader = MessageReader::new_with_options(scan_options(file));
     let mut offset = 0;
     while let Some(event) = reader.next_event() {
         match event? {
@@ -197,6 +198,131 @@ fn scan_messages(file: &[u8], mut on_message: impl FnMut(mcap::Message<'static>)
         }
     }
     Ok(())
+}
+
+/// How a file without a usable summary is read: every record bounded by what the file could
+/// plausibly hold.
+fn scan_options(file: &[u8]) -> LinearReaderOptions {
+    let plausible = (file.len() as u64).saturating_mul(64).clamp(64 << 20, MAX_CHUNK_BYTES);
+    LinearReaderOptions::default().with_record_length_limit(plausible as usize)
+}
+
+/// mcap (through binrw) reserves a string's declared length before reading its bytes, so a
+/// record of a few bytes that declares a 4 GiB topic name allocates 4 GiB (an abort wherever
+/// that much cannot be had). This checks, before mcap parses the summary, that every string in
+/// it fits in its record. Chunks read through the summary hold only messages, which mcap reads
+/// without strings.
+fn check_summary_strings(file: &[u8]) -> Result<(), String> {
+    // The footer's body (summary_start, summary_offset_start, crc) ends 8 bytes (the magic)
+    // before the end of the file; mcap itself reports a file too short for one.
+    let Some(start) = file.len().checked_sub(28).and_then(|at| file.get(at..at + 8)) else {
+        return Ok(());
+    };
+    let summary_start = u64::from_le_bytes(start.try_into().unwrap_or_default());
+    match usize::try_from(summary_start).ok().and_then(|at| file.get(at..)) {
+        Some(summary) if summary_start != 0 => check_strings_in(
+            summary,
+            LinearReaderOptions::default().with_skip_start_magic(true).with_record_length_limit(summary.len()),
+        ),
+        // No summary, or one past the end: mcap reports it without allocating.
+        _ => Ok(()),
+    }
+}
+
+/// Checks the strings of every record `bytes` holds, chunks decompressed, read with `options`
+/// as mcap will read them. A record mcap cannot read is left for mcap to report.
+fn check_strings_in(bytes: &[u8], options: LinearReaderOptions) -> Result<(), String> {
+    let mut reader = LinearReader::new_with_options(options);
+    let mut offset = 0;
+    while let Some(event) = reader.next_event() {
+        match event {
+            Ok(LinearReadEvent::ReadRequest(need)) => {
+                let n = need.min(bytes.len() - offset);
+                reader.insert(n).copy_from_slice(&bytes[offset..offset + n]);
+                reader.notify_read(n);
+                offset += n;
+            }
+            Ok(LinearReadEvent::Record { opcode, data }) => check_record_strings(opcode, data)?,
+            Err(_) => return Ok(()),
+        }
+    }
+    Ok(())
+}
+
+/// The fields of a record up to its last string.
+#[derive(Clone, Copy)]
+enum Field {
+    /// Fixed-size fields, this many bytes.
+    Fixed(usize),
+    /// A u32 length and that many bytes of UTF-8.
+    Str,
+    /// A u32 byte length and that many bytes of fixed-size entries.
+    IntMap,
+    /// A u32 byte length, then key and value strings.
+    StrMap,
+}
+
+/// Fails if a string of the record claims more bytes than the record has left. A record cut
+/// short before a string's length is left for mcap, which reports it without allocating.
+fn check_record_strings(opcode: u8, body: &[u8]) -> Result<(), String> {
+    use Field::{Fixed, IntMap, Str, StrMap};
+    use mcap::records::op;
+    let layout: &[Field] = match opcode {
+        op::HEADER => &[Str, Str],
+        op::SCHEMA => &[Fixed(2), Str, Str],
+        op::CHANNEL => &[Fixed(4), Str, Str, StrMap],
+        op::CHUNK => &[Fixed(28), Str],
+        op::CHUNK_INDEX => &[Fixed(32), IntMap, Fixed(8), Str],
+        op::ATTACHMENT => &[Fixed(16), Str, Str],
+        op::ATTACHMENT_INDEX => &[Fixed(40), Str, Str],
+        op::METADATA => &[Str, StrMap],
+        op::METADATA_INDEX => &[Fixed(16), Str],
+        _ => &[],
+    };
+    let mut rest = body;
+    for field in layout {
+        let taken = match field {
+            Fixed(n) => rest.get(*n..).map(|r| rest = r),
+            Str => take_string(&mut rest, opcode)?,
+            IntMap => take_u32(&mut rest).and_then(|len| rest.get(len as usize..)).map(|r| rest = r),
+            StrMap => match take_u32(&mut rest) {
+                Some(len) => {
+                    let end = rest.len().saturating_sub(len as usize);
+                    while rest.len() > end {
+                        if take_string(&mut rest, opcode)?.is_none() || take_string(&mut rest, opcode)?.is_none() {
+                            return Ok(());
+                        }
+                    }
+                    Some(())
+                }
+                None => None,
+            },
+        };
+        if taken.is_none() {
+            return Ok(());
+        }
+    }
+    Ok(())
+}
+
+fn take_u32(rest: &mut &[u8]) -> Option<u32> {
+    let (len, after) = rest.split_first_chunk::<4>()?;
+    *rest = after;
+    Some(u32::from_le_bytes(*len))
+}
+
+/// Takes one string off `rest`; `None` if not even its length is there.
+fn take_string(rest: &mut &[u8], opcode: u8) -> Result<Option<()>, String> {
+    let Some(len) = take_u32(rest) else { return Ok(None) };
+    let Some(after) = rest.get(len as usize..) else {
+        return Err(format!(
+            "a record (opcode {opcode:#04x}) declares a {len}-byte string with {} bytes left in it \
+             (corrupt file)",
+            rest.len()
+        ));
+    };
+    *rest = after;
+    Ok(Some(()))
 }
 
 fn channel_info(ch: &mcap::Channel<'_>) -> ChannelInfo {

@@ -691,6 +691,44 @@ fn truncated_and_garbage_files_give_errors() {
     assert!(matches!(err, BagError::Io { action: "open", .. }), "{err}");
 }
 
+/// A string length in a record is checked against the record before mcap reads it: mcap
+/// reserves the declared length first, so these files made it allocate 4 GiB for a topic name
+/// (found by `tests/fuzz.rs`; under `ulimit -v 2000000` the process aborted).
+#[test]
+fn a_string_longer_than_its_record_is_refused_before_allocating() {
+    let tmp = tempfile::tempdir().unwrap();
+    let summary = write_sample_bag(&tmp.path().join("bag"));
+    let bytes = std::fs::read(&summary.mcap_path).unwrap();
+    // The last "/tf" topic name is the channel record's in the summary.
+    let topic = bytes.windows(7).rposition(|w| w == b"\x03\0\0\0/tf").unwrap();
+    let mut broken = bytes.clone();
+    broken[topic..topic + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+    let path = tmp.path().join("broken.mcap");
+    std::fs::write(&path, &broken).unwrap();
+    let err = BagReader::open(&path).err().unwrap();
+    assert!(err.to_string().contains("declares a 4294967295-byte string"), "{err}");
+
+    // The same in a file without a summary, read by a linear scan.
+    let path = tmp.path().join("raw.mcap");
+    let file = std::io::BufWriter::new(std::fs::File::create(&path).unwrap());
+    let mut w = mcap::WriteOptions::new()
+        .compression(None)
+        .emit_summary_records(false)
+        .emit_summary_offsets(false)
+        .create(file)
+        .unwrap();
+    let schema = w.add_schema(Header::TYPE, "ros2msg", Header::DEFINITION.as_bytes()).unwrap();
+    w.add_channel(schema, "/h", "cdr", &Default::default()).unwrap();
+    w.finish().unwrap();
+    drop(w);
+    let mut raw = std::fs::read(&path).unwrap();
+    let topic = raw.windows(6).position(|w| w == b"\x02\0\0\0/h").unwrap();
+    raw[topic..topic + 4].copy_from_slice(&0xffff_fff0u32.to_le_bytes());
+    std::fs::write(&path, &raw).unwrap();
+    let err = BagReader::open(&path).err().unwrap();
+    assert!(err.to_string().contains("declares a 4294967280-byte string"), "{err}");
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(256))]
     #[test]
