@@ -24,15 +24,17 @@ impl Default for FleetConfig {
 pub enum ZenohMode {
     /// Nodes talk to each other directly (one machine, or a small LAN).
     Peer,
-    /// Nodes talk through `zenohd` routers listed in `connect`.
+    /// Nodes talk through routers (`planloc router`) listed in `connect`.
     Client,
+    /// This node routes for clients and other routers (`planloc router`'s mode).
+    Router,
 }
 
 /// How this node joins the Zenoh network.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ZenohConfig {
-    /// `peer` (default) or `client`. Client mode needs router endpoints in `connect`.
+    /// `peer` (default), `client` (needs router endpoints in `connect`) or `router`.
     pub mode: ZenohMode,
     /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`. Default: an ephemeral loopback port,
     /// so nothing is reachable from other machines unless you say so.

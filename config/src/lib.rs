@@ -1,5 +1,5 @@
-//! Typed configuration of a planloc robot ([`EdgeConfig`]), the cloud ([`CloudConfig`]) and the
-//! fleet they share ([`FleetConfig`]), read from TOML.
+//! Typed configuration of a planloc robot ([`EdgeConfig`]), the cloud ([`CloudConfig`]), a router
+//! ([`RouterConfig`]) and the fleet they share ([`FleetConfig`]), read from TOML.
 //!
 //! Every option has a default in code (the paper's values, see its appendix) and a doc comment;
 //! the files under `ops/config/` are those defaults written out. Unknown keys are errors, and so
@@ -17,7 +17,7 @@ pub use algorithms::{
 };
 pub use fleet::{FleetConfig, TlsConfig, ZenohConfig, ZenohMode};
 pub use nodes::{
-    CloudConfig, CloudNodeConfig, EdgeConfig, ModelGateConfig, OutboxConfig, RobotConfig, RoundConfig,
+    CloudConfig, CloudNodeConfig, EdgeConfig, ModelGateConfig, OutboxConfig, RobotConfig, RoundConfig, RouterConfig,
     SegmentationConfig, SensorTopics, StoreConfig,
 };
 
@@ -128,6 +128,11 @@ pub fn load_edge(path: &Path) -> Result<EdgeConfig, ConfigError> {
 
 /// Loads the cloud's config (`planloc cloud --config cloud.toml`).
 pub fn load_cloud(path: &Path) -> Result<CloudConfig, ConfigError> {
+    load(path)
+}
+
+/// Loads a router's config (`planloc router --config router.toml`).
+pub fn load_router(path: &Path) -> Result<RouterConfig, ConfigError> {
     load(path)
 }
 

@@ -201,6 +201,42 @@ pub struct CloudConfig {
     pub online: OnlineLearningConfig,
 }
 
+/// A Zenoh router of the fleet: `planloc router --config router.toml`. Robots connect to it as
+/// clients, the cloud as a client or peer; with access rules it is where they are enforced.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RouterConfig {
+    pub fleet: FleetConfig,
+}
+
+impl Default for RouterConfig {
+    fn default() -> Self {
+        let mut fleet = FleetConfig::default();
+        fleet.zenoh.mode = crate::ZenohMode::Router;
+        fleet.zenoh.listen = vec!["tcp/127.0.0.1:7447".into()];
+        RouterConfig { fleet }
+    }
+}
+
+impl Validate for RouterConfig {
+    fn validate(&self) -> Result<(), Problem> {
+        self.fleet.validate()?;
+        if self.fleet.zenoh.mode != crate::ZenohMode::Router {
+            return Err(Problem::new("fleet.zenoh.mode", "must be \"router\" for planloc router"));
+        }
+        if self.fleet.zenoh.listen.is_empty() {
+            return Err(Problem::new("fleet.zenoh.listen", "is empty: a router nobody can reach routes nothing"));
+        }
+        Ok(())
+    }
+}
+
+impl ResolvePaths for RouterConfig {
+    fn resolve_paths(&mut self, base_dir: &Path) {
+        self.fleet.resolve_paths(base_dir);
+    }
+}
+
 /// Where the cloud keeps its data and keys.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

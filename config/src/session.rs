@@ -23,8 +23,8 @@ pub fn zenoh_config(fleet: &FleetConfig) -> Result<zenoh::Config, SessionError> 
             .map_err(|e| SessionError::Config { key: key.into(), reason: e.to_string() })
     };
     set("mode", serde_json::json!(mode_name(z.mode)))?;
-    // Client sessions do not listen; peers listen where the config says (loopback by default).
-    if z.mode == ZenohMode::Peer {
+    // Client sessions do not listen; peers and routers listen where the config says.
+    if z.mode != ZenohMode::Client {
         set("listen/endpoints", serde_json::json!(z.listen))?;
     }
     set("connect/endpoints", serde_json::json!(z.connect))?;
@@ -54,6 +54,7 @@ fn mode_name(mode: ZenohMode) -> &'static str {
     match mode {
         ZenohMode::Peer => "peer",
         ZenohMode::Client => "client",
+        ZenohMode::Router => "router",
     }
 }
 

@@ -129,38 +129,120 @@ pub struct TrackingSummary {
     pub losses_flagged: usize,
     /// Poses more than 0.3 m off that were not flagged: the worst outcome (ground truth only).
     pub unnoticed_losses: Option<usize>,
-    /// The first of them, by scan index.
+    /// The first of them (up to 20), by scan index.
     pub unnoticed_loss_scans: Vec<usize>,
-    /// Every search, initial ones included, and the time each took.
+    /// Searches for the robot, initial ones included.
+    pub searches: usize,
+    /// The first searches (up to 1000) and the time each took.
     pub relocalisations: Vec<RelocalisationEvent>,
 }
 
-impl TrackingSummary {
-    pub fn of(poses: &[FramePose]) -> TrackingSummary {
-        let errors: Vec<f64> = poses.iter().filter_map(FramePose::xy_error_mm).collect();
-        let yaw_errors: Vec<f64> = poses.iter().filter_map(FramePose::yaw_error_deg).collect();
-        let count = |state| poses.iter().filter(|p| p.health.state == state).count();
-        let unnoticed: Vec<usize> =
-            poses.iter().filter(|p| p.unnoticed_loss() == Some(true)).map(|p| p.index).collect();
+/// Searches kept by name in a summary; later ones are only counted.
+const MAX_SEARCHES_LISTED: usize = 1000;
+/// Unnoticed losses listed by scan index in a summary; later ones are only counted.
+const MAX_UNNOTICED_LISTED: usize = 20;
+
+/// A drive's running totals, added to scan by scan, so that nothing keeps the poses: a mission
+/// of hours must not grow the robot's memory. Per scan it keeps three numbers for the tails
+/// (x-y error, yaw error, localisation time: 24 bytes, 0.4 MiB an hour at 5 Hz); the rest are
+/// counts and the first searches.
+#[derive(Debug, Clone, Default)]
+pub struct TrackingTally {
+    scans: usize,
+    failures: usize,
+    xy_errors_mm: Vec<f64>,
+    yaw_errors_deg: Vec<f64>,
+    icp_ms: Vec<f64>,
+    /// Scans in each [`TrackingState`]: tracking, weak, suspect, ambiguous, lost.
+    scans_in_state: [usize; 5],
+    losses_flagged: usize,
+    unnoticed_losses: usize,
+    unnoticed_loss_scans: Vec<usize>,
+    searches: usize,
+    relocalisations: Vec<RelocalisationEvent>,
+}
+
+impl TrackingTally {
+    pub fn add(&mut self, pose: &FramePose) {
+        self.scans += 1;
+        self.failures += usize::from(pose.failure.is_some());
+        self.xy_errors_mm.extend(pose.xy_error_mm());
+        self.yaw_errors_deg.extend(pose.yaw_error_deg());
+        self.icp_ms.push(pose.icp_ms);
+        self.scans_in_state[state_slot(pose.health.state)] += 1;
+        self.losses_flagged += usize::from(pose.health.lost_declared);
+        if pose.unnoticed_loss() == Some(true) {
+            self.unnoticed_losses += 1;
+            if self.unnoticed_loss_scans.len() < MAX_UNNOTICED_LISTED {
+                self.unnoticed_loss_scans.push(pose.index);
+            }
+        }
+        if let Some(search) = pose.health.relocalisation {
+            self.searches += 1;
+            if self.relocalisations.len() < MAX_SEARCHES_LISTED {
+                self.relocalisations.push(RelocalisationEvent { index: pose.index, search });
+            }
+        }
+    }
+
+    pub fn scans(&self) -> usize {
+        self.scans
+    }
+
+    pub fn failures(&self) -> usize {
+        self.failures
+    }
+
+    /// x-y error of every scan with ground truth, in scan order, millimetres.
+    pub fn xy_errors_mm(&self) -> &[f64] {
+        &self.xy_errors_mm
+    }
+
+    /// Localisation time of every scan, milliseconds.
+    pub fn icp_ms(&self) -> &[f64] {
+        &self.icp_ms
+    }
+
+    pub fn summary(&self) -> TrackingSummary {
+        let count = |state| self.scans_in_state[state_slot(state)];
+        let errors = &self.xy_errors_mm;
         let has_truth = !errors.is_empty();
         TrackingSummary {
-            xy_error_mm: Stats::of(&errors),
+            xy_error_mm: Stats::of(errors),
             share_over_100mm: has_truth
                 .then(|| errors.iter().filter(|&&e| e > 100.0).count() as f64 / errors.len() as f64),
-            yaw_error_deg: Stats::of(&yaw_errors),
+            yaw_error_deg: Stats::of(&self.yaw_errors_deg),
             scans_tracking: count(TrackingState::Tracking),
             scans_weak: count(TrackingState::Weak),
             scans_suspect: count(TrackingState::Suspect),
             scans_ambiguous: count(TrackingState::Ambiguous),
             scans_lost: count(TrackingState::Lost),
-            losses_flagged: poses.iter().filter(|p| p.health.lost_declared).count(),
-            unnoticed_losses: has_truth.then_some(unnoticed.len()),
-            unnoticed_loss_scans: unnoticed.into_iter().take(20).collect(),
-            relocalisations: poses
-                .iter()
-                .filter_map(|p| Some(RelocalisationEvent { index: p.index, search: p.health.relocalisation? }))
-                .collect(),
+            losses_flagged: self.losses_flagged,
+            unnoticed_losses: has_truth.then_some(self.unnoticed_losses),
+            unnoticed_loss_scans: self.unnoticed_loss_scans.clone(),
+            searches: self.searches,
+            relocalisations: self.relocalisations.clone(),
         }
+    }
+}
+
+fn state_slot(state: TrackingState) -> usize {
+    match state {
+        TrackingState::Tracking => 0,
+        TrackingState::Weak => 1,
+        TrackingState::Suspect => 2,
+        TrackingState::Ambiguous => 3,
+        TrackingState::Lost => 4,
+    }
+}
+
+impl TrackingSummary {
+    pub fn of(poses: &[FramePose]) -> TrackingSummary {
+        let mut tally = TrackingTally::default();
+        for pose in poses {
+            tally.add(pose);
+        }
+        tally.summary()
     }
 
     /// One line for the console: the tail, the flags, and any unnoticed loss by name.
@@ -187,7 +269,7 @@ impl TrackingSummary {
             self.scans_ambiguous,
             self.scans_lost,
             self.losses_flagged,
-            self.relocalisations.len(),
+            self.searches,
             found.len()
         );
         if let Some(slowest) = self.relocalisations.iter().map(|r| r.search.ms).reduce(f64::max) {
@@ -357,18 +439,19 @@ pub fn localise_frame(
     })
 }
 
-/// Localises every scan of a bag in the plan. `on_frame` sees each result as it is made (for
-/// progress and streaming output).
+/// Localises every scan of a bag in the plan. `on_frame` gets each result as it is made (for
+/// progress and streaming output); nothing here keeps the poses, so memory stays flat however
+/// long the bag is.
 pub fn localise_bag(
     plan: &Floorplan,
     sensors: &BagSensors,
     options: &LocaliseOptions,
-    mut on_frame: impl FnMut(&FramePose),
-) -> Result<(Vec<FramePose>, LocaliseReport), LocaliseError> {
+    mut on_frame: impl FnMut(FramePose),
+) -> Result<LocaliseReport, LocaliseError> {
     if !matches!(options.segmentation, Segmentation::None) && sensors.cameras().is_empty() {
         return Err(LocaliseError::NoCameras(options.segmentation.name()));
     }
-    let mut poses: Vec<FramePose> = Vec::new();
+    let mut tally = TrackingTally::default();
     let mut skipped = 0;
     let mut ended_early = None;
     let mut segment_ms: Vec<f64> = Vec::new();
@@ -403,23 +486,21 @@ pub fn localise_bag(
             }
         };
         let pose = localise_frame(localiser, plan, &frame, &points)?;
-        on_frame(&pose);
-        poses.push(pose);
+        tally.add(&pose);
+        on_frame(pose);
     }
-    let times: Vec<f64> = poses.iter().map(|p| p.icp_ms).collect();
-    let tracking = TrackingSummary::of(&poses);
+    let tracking = tally.summary();
     if tracking.unnoticed_losses.is_some_and(|n| n > 0) {
         tracing::warn!("{}", tracking.describe());
     }
-    let report = LocaliseReport {
+    Ok(LocaliseReport {
         segmentation: options.segmentation.name().into(),
-        frames: poses.len(),
-        failures: poses.iter().filter(|p| p.failure.is_some()).count(),
+        frames: tally.scans(),
+        failures: tally.failures(),
         skipped_frames: skipped,
         ended_early,
         tracking,
-        icp_ms: Timing::of(&times),
+        icp_ms: Timing::of(tally.icp_ms()),
         segmentation_ms: Timing::of(&segment_ms),
-    };
-    Ok((poses, report))
+    })
 }

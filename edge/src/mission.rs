@@ -5,7 +5,8 @@
 
 use crate::floorplan::Floorplan;
 use crate::localise::{
-    FramePose, LocaliseError, Localiser, Stats, TrackingSummary, keep_background_by_masks, localise_frame,
+    FramePose, LocaliseError, Localiser, Stats, TrackingSummary, TrackingTally, keep_background_by_masks,
+    localise_frame,
 };
 use crate::pseudolabel::{CameraPseudolabel, RgbImage, pseudolabel_frame, resolution::LidarResolution};
 use crate::sensors::{BagSensors, CameraCalibration, CameraImage, SensorFrame};
@@ -49,14 +50,18 @@ pub trait MissionHooks {
 /// What one mission did.
 #[derive(Debug, Clone)]
 pub struct MissionReport {
-    pub poses: Vec<FramePose>,
+    /// Scans localised.
+    pub scans: usize,
+    /// x-y error of every scan with ground truth, in order, millimetres (for plots).
+    pub xy_errors_mm: Vec<f64>,
     pub xy_error_mm: Option<Stats>,
     /// Tails, health, searches and unnoticed losses.
     pub tracking: TrackingSummary,
     pub failures: usize,
     /// Scans that could not be read.
     pub skipped: usize,
-    /// The model version each scan was segmented with (`None`: no model or the initial one).
+    /// The model versions the scans were segmented with, in order, each once per stretch of
+    /// scans (`None`: no model or the initial one).
     pub model_versions: Vec<Option<u64>>,
     /// Network mIoU against the bag's ground truth inside the LiDAR's field of view, on the
     /// pseudolabelled scans (when a model ran and the bag has ground truth).
@@ -81,8 +86,10 @@ pub fn run_mission(
     // from `tracking.initial_pose`).
     let mut localiser = Localiser::new(config.icp.clone(), config.tracking.clone(), None);
     let every = config.pseudolabel.every_nth_frame.max(1);
+    let mut tally = TrackingTally::default();
     let mut report = MissionReport {
-        poses: Vec::new(),
+        scans: 0,
+        xy_errors_mm: Vec::new(),
         xy_error_mm: None,
         tracking: TrackingSummary::of(&[]),
         failures: 0,
@@ -162,11 +169,15 @@ pub fn run_mission(
             report.frames_queued += queued;
             report.frames_dropped += dropped;
         }
-        report.model_versions.push(version);
+        if report.model_versions.last() != Some(&version) {
+            report.model_versions.push(version);
+        }
         hooks.after_scan(&pose, &health);
-        report.poses.push(pose);
+        tally.add(&pose);
     }
-    report.tracking = TrackingSummary::of(&report.poses);
+    report.scans = tally.scans();
+    report.tracking = tally.summary();
+    report.xy_errors_mm = tally.xy_errors_mm().to_vec();
     report.xy_error_mm = report.tracking.xy_error_mm;
     report.failures = health.failures as usize;
     report.miou_fov = network_iou.miou();

@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result};
 use clap::{Subcommand, ValueEnum};
-use planloc_config::{CloudConfig, EdgeConfig};
+use planloc_config::{CloudConfig, EdgeConfig, RouterConfig};
 use planloc_protocol::FloorplanId;
 use std::path::PathBuf;
 
@@ -12,6 +12,8 @@ pub enum NodeKind {
     Edge,
     /// The cloud (`planloc cloud --config`).
     Cloud,
+    /// A router (`planloc router --config`).
+    Router,
 }
 
 #[derive(Debug, Subcommand)]
@@ -42,6 +44,7 @@ pub fn run(command: ConfigCommand) -> Result<()> {
             let text = match kind {
                 NodeKind::Edge => toml::to_string(&planloc_config::load_edge(&file)?)?,
                 NodeKind::Cloud => toml::to_string(&planloc_config::load_cloud(&file)?)?,
+                NodeKind::Router => toml::to_string(&planloc_config::load_router(&file)?)?,
             };
             tracing::info!("{} is valid", file.display());
             print!("{text}");
@@ -50,6 +53,7 @@ pub fn run(command: ConfigCommand) -> Result<()> {
             let text = match kind {
                 NodeKind::Edge => toml::to_string(&EdgeConfig::default())?,
                 NodeKind::Cloud => toml::to_string(&CloudConfig::default())?,
+                NodeKind::Router => toml::to_string(&RouterConfig::default())?,
             };
             print!("{text}");
         }

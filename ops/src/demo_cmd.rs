@@ -217,7 +217,7 @@ fn row(report: &MissionReport) -> serde_json::Value {
     let t = &report.tracking;
     json!({"xy_error_mm": error(report.xy_error_mm), "miou_fov": report.miou_fov,
            "share_over_100mm": t.share_over_100mm, "losses_flagged": t.losses_flagged,
-           "unnoticed_losses": t.unnoticed_losses, "scans": report.poses.len()})
+           "unnoticed_losses": t.unnoticed_losses, "scans": report.scans})
 }
 
 fn evaluate(building: &Building, edge: &EdgeConfig, model: Option<Installed>) -> Result<MissionReport> {

@@ -7,7 +7,7 @@ use planloc_bag::BagWriter;
 use planloc_bag::messages::PoseStamped;
 use planloc_config::{Dof, EdgeConfig, SensorTopics};
 use planloc_edge::floorplan::Floorplan;
-use planloc_edge::localise::{InitialPose, LocaliseOptions, Segmentation, localise_bag};
+use planloc_edge::localise::{FramePose, InitialPose, LocaliseOptions, Segmentation, localise_bag};
 use planloc_edge::segmenter::ModelSegmenter;
 use planloc_edge::sensors::BagSensors;
 use planloc_edge::tracking::{TrackingState, pose_from_xyz_yaw};
@@ -63,7 +63,7 @@ pub struct LocaliseArgs {
     initial_pose: Option<InitialPose>,
     /// Write the report as JSON here: error mean/median/p95/max, yaw error, share over 100 mm,
     /// the tracker's states, flagged and unnoticed losses, every search and its time, ICP time,
-    /// and the process's memory at the start and the end.
+    /// and memory: resident and live heap at the start and the end, and every 500 scans.
     #[arg(long)]
     json: Option<PathBuf>,
     /// Write the poses as CSV here.
@@ -76,6 +76,9 @@ pub struct LocaliseArgs {
 
 /// The columns of `--poses`: the pose, the tracker's state and inlier share, the x-y error
 /// where the bag has ground truth, and ICP's failure if any.
+/// How often the heap is sampled for the report's `rss_anon_mb_by_scan`.
+const HEAP_SAMPLE_SCANS: usize = 500;
+
 pub const POSES_CSV_HEADER: &str = "index,stamp_ns,x_m,y_m,z_m,qx,qy,qz,qw,state,inlier_share,xy_error_mm,failure";
 
 pub fn parse_initial_pose(s: &str) -> Result<InitialPose, String> {
@@ -123,6 +126,7 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
         bail!("{} has no ground-truth pose for --initial-pose gt", args.bag.display());
     }
     let rss_mb_start = resident_memory_mb();
+    let live_heap_mb_start = crate::heap::live_heap_mb();
     let options = LocaliseOptions {
         icp,
         tracking: config.tracking.clone(),
@@ -133,46 +137,48 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
     bar.set_style(
         ProgressStyle::with_template("localise [{bar:30}] {pos}/{len} scans {msg}").expect("invariant: valid template"),
     );
+    // Poses go to the files as they are made: nothing keeps them, so memory stays flat.
+    let mut poses_csv = match &args.poses {
+        Some(path) => {
+            let mut file = std::io::BufWriter::new(
+                std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
+            );
+            writeln!(file, "{POSES_CSV_HEADER}")?;
+            Some(file)
+        }
+        None => None,
+    };
+    let mut out_bag = match &args.out_bag {
+        Some(dir) => Some(BagWriter::create(dir).with_context(|| format!("creating bag {}", dir.display()))?),
+        None => None,
+    };
+    let mut write_error: Option<anyhow::Error> = None;
     let (mut failures, mut lost) = (0, 0);
-    let (poses, report) = localise_bag(&plan, &sensors, &options, |pose| {
+    // The heap every HEAP_SAMPLE_SCANS scans, live and resident: a mission's memory must level
+    // off, not climb.
+    let mut heap_mb_by_scan: Vec<(usize, f64, f64)> = Vec::new();
+    let report = localise_bag(&plan, &sensors, &options, |pose| {
+        if pose.index % HEAP_SAMPLE_SCANS == 0 {
+            let resident_heap_mb = resident_memory_mb().map_or(f64::NAN, |m| m.1);
+            heap_mb_by_scan.push((pose.index, crate::heap::live_heap_mb(), resident_heap_mb));
+        }
         failures += usize::from(pose.failure.is_some());
         lost += usize::from(pose.health.state == TrackingState::Lost);
         bar.set_message(format!("{failures} ICP failures, {lost} lost"));
         bar.inc(1);
+        if write_error.is_none() {
+            let written = write_pose(poses_csv.as_mut(), out_bag.as_mut(), &pose);
+            write_error = written.err();
+        }
     })?;
     bar.finish_and_clear();
-    if let Some(path) = &args.poses {
-        let mut file = std::io::BufWriter::new(
-            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
-        );
-        writeln!(file, "{POSES_CSV_HEADER}")?;
-        for p in &poses {
-            let (t, q) = (p.map_from_lidar.translation.vector, p.map_from_lidar.rotation);
-            let failure = p.failure.as_deref().unwrap_or("").replace(',', ";");
-            writeln!(
-                file,
-                "{},{},{},{},{},{},{},{},{},{},{:.4},{},{failure}",
-                p.index,
-                p.stamp_ns,
-                t.x,
-                t.y,
-                t.z,
-                q.i,
-                q.j,
-                q.k,
-                q.w,
-                p.health.state.name(),
-                p.health.inlier_share,
-                p.xy_error_mm().map_or(String::new(), |e| format!("{e:.1}"))
-            )?;
-        }
+    if let Some(e) = write_error {
+        return Err(e.context("writing the poses"));
+    }
+    if let Some(mut file) = poses_csv {
         file.flush()?;
     }
-    if let Some(dir) = &args.out_bag {
-        let mut bag = BagWriter::create(dir).with_context(|| format!("creating bag {}", dir.display()))?;
-        for p in &poses {
-            bag.write("/planloc/pose", p.stamp_ns, &PoseStamped::new(p.stamp_ns, "map", &p.map_from_lidar))?;
-        }
+    if let Some(bag) = out_bag {
         bag.finish()?;
     }
     let mut json = serde_json::to_value(&report)?;
@@ -181,6 +187,10 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
     json["rss_mb_end"] = serde_json::json!(rss_mb_end.map(|m| m.0));
     json["rss_anon_mb_start"] = serde_json::json!(rss_mb_start.map(|m| m.1));
     json["rss_anon_mb_end"] = serde_json::json!(rss_mb_end.map(|m| m.1));
+    json["live_heap_mb_start"] = serde_json::json!(live_heap_mb_start);
+    json["live_heap_mb_end"] = serde_json::json!(crate::heap::live_heap_mb());
+    // [scan, live heap MiB, resident heap MiB]
+    json["heap_mb_by_scan"] = serde_json::json!(heap_mb_by_scan);
     if let Some(path) = &args.json {
         std::fs::write(path, serde_json::to_string_pretty(&json)?)
             .with_context(|| format!("writing {}", path.display()))?;
@@ -195,6 +205,38 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
         report.icp_ms.map_or(0.0, |t| t.p95)
     );
     check_complete(report.frames, report.skipped_frames, report.ended_early.as_deref())
+}
+
+/// One pose as a row of the poses CSV and a message of the output bag (where asked for).
+fn write_pose(
+    csv: Option<&mut std::io::BufWriter<std::fs::File>>,
+    bag: Option<&mut BagWriter>,
+    p: &FramePose,
+) -> Result<()> {
+    if let Some(file) = csv {
+        let (t, q) = (p.map_from_lidar.translation.vector, p.map_from_lidar.rotation);
+        let failure = p.failure.as_deref().unwrap_or("").replace(',', ";");
+        writeln!(
+            file,
+            "{},{},{},{},{},{},{},{},{},{},{:.4},{},{failure}",
+            p.index,
+            p.stamp_ns,
+            t.x,
+            t.y,
+            t.z,
+            q.i,
+            q.j,
+            q.k,
+            q.w,
+            p.health.state.name(),
+            p.health.inlier_share,
+            p.xy_error_mm().map_or(String::new(), |e| format!("{e:.1}"))
+        )?;
+    }
+    if let Some(bag) = bag {
+        bag.write("/planloc/pose", p.stamp_ns, &PoseStamped::new(p.stamp_ns, "map", &p.map_from_lidar))?;
+    }
+    Ok(())
 }
 
 /// The work is partial (the outputs hold what was done): an error, so the exit status says so.

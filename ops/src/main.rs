@@ -3,16 +3,22 @@
 mod config_cmd;
 mod demo_cmd;
 mod eval_cmd;
+mod heap;
 mod localise_cmd;
 mod node_cmd;
 mod plot;
 mod pseudolabel_cmd;
+mod router_cmd;
 mod sequence;
 mod sim_cmd;
 mod train_cmd;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
+
+// Counts live heap bytes for the memory figures of long runs (`planloc localise --json`).
+#[global_allocator]
+static ALLOCATOR: heap::CountingAllocator = heap::CountingAllocator;
 
 /// Robots that localise in building floorplans and improve their own perception while they work.
 #[derive(Debug, Parser)]
@@ -44,6 +50,8 @@ enum Command {
     Edge(node_cmd::EdgeArgs),
     /// Run the cloud node: ingest, continual learning per floorplan, signed model roll-out.
     Cloud(node_cmd::CloudArgs),
+    /// Run a Zenoh router that robots and the cloud connect to across machines.
+    Router(router_cmd::RouterArgs),
 }
 
 fn main() -> ExitCode {
@@ -63,6 +71,7 @@ fn main() -> ExitCode {
         Command::Eval(args) => eval_cmd::run(args),
         Command::Edge(args) => node_cmd::run_edge(args),
         Command::Cloud(args) => node_cmd::run_cloud(args),
+        Command::Router(args) => router_cmd::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -64,7 +64,7 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
         tracing::info!(
             "{}: {} scans, {} ICP failures; {}; {} labelled images queued ({} dropped), model {:?}",
             bag.display(),
-            report.poses.len(),
+            report.scans,
             report.failures,
             report.tracking.describe(),
             report.frames_queued,
@@ -131,11 +131,18 @@ pub fn run_cloud(args: CloudArgs) -> Result<()> {
     }
     let cloud = CloudNode::start(config, source, None, true).context("starting the cloud node")?;
     tracing::info!("cloud running; robots need its public key {}", cloud.public_key_hex());
-    tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()?
-        .block_on(tokio::signal::ctrl_c())
-        .context("waiting for Ctrl-C")?;
+    tokio::runtime::Builder::new_current_thread().enable_all().build()?.block_on(until_stopped())?;
     tracing::info!("stopping: {} frames stored", cloud.counters().stored.load(std::sync::atomic::Ordering::Relaxed));
+    Ok(())
+}
+
+/// Returns at Ctrl-C (SIGINT) or SIGTERM (what `kill` and service managers send).
+pub async fn until_stopped() -> Result<()> {
+    let mut terminate =
+        tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).context("listening for SIGTERM")?;
+    tokio::select! {
+        interrupted = tokio::signal::ctrl_c() => interrupted.context("waiting for Ctrl-C")?,
+        _ = terminate.recv() => {}
+    }
     Ok(())
 }

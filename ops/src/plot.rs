@@ -51,13 +51,13 @@ pub fn write_plot(path: &Path, first: &[MissionReport], second: &[MissionReport]
     let series: Vec<Vec<f64>> = first
         .iter()
         .zip(second)
-        .map(|(a, b)| a.poses.iter().chain(&b.poses).filter_map(|p| p.xy_error_mm()).collect())
+        .map(|(a, b)| a.xy_errors_mm.iter().chain(&b.xy_errors_mm).copied().collect())
         .collect();
     let longest = series.iter().map(Vec::len).max().unwrap_or(0).max(2);
     let highest = series.iter().flatten().copied().fold(1.0, f64::max);
     let x_of = |i: usize| left as f64 + (right - left) as f64 * i as f64 / (longest - 1) as f64;
     let y_of = |v: f64| bottom - (bottom - top) * (v / highest).min(1.0);
-    if let Some(split) = first.first().map(|m| m.poses.len()) {
+    if let Some(split) = first.first().map(|m| m.xy_errors_mm.len()) {
         line(&mut image, (x_of(split), top), (x_of(split), bottom), Rgb([170, 170, 170]));
     }
     for (values, colour) in series.iter().zip(COLOURS.iter().cycle()) {

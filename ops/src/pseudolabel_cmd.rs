@@ -258,17 +258,17 @@ pub fn run(args: PseudolabelArgs) -> Result<()> {
                 initial: args.initial_pose.unwrap_or(InitialPose::Search),
             };
             let bar = progress(sensors.scan_count(), "localise");
-            let (frames, report) = localise_bag(&plan, &sensors, &options, |_| bar.inc(1))?;
+            // Only poses the tracker trusts: a wrong pose makes wrong labels.
+            let mut trusted = BTreeMap::new();
+            let report = localise_bag(&plan, &sensors, &options, |p| {
+                bar.inc(1);
+                if p.failure.is_none() && p.health.state == TrackingState::Tracking {
+                    trusted.insert(p.index, p.map_from_lidar);
+                }
+            })?;
             bar.finish_and_clear();
             tracing::info!("localised {} scans, {} failed", report.frames, report.failures);
-            PoseSource::Given(
-                // Only poses the tracker trusts: a wrong pose makes wrong labels.
-                frames
-                    .iter()
-                    .filter(|p| p.failure.is_none() && p.health.state == TrackingState::Tracking)
-                    .map(|p| (p.index, p.map_from_lidar))
-                    .collect(),
-            )
+            PoseSource::Given(trusted)
         }
     };
 

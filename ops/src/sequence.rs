@@ -544,8 +544,15 @@ fn pseudolabel_sim(
                     initial: InitialPose::Search,
                 };
                 let progress = bar(sensors.scan_count(), &format!("localising {name}/{}", trajectory.name));
-                let (frame_poses, report) = localise_bag(&plan, &sensors, &options, |_| progress.inc(1))
-                    .with_context(|| format!("localising {}", bag.display()))?;
+                // Only poses the tracker trusts: a wrong pose makes wrong labels.
+                let mut trusted = BTreeMap::new();
+                let report = localise_bag(&plan, &sensors, &options, |p| {
+                    progress.inc(1);
+                    if p.failure.is_none() && p.health.state == TrackingState::Tracking {
+                        trusted.insert(p.index, p.map_from_lidar);
+                    }
+                })
+                .with_context(|| format!("localising {}", bag.display()))?;
                 progress.finish_and_clear();
                 tracing::info!(
                     "{name}/{}: localised {} scans, {} failed",
@@ -554,13 +561,7 @@ fn pseudolabel_sim(
                     report.failures
                 );
                 localised.push(json!({"drive": trajectory.name, "report": report}));
-                PoseSource::Given(
-                    frame_poses
-                        .iter()
-                        .filter(|p| p.failure.is_none() && p.health.state == TrackingState::Tracking)
-                        .map(|p| (p.index, p.map_from_lidar))
-                        .collect(),
-                )
+                PoseSource::Given(trusted)
             }
         };
         let every = edge.pseudolabel.every_nth_frame.max(1) as u64;

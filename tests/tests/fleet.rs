@@ -134,7 +134,7 @@ fn two_robots_in_one_building_make_one_task_and_both_run_the_new_version() {
     let mut queued = 0;
     for robot in &robots {
         let mission = robot.run_mission(&bag, Pace::Fastest).unwrap();
-        assert_eq!(mission.poses.len(), 4);
+        assert_eq!(mission.scans, 4);
         assert!(mission.frames_queued > 0, "no pseudolabels made");
         queued += mission.frames_queued;
         assert!(robot.flush(Duration::from_secs(20)), "{} never got its acks", robot.robot());

@@ -21,7 +21,7 @@ fn localise(dir: &Path, segmentation: Segmentation, initial: InitialPose) -> Loc
     let sensors = BagSensors::open(&dir.join("drive-0"), &SensorTopics::default()).unwrap();
     let options =
         LocaliseOptions { icp: IcpConfig::default(), tracking: TrackingConfig::default(), segmentation, initial };
-    let (_, report) = localise_bag(&plan, &sensors, &options, |_| {}).unwrap();
+    let report = localise_bag(&plan, &sensors, &options, |_| {}).unwrap();
     eprintln!("{}: {report:?}", dir.display());
     report
 }
@@ -81,7 +81,8 @@ fn the_height_holds_in_a_cluttered_garage_seen_by_a_sparse_lidar() {
             segmentation,
             initial: InitialPose::Search,
         };
-        let (poses, _) = localise_bag(&plan, &sensors, &options, |_| {}).unwrap();
+        let mut poses = Vec::new();
+        localise_bag(&plan, &sensors, &options, |p| poses.push(p)).unwrap();
         assert_eq!(poses.len(), 6);
         for pose in &poses {
             let truth = pose.gt_map_from_lidar.unwrap();
@@ -145,7 +146,8 @@ fn malformed_and_empty_scans_are_counted_not_fatal_and_missing_cameras_are_named
         segmentation: Segmentation::None,
         initial: InitialPose::GroundTruth,
     };
-    let (poses, report) = localise_bag(&plan, &sensors, &options, |_| {}).unwrap();
+    let mut poses = Vec::new();
+    let report = localise_bag(&plan, &sensors, &options, |p| poses.push(p)).unwrap();
     assert_eq!(report.skipped_frames, 2, "wrong point_step and truncated data are skipped: {report:?}");
     assert_eq!(report.frames, 4);
     let empty = poses.iter().find(|p| p.index == 4).unwrap();

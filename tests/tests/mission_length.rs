@@ -41,7 +41,9 @@ fn localise_from(
     let sensors = BagSensors::open(bag, &SensorTopics::default()).unwrap();
     let options =
         LocaliseOptions { icp: IcpConfig::default(), tracking: TrackingConfig::default(), segmentation, initial };
-    localise_bag(&plan, &sensors, &options, |_| {}).unwrap()
+    let mut poses = Vec::new();
+    let report = localise_bag(&plan, &sensors, &options, |p| poses.push(p)).unwrap();
+    (poses, report)
 }
 
 fn assert_unit_quaternions(poses: &[FramePose], what: &str) {
