@@ -491,6 +491,7 @@ pub fn run(
 }
 
 /// `run` with the inputs of `mutator`.
+#[allow(dead_code, reason = "a target with its own generator calls `run`")]
 pub fn fuzz(target: &str, inputs: u64, mutator: &Mutator, decode: impl FnMut(&[u8]) -> bool) -> Report {
     run(target, inputs, DEFAULT_BOUNDS, |rng| mutator.input(rng), decode)
 }
