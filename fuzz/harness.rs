@@ -16,7 +16,7 @@
 //! and both are checked against the caller's bounds.
 //!
 //! `PLANLOC_FUZZ_INPUTS` sets the number of inputs of the `#[ignore]`d long runs (default 10^6);
-//! the CI slices run a few thousand.
+//! the CI slices run a few thousand. `PLANLOC_FUZZ_ONLY=i` runs input `i` alone and saves it.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::{Cell, RefCell};
@@ -31,6 +31,11 @@ pub const LONG_RUN_INPUTS: u64 = 1_000_000;
 /// The number of inputs of a long (`#[ignore]`d) run.
 pub fn long_run_inputs() -> u64 {
     std::env::var("PLANLOC_FUZZ_INPUTS").ok().and_then(|v| v.parse().ok()).unwrap_or(LONG_RUN_INPUTS)
+}
+
+/// `PLANLOC_FUZZ_ONLY=i`: run input `i` alone (to time it, or to debug it), saving it.
+fn only_input() -> Option<u64> {
+    std::env::var("PLANLOC_FUZZ_ONLY").ok().and_then(|v| v.parse().ok())
 }
 
 fn base_seed() -> u64 {
@@ -436,7 +441,11 @@ pub fn run(
         peak_rss: 0,
     };
     let mut first_failure: Option<String> = None;
-    for i in 0..inputs {
+    let indices = match only_input() {
+        Some(i) => i..i + 1,
+        None => 0..inputs,
+    };
+    for i in indices {
         let mut rng = Rng::new(seed ^ i.wrapping_mul(0xa076_1d64_78bd_642f));
         let input = generate(&mut rng);
         let before = LIVE.with(Cell::get);
@@ -456,6 +465,15 @@ pub fn run(
             report.first_caught_inside.get_or_insert_with(|| format!("#{i}: {}", panics.join(" / ")));
         }
         let oversized = used > bounds.per_input_bytes;
+        if only_input().is_some() {
+            let path = failure_dir().join(format!("{target}-{seed}-{i}.bin"));
+            let _ = std::fs::create_dir_all(failure_dir()).and_then(|()| std::fs::write(&path, &input));
+            println!(
+                "{target} #{i}: {} bytes, {took:?}, {used} bytes allocated, saved to {}",
+                input.len(),
+                path.display()
+            );
+        }
         if outcome.is_err() || oversized {
             report.panics += u64::from(outcome.is_err());
             if first_failure.is_none() {
