@@ -127,6 +127,10 @@ impl CloudNode {
                 )
             }
         };
+        let untrained = untrained_frames(&store, registry.latest());
+        for (floorplan, n) in &untrained {
+            tracing::info!("{n} stored frames of {} not trained yet: a round is due", floorplan.short());
+        }
         let curriculum = Curriculum::from_order(store.floorplans());
         let session = planloc_config::session::open_session_blocking(&config.fleet)?;
         let fleet = config.fleet.name.clone();
@@ -137,7 +141,7 @@ impl CloudNode {
             store: Mutex::new(store),
             registry: Mutex::new(registry),
             curriculum: Mutex::new(curriculum),
-            new_frames: Mutex::new(BTreeMap::new()),
+            new_frames: Mutex::new(untrained),
             source,
             initial: Mutex::new(initial),
             counters: IngestCounters::default(),
@@ -401,10 +405,32 @@ fn task_samples(shared: &Shared, floorplan: &FloorplanId) -> (Vec<Sample>, Vec<S
     (train, holdout)
 }
 
+/// The manifest metric that counts a building's stored frames when a version was trained on it.
+fn frames_trained_metric(floorplan: &FloorplanId) -> String {
+    format!("{}/frames_trained", floorplan.as_str())
+}
+
+/// Per building, the stored frames that the newest version was not trained on: after a restart
+/// (a crash mid-round included) these are due for a round, as they were before.
+fn untrained_frames(store: &DatasetStore, latest: Option<&ModelManifest>) -> BTreeMap<FloorplanId, usize> {
+    store
+        .floorplans()
+        .filter_map(|floorplan| {
+            let trained = latest
+                .filter(|m| m.floorplans.contains(floorplan))
+                .and_then(|m| m.metrics.get(&frames_trained_metric(floorplan)))
+                .map_or(0, |n| *n as usize);
+            let new = store.frames(floorplan).len().saturating_sub(trained);
+            (new > 0).then(|| (floorplan.clone(), new))
+        })
+        .collect()
+}
+
 fn train_round(shared: &Shared, floorplan: &FloorplanId) -> Result<Round, CloudError> {
     let _one_at_a_time = lock(&shared.training);
     let started = Instant::now();
     let taken = lock(&shared.new_frames).remove(floorplan).unwrap_or(0);
+    tracing::info!("round on {}: training, {taken} new frames", floorplan.short());
     let latest = lock(&shared.registry).latest().cloned();
     let model = match &latest {
         Some(manifest) => {
@@ -428,6 +454,7 @@ fn train_round(shared: &Shared, floorplan: &FloorplanId) -> Result<Round, CloudE
         past.push(TaskSamples::new(task.as_str(), train));
         past_holdouts.push(TaskSamples::new(task.as_str(), holdout));
     }
+    let stored = lock(&shared.store).frames(floorplan).len();
     let (current, holdout) = task_samples(shared, floorplan);
     if current.is_empty() {
         lock(&shared.new_frames).insert(floorplan.clone(), taken);
@@ -446,7 +473,9 @@ fn train_round(shared: &Shared, floorplan: &FloorplanId) -> Result<Round, CloudE
 
     let mut holdouts = past_holdouts;
     holdouts.push(TaskSamples::new(floorplan.as_str(), holdout));
-    let metrics = evaluate_tasks(&model, &holdouts, shared.config.training.batch_size)?;
+    let mut metrics = evaluate_tasks(&model, &holdouts, shared.config.training.batch_size)?;
+    // What this version has seen of the building, so that a restarted cloud knows what is new.
+    metrics.insert(frames_trained_metric(floorplan), stored as f64);
     let mut floorplans = trained;
     if !floorplans.contains(floorplan) {
         floorplans.push(floorplan.clone());

@@ -36,8 +36,9 @@ pub enum ZenohMode {
 pub struct ZenohConfig {
     /// `peer` (default), `client` (needs router endpoints in `connect`) or `router`.
     pub mode: ZenohMode,
-    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`. Default: an ephemeral loopback port,
-    /// so nothing is reachable from other machines unless you say so.
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447` (peers and routers; a client does not
+    /// listen). Default: an ephemeral loopback port, so nothing is reachable from other machines
+    /// unless you say so.
     pub listen: Vec<String>,
     /// Endpoints (peers or routers) to connect to, e.g. `tcp/127.0.0.1:7447`.
     pub connect: Vec<String>,
@@ -96,7 +97,9 @@ impl Validate for FleetConfig {
         if z.mode == ZenohMode::Client && z.connect.is_empty() {
             return Err(Problem::new("fleet.zenoh.connect", "is empty, but client mode needs at least one router"));
         }
-        let uses_tls = z.listen.iter().chain(&z.connect).any(|e| e.starts_with("tls/"));
+        // A client listens nowhere: its `listen` list is not used.
+        let listen: &[String] = if z.mode == ZenohMode::Client { &[] } else { &z.listen };
+        let uses_tls = listen.iter().chain(&z.connect).any(|e| e.starts_with("tls/"));
         match &z.tls {
             Some(tls) => {
                 require_file("fleet.zenoh.tls.root_ca_certificate", &tls.root_ca_certificate)?;
@@ -128,7 +131,7 @@ impl Validate for FleetConfig {
                 }
                 Some(_) => {}
             }
-            if let Some(plain) = z.listen.iter().chain(&z.connect).find(|e| !e.starts_with("tls/")) {
+            if let Some(plain) = listen.iter().chain(&z.connect).find(|e| !e.starts_with("tls/")) {
                 return Err(Problem::new(
                     "fleet.zenoh",
                     format!("endpoint {plain} is not tls/: with access_control every endpoint must be mutual TLS"),

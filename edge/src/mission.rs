@@ -47,6 +47,9 @@ pub trait MissionHooks {
     fn after_scan(&mut self, _pose: &FramePose, _health: &LocalisationHealth) {}
 }
 
+/// A mission logs a line of progress this often, in scans (a minute at 5 Hz is 300).
+const PROGRESS_EVERY_SCANS: u64 = 100;
+
 /// What one mission did.
 #[derive(Debug, Clone)]
 pub struct MissionReport {
@@ -174,6 +177,16 @@ pub fn run_mission(
         }
         hooks.after_scan(&pose, &health);
         tally.add(&pose);
+        if health.frames.is_multiple_of(PROGRESS_EVERY_SCANS) {
+            tracing::info!(
+                "{} scans: {}, {} labelled images queued ({} dropped), model {:?}",
+                health.frames,
+                pose.health.state.name(),
+                report.frames_queued,
+                report.frames_dropped,
+                version
+            );
+        }
     }
     report.scans = tally.scans();
     report.tracking = tally.summary();

@@ -238,10 +238,6 @@ impl EdgeNode {
             .spawn(move || run_updater(&updater_shared, cloud_key, manifest_rx))
             .map_err(|e| EdgeError::Zenoh(format!("cannot start the updater thread: {e}")))?;
 
-        // A robot that starts after a version was announced asks for it.
-        if let Some(manifest) = query_manifest(&shared.session, &fleet) {
-            let _ = manifest_tx.send((manifest, shared.started.elapsed().as_secs_f64()));
-        }
         Ok(EdgeNode {
             config,
             shared,
@@ -277,6 +273,13 @@ impl EdgeNode {
 
     pub fn outbox_depth(&self) -> u64 {
         lock(&self.shared.outbox).depth()
+    }
+
+    /// The outbox's numbering: this install's incarnation and the next frame's number (every
+    /// frame so far is numbered below it).
+    pub fn outbox_numbering(&self) -> (u64, u64) {
+        let outbox = lock(&self.shared.outbox);
+        (outbox.incarnation(), outbox.next_seq())
     }
 
     /// Frames set aside as undeliverable (see [`crate::outbox`]).
@@ -530,15 +533,34 @@ fn fetch_weights(session: &zenoh::Session, fleet: &str, manifest: &ModelManifest
 }
 
 /// Takes manifests as they come, newest wins: checks, fetches, loads and swaps in.
+/// How often a robot asks the cloud for its newest manifest, besides hearing announcements: a
+/// robot that was cut off when a version was announced, or that started before the cloud could
+/// answer, still catches up.
+const MANIFEST_POLL: Duration = Duration::from_secs(30);
+/// Until the cloud first answers, the robot asks this often.
+const MANIFEST_POLL_UNANSWERED: Duration = Duration::from_secs(2);
+
 fn run_updater(shared: &Shared, cloud_key: Option<VerifyingKey>, manifests: mpsc::Receiver<(ModelManifest, f64)>) {
+    let (mut answered, mut next_poll) = (false, Instant::now());
     while !shared.stop.load(Ordering::Relaxed) {
-        let Ok((mut manifest, mut announced_secs)) = manifests.recv_timeout(Duration::from_millis(100)) else {
-            continue;
-        };
-        let mut burst = vec![(manifest, announced_secs)];
-        burst.extend(std::iter::from_fn(|| manifests.try_recv().ok()));
         let running = shared.models.version();
         let highest = lock(&shared.highest_version).version();
+        let mut burst: Vec<(ModelManifest, f64)> = Vec::new();
+        if Instant::now() >= next_poll {
+            let polled = query_manifest(&shared.session, &shared.fleet);
+            answered |= polled.is_some();
+            next_poll = Instant::now() + if answered { MANIFEST_POLL } else { MANIFEST_POLL_UNANSWERED };
+            // The version it runs (or has run) comes back on every poll: not news.
+            let news = polled.filter(|m| m.version > running.unwrap_or(0).max(highest));
+            burst.extend(news.map(|m| (m, shared.started.elapsed().as_secs_f64())));
+        }
+        if burst.is_empty() {
+            match manifests.recv_timeout(Duration::from_millis(100)) {
+                Ok(announced) => burst.push(announced),
+                Err(_) => continue,
+            }
+        }
+        burst.extend(std::iter::from_fn(|| manifests.try_recv().ok()));
         let choice = choose_manifest(burst, cloud_key.as_ref(), running, highest, &shared.robot);
         for (version, announced_secs, why) in choice.refused {
             tracing::warn!("{}: model version {version} refused: {why}", shared.robot);
@@ -546,7 +568,7 @@ fn run_updater(shared: &Shared, cloud_key: Option<VerifyingKey>, manifests: mpsc
             lock(&shared.events).push(ModelEvent { version, announced_secs, swapped_secs, outcome: Err(why) });
         }
         let Some(chosen) = choice.chosen else { continue };
-        (manifest, announced_secs) = chosen;
+        let (manifest, announced_secs) = chosen;
         let outcome = (|| -> Result<(), String> {
             let key = cloud_key.as_ref().ok_or("no cloud public key configured (robot.cloud_public_key)")?;
             check_manifest(&manifest, key).map_err(|e| e.to_string())?;

@@ -41,6 +41,10 @@ pub struct EdgeArgs {
     /// Weights to start with (overrides segmentation.initial_model).
     #[arg(long)]
     initial_model: Option<PathBuf>,
+    /// Write a JSON report here at the end: each mission's scans, tails and losses, the labelled
+    /// images queued, and the outbox and model at the end.
+    #[arg(long)]
+    report: Option<PathBuf>,
 }
 
 pub fn run_edge(args: EdgeArgs) -> Result<()> {
@@ -59,6 +63,7 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
         PaceArg::Recorded => Pace::Recorded,
         PaceArg::Fastest => Pace::Fastest,
     };
+    let mut missions = Vec::new();
     for bag in &args.bags {
         let report = robot.run_mission(bag, pace).with_context(|| format!("mission {}", bag.display()))?;
         tracing::info!(
@@ -71,11 +76,40 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
             report.frames_dropped,
             robot.model_version()
         );
+        missions.push(serde_json::json!({
+            "bag": bag.display().to_string(),
+            "scans": report.scans,
+            "failures": report.failures,
+            "skipped": report.skipped,
+            "tracking": report.tracking,
+            "frames_queued": report.frames_queued,
+            "frames_dropped": report.frames_dropped,
+            "model_versions": report.model_versions,
+            "duration_secs": report.duration_secs,
+        }));
     }
-    if robot.flush(Duration::from_secs_f64(args.flush_secs)) {
+    let flushed = robot.flush(Duration::from_secs_f64(args.flush_secs));
+    if flushed {
         tracing::info!("every frame acked by the cloud");
     } else {
         tracing::warn!("{} frames not acked yet; they stay in the outbox for the next run", robot.outbox_depth());
+    }
+    if let Some(path) = &args.report {
+        let (incarnation, next_seq) = robot.outbox_numbering();
+        let report = serde_json::json!({
+            "robot": robot.robot(),
+            "missions": missions,
+            "model_version": robot.model_version(),
+            "outbox": {
+                "incarnation": incarnation,
+                "next_seq": next_seq,
+                "depth": robot.outbox_depth(),
+                "dead_letters": robot.dead_letters(),
+                "flushed": flushed,
+            },
+        });
+        std::fs::write(path, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
 }
