@@ -485,10 +485,82 @@ fn yaml_scalar(raw: &str) -> String {
     }
 }
 
+/// A file without a usable summary is read in one pass and sorted by log time within a window
+/// of this many bytes of messages: recorders write in near time order, and the window bounds
+/// memory however large the file (sorting all of it held every message: 2 MB of compressed
+/// file became 6 GB).
+const MAX_REORDER_BYTES: usize = 64 << 20;
+
+/// A message of a linear scan, ordered by (log time, place in the file).
+type Scanned = std::cmp::Reverse<(u64, u64, u64, u16, Vec<u8>)>;
+/// A scanned message: log time, publish time, channel id, data.
+type ScannedMessage = (u64, u64, u16, Vec<u8>);
+
+/// The linear scan of a file without a usable summary, sorted within [`MAX_REORDER_BYTES`].
+struct Scan {
+    reader: mcap::sans_io::MessageReader,
+    offset: usize,
+    topic: Option<String>,
+    window: std::collections::BinaryHeap<Scanned>,
+    window_bytes: usize,
+    max_window_bytes: usize,
+    read: u64,
+    ended: bool,
+}
+
+impl Scan {
+    fn new(file: &[u8], topic: Option<&str>, max_window_bytes: usize) -> Scan {
+        Scan {
+            reader: mcap::sans_io::MessageReader::new_with_options(scan_options(file)),
+            offset: 0,
+            topic: topic.map(str::to_owned),
+            window: Default::default(),
+            window_bytes: 0,
+            max_window_bytes,
+            read: 0,
+            ended: false,
+        }
+    }
+
+    /// The next message by log time among the window's: (log, publish, channel, data).
+    fn next(&mut self, file: &[u8]) -> Option<Result<ScannedMessage, mcap::McapError>> {
+        use mcap::sans_io::MessageReadEvent;
+        while !self.ended && self.window_bytes < self.max_window_bytes {
+            match self.reader.next_event() {
+                None => self.ended = true,
+                Some(Err(e)) => return Some(Err(e)),
+                Some(Ok(MessageReadEvent::ReadRequest(need))) => {
+                    let n = need.min(file.len() - self.offset);
+                    self.reader.insert(n).copy_from_slice(&file[self.offset..self.offset + n]);
+                    self.reader.notify_read(n);
+                    self.offset += n;
+                }
+                Some(Ok(MessageReadEvent::Message(m))) => {
+                    if self.topic.as_deref().is_none_or(|t| t == m.channel.topic) {
+                        let data = m.data.into_owned();
+                        self.window_bytes += data.len();
+                        self.read += 1;
+                        self.window.push(std::cmp::Reverse((
+                            m.log_time,
+                            self.read,
+                            m.publish_time,
+                            m.channel.id,
+                            data,
+                        )));
+                    }
+                }
+            }
+        }
+        let std::cmp::Reverse((log_time, _, publish_time, channel_id, data)) = self.window.pop()?;
+        self.window_bytes -= data.len();
+        Some(Ok((log_time, publish_time, channel_id, data)))
+    }
+}
+
 enum Source {
     Indexed(Box<IndexedReader>),
-    /// Messages of a file without a usable summary, read in one pass and sorted.
-    Sorted(std::vec::IntoIter<(u64, u64, u16, Vec<u8>)>),
+    /// Messages of a file without a usable summary, read in one pass and sorted in a window.
+    Scan(Box<Scan>),
     /// An error to report once, then end.
     Failed(Option<BagError>),
 }
@@ -513,24 +585,7 @@ impl<'a> Messages<'a> {
                     Err(e) => Source::Failed(Some(mcap_error("indexing chunks", e))),
                 }
             }
-            None => {
-                let scan = || -> Result<Vec<_>, BagError> {
-                    let mut all = Vec::new();
-                    scan_messages(&bag.mmap, |m| {
-                        if topic.is_none_or(|t| t == m.channel.topic) {
-                            all.push((m.log_time, m.publish_time, m.channel.id, m.data.into_owned()));
-                        }
-                    })
-                    .map_err(|e| mcap_error("scanning messages", e))?;
-                    // Stable, so equal log times keep their file order.
-                    all.sort_by_key(|m| m.0);
-                    Ok(all)
-                };
-                match scan() {
-                    Ok(all) => Source::Sorted(all.into_iter()),
-                    Err(e) => Source::Failed(Some(e)),
-                }
-            }
+            None => Source::Scan(Box::new(Scan::new(&bag.mmap, topic, MAX_REORDER_BYTES))),
         };
         Messages { bag, source }
     }
@@ -598,10 +653,16 @@ impl<'a> Iterator for Messages<'a> {
     fn next(&mut self) -> Option<Self::Item> {
         let item = match &mut self.source {
             Source::Indexed(_) => self.next_indexed(),
-            Source::Sorted(all) => {
-                let (log_time_ns, publish_time_ns, channel_id, data) = all.next()?;
-                Some(Self::raw(self.bag, channel_id, log_time_ns, publish_time_ns, data))
-            }
+            Source::Scan(scan) => match scan.next(&self.bag.mmap)? {
+                Ok((log_time_ns, publish_time_ns, channel_id, data)) => {
+                    Some(Self::raw(self.bag, channel_id, log_time_ns, publish_time_ns, data))
+                }
+                Err(e) => Some(Err(BagError::Mcap {
+                    path: self.bag.mcap_path.clone(),
+                    doing: "scanning messages",
+                    source: e,
+                })),
+            },
             Source::Failed(error) => error.take().map(Err),
         };
         if matches!(item, Some(Err(_))) {
@@ -632,5 +693,50 @@ impl<M: RosMessage> Iterator for TopicMessages<'_, M> {
                 .map(|message| Stamped { log_time_ns: raw.log_time_ns, message })
                 .map_err(|e| e.at(raw.topic, raw.log_time_ns)),
         )
+    }
+}
+
+#[cfg(test)]
+mod scan_tests {
+    use super::*;
+
+    #[test]
+    fn a_scan_sorts_within_its_window_and_holds_no_more() {
+        let tmp = tempfile::tempdir().unwrap();
+        let path = tmp.path().join("raw.mcap");
+        let file = std::io::BufWriter::new(std::fs::File::create(&path).unwrap());
+        let mut w = mcap::WriteOptions::new()
+            .emit_summary_records(false)
+            .emit_summary_offsets(false)
+            .chunk_size(Some(4096))
+            .create(file)
+            .unwrap();
+        let channel = w.add_channel(0, "/t", "cdr", &Default::default()).unwrap();
+        // 100 messages of 1000 bytes; each pair written in reverse time order, and the last
+        // message the earliest of all.
+        let times: Vec<u64> = (0..100).map(|i| if i % 2 == 0 { i + 1 } else { i - 1 } + 10).chain([0]).collect();
+        for &log_time in &times {
+            let header = mcap::records::MessageHeader { channel_id: channel, sequence: 0, log_time, publish_time: 0 };
+            w.write_to_known_channel(&header, &[7; 1000]).unwrap();
+        }
+        w.finish().unwrap();
+        drop(w);
+        let bytes = std::fs::read(&path).unwrap();
+        let mut scan = Scan::new(&bytes, None, 5_000);
+        let mut order = Vec::new();
+        while let Some(message) = scan.next(&bytes) {
+            assert!(scan.window_bytes <= 5_000 + 1000, "the window grew to {} bytes", scan.window_bytes);
+            order.push(message.unwrap().0);
+            if order.len() == 1 {
+                assert!(scan.offset < bytes.len() / 2, "the first message waited for the whole file");
+            }
+        }
+        // Pairs come sorted; the earliest message, written last, comes as soon as it is in the
+        // window, after what had already left it.
+        let late = order.iter().position(|t| *t == 0).unwrap();
+        assert!(late > 90, "{order:?}");
+        let mut others = order.clone();
+        others.remove(late);
+        assert_eq!(others, (10..110).collect::<Vec<u64>>());
     }
 }

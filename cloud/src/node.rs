@@ -112,7 +112,7 @@ impl CloudNode {
         let registry_dir = config.cloud.data_dir.join("registry");
         let key = CloudKey::for_registry(&config.cloud.signing_key, &registry_dir, false)?;
         let ack_signer = key.clone();
-        let registry = Registry::open(registry_dir, key)?;
+        let registry = Registry::open(registry_dir, key, &config.fleet.name)?;
         let initial = match (initial, &config.cloud.initial_model) {
             (Some(model), _) => Some(model),
             (None, Some(path)) => Some(planloc_model::load(path, &planloc_model::cpu_device())?),

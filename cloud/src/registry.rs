@@ -215,6 +215,8 @@ pub struct RegistryEntry {
 pub struct Registry {
     dir: PathBuf,
     key: CloudKey,
+    /// The fleet every manifest is signed for.
+    fleet: String,
     entries: BTreeMap<u64, RegistryEntry>,
     /// The highest version number any file in the folder uses, readable or not.
     highest: u64,
@@ -239,7 +241,7 @@ fn version_of(name: &str) -> Option<u64> {
 impl Registry {
     /// Opens (or creates) the registry in `dir`, signing with `key`. Entries that do not parse
     /// are logged and left out (their version numbers are never reused).
-    pub fn open(dir: impl Into<PathBuf>, key: CloudKey) -> Result<Self, RegistryError> {
+    pub fn open(dir: impl Into<PathBuf>, key: CloudKey, fleet: &str) -> Result<Self, RegistryError> {
         let dir = dir.into();
         std::fs::create_dir_all(&dir).map_err(io_err(&dir, "creating the folder"))?;
         let Some(lock) = lock_dir(&dir).map_err(io_err(&dir, "locking"))? else {
@@ -271,7 +273,7 @@ impl Registry {
                 Err(e) => tracing::warn!(path = %path.display(), error = %e, "unreadable registry entry; left out"),
             }
         }
-        Ok(Registry { dir, key, entries, highest, _lock: lock })
+        Ok(Registry { dir, key, fleet: fleet.to_owned(), entries, highest, _lock: lock })
     }
 
     /// The registry of a cloud configuration: `<cloud.data_dir>/registry`, signed with the key
@@ -279,7 +281,7 @@ impl Registry {
     pub fn open_for(config: &planloc_config::CloudConfig) -> Result<Self, RegistryError> {
         let dir = config.cloud.data_dir.join("registry");
         let key = CloudKey::for_registry(&config.cloud.signing_key, &dir, false)?;
-        Self::open(dir, key)
+        Self::open(dir, key, &config.fleet.name)
     }
 
     /// Registers a model as the newest version.
@@ -306,6 +308,7 @@ impl Registry {
             std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
         let mut manifest = ModelManifest {
             schema: WIRE_SCHEMA,
+            fleet: self.fleet.clone(),
             version,
             parent: lineage.parent,
             created_ns,
@@ -446,7 +449,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let weights = planloc_model::to_bytes(&tiny_model(1)).unwrap();
         {
-            let mut registry = Registry::open(dir.path(), key()).unwrap();
+            let mut registry = Registry::open(dir.path(), key(), "test").unwrap();
             let v1 = registry.register(&weights, lineage(None, "a")).unwrap();
             let v2 = registry.register_model(&tiny_model(2), lineage(Some(v1.version), "b")).unwrap();
             assert_eq!((v1.version, v2.version, v2.parent), (1, 2, Some(1)));
@@ -455,7 +458,7 @@ mod tests {
             assert_eq!((v2.input_height, v2.input_width), (32, 32));
             assert!(verify_manifest_signature(&v2, &key().verifying_key()));
         }
-        let registry = Registry::open(dir.path(), key()).unwrap();
+        let registry = Registry::open(dir.path(), key(), "test").unwrap();
         assert_eq!(registry.latest().unwrap().version, 2);
         assert_eq!(registry.ancestry(2), vec![2, 1]);
         assert_eq!(registry.entries().count(), 2);
@@ -470,7 +473,7 @@ mod tests {
     #[test]
     fn a_weight_file_changed_on_disk_fails_verification() {
         let dir = tempfile::tempdir().unwrap();
-        let mut registry = Registry::open(dir.path(), key()).unwrap();
+        let mut registry = Registry::open(dir.path(), key(), "test").unwrap();
         registry.register_model(&tiny_model(1), lineage(None, "a")).unwrap();
         let path = dir.path().join(weights_name(1));
         let mut bytes = std::fs::read(&path).unwrap();
@@ -489,29 +492,29 @@ mod tests {
     fn a_manifest_signed_by_another_key_or_edited_after_signing_fails_verification() {
         let dir = tempfile::tempdir().unwrap();
         {
-            let mut registry = Registry::open(dir.path(), CloudKey::from_secret([9; 32])).unwrap();
+            let mut registry = Registry::open(dir.path(), CloudKey::from_secret([9; 32]), "test").unwrap();
             registry.register_model(&tiny_model(1), lineage(None, "a")).unwrap();
         }
-        let registry = Registry::open(dir.path(), key()).unwrap();
+        let registry = Registry::open(dir.path(), key(), "test").unwrap();
         assert!(matches!(registry.verify(1), Err(RegistryError::BadSignature { version: 1, .. })));
         drop(registry);
 
         let dir = tempfile::tempdir().unwrap();
-        let mut registry = Registry::open(dir.path(), key()).unwrap();
+        let mut registry = Registry::open(dir.path(), key(), "test").unwrap();
         registry.register_model(&tiny_model(1), lineage(None, "a")).unwrap();
         drop(registry);
         let path = dir.path().join(entry_name(1));
         let mut entry: RegistryEntry = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
         entry.manifest.metrics.insert("a/miou".into(), 0.99);
         std::fs::write(&path, serde_json::to_vec(&entry).unwrap()).unwrap();
-        let registry = Registry::open(dir.path(), key()).unwrap();
+        let registry = Registry::open(dir.path(), key(), "test").unwrap();
         assert!(matches!(registry.verify(1), Err(RegistryError::BadSignature { .. })));
     }
 
     #[test]
     fn rollback_makes_an_earlier_versions_weights_the_newest_version() {
         let dir = tempfile::tempdir().unwrap();
-        let mut registry = Registry::open(dir.path(), key()).unwrap();
+        let mut registry = Registry::open(dir.path(), key(), "test").unwrap();
         let v1 = registry.register_model(&tiny_model(1), lineage(None, "a")).unwrap();
         registry.register_model(&tiny_model(2), lineage(Some(1), "b")).unwrap();
         registry.register_model(&tiny_model(3), lineage(Some(2), "c")).unwrap();
@@ -523,16 +526,16 @@ mod tests {
         assert_eq!(registry.entry(4).unwrap().rollback_of, Some(1));
         registry.verify(4).unwrap();
         drop(registry);
-        let registry = Registry::open(dir.path(), key()).unwrap();
+        let registry = Registry::open(dir.path(), key(), "test").unwrap();
         assert_eq!(registry.entry(4).unwrap().rollback_of, Some(1));
         assert_eq!(registry.ancestry(4), vec![4, 1]);
-        assert!(matches!(Registry::open(dir.path(), key()), Err(RegistryError::Locked { .. })));
+        assert!(matches!(Registry::open(dir.path(), key(), "test"), Err(RegistryError::Locked { .. })));
     }
 
     #[test]
     fn an_unknown_parent_or_bytes_that_are_not_weights_are_refused() {
         let dir = tempfile::tempdir().unwrap();
-        let mut registry = Registry::open(dir.path(), key()).unwrap();
+        let mut registry = Registry::open(dir.path(), key(), "test").unwrap();
         assert!(matches!(registry.register(b"junk", lineage(None, "a")), Err(RegistryError::BadWeights(_))));
         assert!(matches!(
             registry.register_model(&tiny_model(1), lineage(Some(5), "a")),
@@ -547,7 +550,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let (path, registry_dir) = (dir.path().join("signing.key"), dir.path().join("registry"));
         let first = CloudKey::for_registry(&path, &registry_dir, false).unwrap();
-        let mut registry = Registry::open(&registry_dir, first.clone()).unwrap();
+        let mut registry = Registry::open(&registry_dir, first.clone(), "test").unwrap();
         registry.register_model(&tiny_model(1), lineage(None, "a")).unwrap();
         drop(registry);
         std::fs::remove_file(&path).unwrap();

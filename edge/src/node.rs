@@ -561,7 +561,7 @@ fn run_updater(shared: &Shared, cloud_key: Option<VerifyingKey>, manifests: mpsc
             }
         }
         burst.extend(std::iter::from_fn(|| manifests.try_recv().ok()));
-        let choice = choose_manifest(burst, cloud_key.as_ref(), running, highest, &shared.robot);
+        let choice = choose_manifest(burst, cloud_key.as_ref(), &shared.fleet, running, highest, &shared.robot);
         for (version, announced_secs, why) in choice.refused {
             tracing::warn!("{}: model version {version} refused: {why}", shared.robot);
             let swapped_secs = shared.started.elapsed().as_secs_f64();
@@ -571,7 +571,7 @@ fn run_updater(shared: &Shared, cloud_key: Option<VerifyingKey>, manifests: mpsc
         let (manifest, announced_secs) = chosen;
         let outcome = (|| -> Result<(), String> {
             let key = cloud_key.as_ref().ok_or("no cloud public key configured (robot.cloud_public_key)")?;
-            check_manifest(&manifest, key).map_err(|e| e.to_string())?;
+            check_manifest(&manifest, key, &shared.fleet).map_err(|e| e.to_string())?;
             let weights = fetch_weights(&shared.session, &shared.fleet, &manifest)?;
             let segmenter = load_bundle(&manifest, &weights).map_err(|e: Refused| e.to_string())?;
             if shared.gate.enabled {

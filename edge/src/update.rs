@@ -15,6 +15,8 @@ use std::sync::{Arc, Mutex};
 pub enum Refused {
     #[error("version {version}: the signature does not verify with the cloud's key")]
     BadSignature { version: u64 },
+    #[error("version {version}: signed for fleet {found:?}, this robot is in fleet {expected:?}")]
+    OtherFleet { version: u64, found: String, expected: String },
     #[error("version {version}: architecture {found:?}, this robot runs {expected:?}")]
     WrongArchitecture { version: u64, found: String, expected: String },
     #[error("version {version}: the bundle's sha256 is {found}, the signed manifest says {expected}")]
@@ -125,6 +127,7 @@ pub struct Choice<T> {
 pub fn choose_manifest<T>(
     burst: Vec<(ModelManifest, T)>,
     cloud_key: Option<&VerifyingKey>,
+    fleet: &str,
     running: Option<u64>,
     highest: u64,
     robot: &str,
@@ -134,7 +137,7 @@ pub fn choose_manifest<T>(
     };
     let (mut signed, mut refused) = (Vec::new(), Vec::new());
     for (manifest, at) in burst {
-        match check_manifest(&manifest, key) {
+        match check_manifest(&manifest, key, fleet) {
             Ok(()) => signed.push((manifest, at)),
             Err(e) => refused.push((manifest.version, at, e.to_string())),
         }
@@ -167,12 +170,21 @@ pub fn read_public_key(path: &Path) -> Result<VerifyingKey, KeyFileError> {
     VerifyingKey::from_bytes(&bytes).ok().filter(|key| !key.is_weak()).ok_or_else(malformed)
 }
 
-/// Whether the manifest is signed by `cloud_key` (before any weights are fetched).
-pub fn check_manifest(manifest: &ModelManifest, cloud_key: &VerifyingKey) -> Result<(), Refused> {
+/// Whether the manifest is signed by `cloud_key`, for this `fleet`, for this network (before any
+/// weights are fetched).
+pub fn check_manifest(manifest: &ModelManifest, cloud_key: &VerifyingKey, fleet: &str) -> Result<(), Refused> {
     let signed = Signature::from_slice(&manifest.signature)
         .is_ok_and(|signature| cloud_key.verify_strict(&manifest.signed_bytes(), &signature).is_ok());
     if !signed {
         return Err(Refused::BadSignature { version: manifest.version });
+    }
+    // The fleet is signed: a version of another fleet that shares the key is not for this one.
+    if manifest.fleet != fleet {
+        return Err(Refused::OtherFleet {
+            version: manifest.version,
+            found: manifest.fleet.clone(),
+            expected: fleet.to_owned(),
+        });
     }
     if manifest.architecture != planloc_model::ARCHITECTURE {
         return Err(Refused::WrongArchitecture {
@@ -304,8 +316,13 @@ mod tests {
     use ed25519_dalek::{Signer, SigningKey};
 
     fn manifest(version: u64, signer: &SigningKey) -> ModelManifest {
+        manifest_for("f", version, signer)
+    }
+
+    fn manifest_for(fleet: &str, version: u64, signer: &SigningKey) -> ModelManifest {
         let mut m = ModelManifest {
             schema: planloc_protocol::WIRE_SCHEMA,
+            fleet: fleet.into(),
             version,
             parent: None,
             created_ns: version,
@@ -330,11 +347,11 @@ mod tests {
         let key = cloud.verifying_key();
         let versions = |burst: Vec<ModelManifest>, running, highest| {
             let burst = burst.into_iter().map(|m| (m, ())).collect();
-            choose_manifest(burst, Some(&key), running, highest, "r").chosen.map(|(m, ())| m.version)
+            choose_manifest(burst, Some(&key), "f", running, highest, "r").chosen.map(|(m, ())| m.version)
         };
         assert_eq!(versions(vec![manifest(3, &cloud), manifest(99, &forger)], None, 0), Some(3));
         assert_eq!(versions(vec![manifest(99, &forger)], None, 0), None);
-        let choice = choose_manifest(vec![(manifest(99, &forger), ())], Some(&key), None, 0, "r");
+        let choice = choose_manifest(vec![(manifest(99, &forger), ())], Some(&key), "f", None, 0, "r");
         assert_eq!(choice.refused.len(), 1, "a refused manifest is reported");
         // After a restart (nothing running) the version it ran last is taken again, an older
         // one is not.
@@ -342,6 +359,24 @@ mod tests {
         assert_eq!(versions(vec![manifest(1, &cloud)], None, 3), None);
         assert_eq!(versions(vec![manifest(3, &cloud)], Some(3), 3), None);
         assert_eq!(versions(vec![manifest(4, &cloud), manifest(2, &cloud)], Some(3), 3), Some(4));
+    }
+
+    #[test]
+    fn a_version_signed_for_another_fleet_is_refused_even_with_the_same_key() {
+        let cloud = SigningKey::from_bytes(&[7; 32]);
+        let key = cloud.verifying_key();
+        check_manifest(&manifest_for("f", 2, &cloud), &key, "f").unwrap();
+        let other = check_manifest(&manifest_for("g", 2, &cloud), &key, "f");
+        assert!(matches!(other, Err(Refused::OtherFleet { .. })), "{other:?}");
+        // Renaming the fleet after signing breaks the signature.
+        let mut renamed = manifest_for("g", 2, &cloud);
+        renamed.fleet = "f".into();
+        assert!(matches!(check_manifest(&renamed, &key, "f"), Err(Refused::BadSignature { .. })));
+        // A burst: the other fleet's higher version does not displace this fleet's.
+        let burst = vec![(manifest_for("f", 2, &cloud), ()), (manifest_for("g", 9, &cloud), ())];
+        let choice = choose_manifest(burst, Some(&key), "f", None, 0, "r");
+        assert_eq!(choice.chosen.map(|(m, ())| m.version), Some(2));
+        assert_eq!(choice.refused.len(), 1);
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! `planloc edge` and `planloc cloud`: the fleet's two nodes as processes.
 
 use anyhow::{Context, Result};
-use clap::{Args, ValueEnum};
+use clap::{Args, Subcommand, ValueEnum};
 use planloc_cloud::node::CloudNode;
 use planloc_edge::mission::Pace;
 use planloc_edge::node::EdgeNode;
@@ -116,12 +116,15 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
 
 /// Run the cloud: store the fleet's pseudolabels per floorplan, train in rounds with the
 /// configured continual-learning strategy, sign and announce each version, serve the weights.
-/// Runs until Ctrl-C.
+/// Runs until Ctrl-C or SIGTERM. `planloc cloud rollback --to N` republishes an old version.
 #[derive(Debug, Args)]
+#[command(args_conflicts_with_subcommands = true)]
 pub struct CloudArgs {
+    #[command(subcommand)]
+    action: Option<CloudAction>,
     /// Cloud config (TOML; `planloc config defaults cloud` prints one).
-    #[arg(long)]
-    config: PathBuf,
+    #[arg(long, required = true)]
+    config: Option<PathBuf>,
     /// The model the first round starts from (overrides cloud.initial_model).
     #[arg(long)]
     initial_model: Option<PathBuf>,
@@ -136,8 +139,28 @@ pub struct CloudArgs {
     new_signing_key: bool,
 }
 
+#[derive(Debug, Subcommand)]
+enum CloudAction {
+    /// Publish version N's weights again as a new, newest version, signed, so that every robot
+    /// goes back to them (robots never take a lower version number: a rollback is a new one).
+    /// Run it while the cloud is stopped (the registry is locked while it runs); the cloud
+    /// announces the new version when it starts.
+    Rollback {
+        /// Cloud config (TOML), as for `planloc cloud`.
+        #[arg(long)]
+        config: PathBuf,
+        /// The version whose weights to publish again.
+        #[arg(long)]
+        to: u64,
+    },
+}
+
 pub fn run_cloud(args: CloudArgs) -> Result<()> {
-    let mut config = planloc_config::load_cloud(&args.config)?;
+    if let Some(CloudAction::Rollback { config, to }) = &args.action {
+        return rollback(config, *to);
+    }
+    let config_path = args.config.context("--config is required")?;
+    let mut config = planloc_config::load_cloud(&config_path)?;
     if let Some(path) = args.initial_model {
         config.cloud.initial_model = Some(path);
     }
@@ -178,5 +201,20 @@ pub async fn until_stopped() -> Result<()> {
         interrupted = tokio::signal::ctrl_c() => interrupted.context("waiting for Ctrl-C")?,
         _ = terminate.recv() => {}
     }
+    Ok(())
+}
+
+/// `planloc cloud rollback --to N`: version N's weights as the newest version.
+fn rollback(config_path: &std::path::Path, to: u64) -> Result<()> {
+    let config = planloc_config::load_cloud(config_path)?;
+    let mut registry = planloc_cloud::Registry::open_for(&config)
+        .context("opening the registry (is the cloud still running? stop it first)")?;
+    let newest = registry.latest().map(|m| m.version);
+    let manifest = registry.rollback(to).with_context(|| format!("rolling back to version {to}"))?;
+    tracing::info!(
+        "version {} republishes version {to}'s weights (newest was {newest:?}); start the cloud to announce it",
+        manifest.version
+    );
+    println!("{}", manifest.version);
     Ok(())
 }

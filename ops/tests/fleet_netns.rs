@@ -11,7 +11,9 @@
 //! 4. robot-2 is SIGKILLed mid-mission (mid outbox write) and run again;
 //! 5. the cloud restarts with rounds on, finds the untrained frames, is SIGKILLed mid-training,
 //!    restarts and trains;
-//! 6. robot-2 starts again and runs the cloud's newest version.
+//! 6. robot-2 starts again and runs the cloud's newest version;
+//! 7. `planloc cloud rollback --to 1` makes version 2 of version 1's weights, and robot-2,
+//!    which ran version 1, takes it.
 //!
 //! At the end it checks every frame: each robot's frames 1..next_seq are all stored (a SIGKILL
 //! may skip one number, never lose a frame), no frame twice, no outbox left, no dead letter, the
@@ -430,10 +432,27 @@ fn a_fleet_across_namespaces_survives_a_partition_router_and_cloud_kills_and_att
     cloud.wait_for("cloud running", Duration::from_secs(60));
     let robot_2 = edge("r2", "robot-2.toml", "robot-2d", "short/drive-0", "fastest", "60");
     robot_2.finish(Duration::from_secs(300));
-    cloud.sigterm();
-    router.sigterm();
     let robot_2_end = report(d, "robot-2d.json");
     assert_eq!(robot_2_end["model_version"], 1, "{robot_2_end}");
+
+    // 7. `planloc cloud rollback --to 1` with the cloud stopped: version 2 carries version 1's
+    // weights, and a robot that ran version 1 takes it.
+    cloud.sigterm();
+    let out = Command::new(PLANLOC)
+        .args(["cloud", "rollback", "--config", "cloud.toml", "--to", "1"])
+        .current_dir(d)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "2");
+    let mut cloud = Node::start(&network, "cloud", d, "cloud-6", &["cloud", "--config", "cloud.toml"]);
+    cloud.wait_for("cloud running", Duration::from_secs(60));
+    let robot_2 = edge("r2", "robot-2.toml", "robot-2e", "short/drive-0", "fastest", "60");
+    robot_2.finish(Duration::from_secs(300));
+    cloud.sigterm();
+    router.sigterm();
+    let robot_2_end = report(d, "robot-2e.json");
+    assert_eq!(robot_2_end["model_version"], 2, "{robot_2_end}");
 
     // Every frame: stored = produced, none twice, each robot's numbers without a hole but the
     // one a SIGKILL may skip.
@@ -448,10 +467,10 @@ fn a_fleet_across_namespaces_survives_a_partition_router_and_cloud_kills_and_att
         let outbox = &report(d, name)["outbox"];
         (outbox["incarnation"].as_u64().unwrap(), outbox["next_seq"].as_u64().unwrap())
     };
-    let genuine = [("robot-1", numbering("robot-1.json").0), ("robot-2", numbering("robot-2d.json").0)];
+    let genuine = [("robot-1", numbering("robot-1.json").0), ("robot-2", numbering("robot-2e.json").0)];
     let attackers: Vec<_> = keys.iter().filter(|k| !genuine.contains(&(k.robot.as_str(), k.incarnation))).collect();
     assert!(attackers.is_empty(), "frames of the unenrolled robot or the impostor were stored: {attackers:?}");
-    for (robot, report_name, kills) in [("robot-1", "robot-1.json", 0), ("robot-2", "robot-2d.json", 1)] {
+    for (robot, report_name, kills) in [("robot-1", "robot-1.json", 0), ("robot-2", "robot-2e.json", 1)] {
         let (incarnation, next_seq) = numbering(report_name);
         let produced = next_seq - 1;
         let stored: BTreeSet<u64> =
@@ -463,8 +482,11 @@ fn a_fleet_across_namespaces_survives_a_partition_router_and_cloud_kills_and_att
     }
     // The registry: every version's signature and weights check out.
     let key = planloc_cloud::CloudKey::load(&d.join("cloud/signing.key")).unwrap();
-    let registry = planloc_cloud::Registry::open(d.join("cloud/registry"), key).unwrap();
+    let registry = planloc_cloud::Registry::open(d.join("cloud/registry"), key, FLEET).unwrap();
     let versions: Vec<u64> = registry.entries().map(|e| e.manifest.version).collect();
-    assert_eq!(versions, [1], "one round trained");
+    assert_eq!(versions, [1, 2], "one round trained, one rollback");
     registry.verify(1).unwrap();
+    registry.verify(2).unwrap();
+    assert_eq!(registry.entry(2).unwrap().rollback_of, Some(1));
+    assert_eq!(registry.entry(2).unwrap().manifest.fleet, FLEET);
 }

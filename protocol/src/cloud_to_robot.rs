@@ -102,8 +102,13 @@ impl Message for Ack {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelManifest {
     pub schema: u16,
+    /// The fleet this version is for (`fleet.name`): a robot of another fleet refuses it, even
+    /// one that trusts the same key. Empty in manifests of before it, which robots refuse.
+    #[serde(default)]
+    pub fleet: String,
     pub version: u64,
     pub parent: Option<u64>,
+    /// When the cloud signed it (issue time), nanoseconds since the Unix epoch.
     pub created_ns: u64,
     /// Network name and shape, e.g. `fast-scnn-gn/2`; a robot refuses any other.
     pub architecture: String,
@@ -152,6 +157,9 @@ impl Message for ModelManifest {
         }
         if self.metrics.values().any(|v| !v.is_finite()) {
             return Err(Invalid("metrics must be finite".into()));
+        }
+        if !self.fleet.is_empty() {
+            validate_name("fleet", &self.fleet).map_err(|e| Invalid(e.to_string()))?;
         }
         Ok(())
     }

@@ -121,6 +121,7 @@ mod tests {
     fn manifest() -> ModelManifest {
         ModelManifest {
             schema: WIRE_SCHEMA,
+            fleet: "default".into(),
             version: 4,
             parent: Some(3),
             created_ns: 5,

@@ -85,6 +85,7 @@ fn frame(seq: u64, rgb_png: Vec<u8>, label_png: Vec<u8>, fov_mask_png: Vec<u8>) 
 fn manifest() -> ModelManifest {
     ModelManifest {
         schema: WIRE_SCHEMA,
+        fleet: "default".into(),
         version: 4,
         parent: Some(3),
         created_ns: 1_700_000_000_000_000_000,

@@ -87,6 +87,7 @@ fn signed_manifest(
 ) -> planloc_protocol::ModelManifest {
     let mut m = planloc_protocol::ModelManifest {
         schema: planloc_protocol::WIRE_SCHEMA,
+        fleet: "test".into(),
         version,
         parent: None,
         created_ns: 1,
