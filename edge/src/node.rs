@@ -22,7 +22,7 @@ use planloc_config::{EdgeConfig, ModelGateConfig};
 use planloc_protocol::{
     Ack, Key, LocalisationHealth, ModelManifest, Pose, PseudolabelFrame, RobotStatus, WIRE_SCHEMA, decode, encode,
 };
-use std::collections::VecDeque;
+use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
@@ -90,7 +90,43 @@ struct Shared {
     /// The highest model version this robot ever verified and ran, kept on disk: an older one
     /// is refused after a restart too (a replayed manifest cannot downgrade the robot).
     highest_version: Mutex<HighestVersion>,
+    /// When each unacked frame of this run was queued, and how long acks took.
+    ack_times: Mutex<AckTimes>,
     stop: AtomicBool,
+}
+
+/// Frames whose queue time is kept for [`AckTimes`]; older ones are forgotten (a long outage).
+const MAX_TIMED_FRAMES: usize = 100_000;
+
+/// Frame-to-ack latency of this run's frames: queued (on disk) to acked as stored. Bounded:
+/// at most [`MAX_TIMED_FRAMES`] queue times and as many latencies, the newest.
+#[derive(Debug, Default)]
+struct AckTimes {
+    queued_at: BTreeMap<u64, Instant>,
+    latencies_ms: VecDeque<f64>,
+}
+
+impl AckTimes {
+    fn queued(&mut self, seq: u64) {
+        self.queued_at.insert(seq, Instant::now());
+        while self.queued_at.len() > MAX_TIMED_FRAMES {
+            self.queued_at.pop_first();
+        }
+    }
+
+    fn acked(&mut self, stored: &[[u64; 2]]) {
+        for &[first, last] in stored {
+            let acked: Vec<u64> = self.queued_at.range(first..=last).map(|(seq, _)| *seq).collect();
+            for seq in acked {
+                if let Some(at) = self.queued_at.remove(&seq) {
+                    self.latencies_ms.push_back(at.elapsed().as_secs_f64() * 1e3);
+                }
+            }
+        }
+        while self.latencies_ms.len() > MAX_TIMED_FRAMES {
+            self.latencies_ms.pop_front();
+        }
+    }
 }
 
 /// At most this many unacked frames, oldest first, are sent again at a time.
@@ -178,6 +214,7 @@ impl EdgeNode {
             recent: Mutex::new(VecDeque::new()),
             resend: Mutex::new(ResendPacer::new(config.outbox.resend_after_secs)),
             highest_version: Mutex::new(HighestVersion::open(&config.robot.data_dir.join("highest_model_version"))?),
+            ack_times: Mutex::new(AckTimes::default()),
             stop: AtomicBool::new(false),
         });
         let (fleet, robot) = (shared.fleet.clone(), shared.robot.clone());
@@ -208,6 +245,7 @@ impl EdgeNode {
                         if applied.stored + applied.refused > 0 {
                             lock(&ack_shared.resend).acked_since_last = true;
                         }
+                        lock(&ack_shared.ack_times).acked(&ack.stored);
                     }
                     Err(e) => tracing::warn!("outbox: {e}"),
                 },
@@ -280,6 +318,12 @@ impl EdgeNode {
     pub fn outbox_numbering(&self) -> (u64, u64) {
         let outbox = lock(&self.shared.outbox);
         (outbox.incarnation(), outbox.next_seq())
+    }
+
+    /// Milliseconds from queueing to the cloud's ack, of this run's acked frames (the newest
+    /// 100,000).
+    pub fn ack_latencies_ms(&self) -> Vec<f64> {
+        lock(&self.shared.ack_times).latencies_ms.iter().copied().collect()
     }
 
     /// Frames set aside as undeliverable (see [`crate::outbox`]).
@@ -363,6 +407,7 @@ impl EdgeNode {
         });
         match pushed {
             Ok(Pushed::Queued { seq }) => {
+                lock(&self.shared.ack_times).queued(seq);
                 self.send_frame(seq, &bytes);
                 true
             }

@@ -42,9 +42,14 @@ pub struct EdgeArgs {
     #[arg(long)]
     initial_model: Option<PathBuf>,
     /// Write a JSON report here at the end: each mission's scans, tails and losses, the labelled
-    /// images queued, and the outbox and model at the end.
+    /// images queued, frame-to-ack and announce-to-swap times, and the outbox and model at the
+    /// end.
     #[arg(long)]
     report: Option<PathBuf>,
+    /// Run the bags again and again, in order, until this many seconds have passed (the
+    /// mission in progress then ends); without it each bag runs once. For soak tests.
+    #[arg(long)]
+    until_secs: Option<f64>,
 }
 
 pub fn run_edge(args: EdgeArgs) -> Result<()> {
@@ -64,7 +69,16 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
         PaceArg::Fastest => Pace::Fastest,
     };
     let mut missions = Vec::new();
-    for bag in &args.bags {
+    let started = std::time::Instant::now();
+    let rounds = match args.until_secs {
+        Some(_) => usize::MAX,
+        None => 1,
+    };
+    let bags = (0..rounds).flat_map(|_| args.bags.iter());
+    for bag in bags {
+        if args.until_secs.is_some_and(|s| started.elapsed().as_secs_f64() >= s) {
+            break;
+        }
         let report = robot.run_mission(bag, pace).with_context(|| format!("mission {}", bag.display()))?;
         tracing::info!(
             "{}: {} scans, {} ICP failures; {}; {} labelled images queued ({} dropped), model {:?}",
@@ -96,10 +110,24 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
     }
     if let Some(path) = &args.report {
         let (incarnation, next_seq) = robot.outbox_numbering();
+        let percentiles = |values: &[f64]| {
+            planloc_edge::localise::Timing::of(values).map(|t| serde_json::json!({"p50": t.median, "p95": t.p95}))
+        };
+        let swaps: Vec<f64> = robot
+            .model_events()
+            .iter()
+            .filter(|e| e.outcome.is_ok())
+            .map(|e| e.swapped_secs - e.announced_secs)
+            .collect();
+        let acks = robot.ack_latencies_ms();
         let report = serde_json::json!({
             "robot": robot.robot(),
             "missions": missions,
             "model_version": robot.model_version(),
+            "frame_to_ack_ms": percentiles(&acks),
+            "frames_acked": acks.len(),
+            "announce_to_swap_secs": percentiles(&swaps),
+            "swaps": swaps.len(),
             "outbox": {
                 "incarnation": incarnation,
                 "next_seq": next_seq,
@@ -153,11 +181,21 @@ enum CloudAction {
         #[arg(long)]
         to: u64,
     },
+    /// Print what the cloud holds, as JSON: frames per building and per robot (incarnation,
+    /// count, highest number), and every version in the registry. Run it while the cloud is
+    /// stopped.
+    Stats {
+        /// Cloud config (TOML), as for `planloc cloud`.
+        #[arg(long)]
+        config: PathBuf,
+    },
 }
 
 pub fn run_cloud(args: CloudArgs) -> Result<()> {
-    if let Some(CloudAction::Rollback { config, to }) = &args.action {
-        return rollback(config, *to);
+    match &args.action {
+        Some(CloudAction::Rollback { config, to }) => return rollback(config, *to),
+        Some(CloudAction::Stats { config }) => return stats(config),
+        None => {}
     }
     let config_path = args.config.context("--config is required")?;
     let mut config = planloc_config::load_cloud(&config_path)?;
@@ -216,5 +254,43 @@ fn rollback(config_path: &std::path::Path, to: u64) -> Result<()> {
         manifest.version
     );
     println!("{}", manifest.version);
+    Ok(())
+}
+
+/// `planloc cloud stats`: the store and the registry, as JSON on stdout.
+fn stats(config_path: &std::path::Path) -> Result<()> {
+    let config = planloc_config::load_cloud(config_path)?;
+    let store = planloc_cloud::DatasetStore::open_for(&config)
+        .context("opening the store (is the cloud still running? stop it first)")?;
+    let mut buildings = serde_json::Map::new();
+    // (robot, incarnation) -> (frames, highest seq)
+    let mut robots: std::collections::BTreeMap<(String, u64), (u64, u64)> = Default::default();
+    for floorplan in store.floorplans() {
+        let frames = store.frames(floorplan);
+        buildings.insert(floorplan.as_str().to_owned(), serde_json::json!(frames.len()));
+        for frame in frames {
+            let entry = robots.entry((frame.key.robot.clone(), frame.key.incarnation)).or_default();
+            entry.0 += 1;
+            entry.1 = entry.1.max(frame.key.seq);
+        }
+    }
+    let robots: Vec<_> = robots
+        .into_iter()
+        .map(|((robot, incarnation), (frames, highest_seq))| {
+            serde_json::json!({"robot": robot, "incarnation": incarnation, "frames": frames, "highest_seq": highest_seq})
+        })
+        .collect();
+    let registry = planloc_cloud::Registry::open_for(&config).context("opening the registry")?;
+    let versions: Vec<_> = registry
+        .entries()
+        .map(|e| {
+            let m = &e.manifest;
+            serde_json::json!({"version": m.version, "parent": m.parent, "rollback_of": e.rollback_of,
+                               "created_ns": m.created_ns, "floorplans": m.floorplans, "metrics": m.metrics})
+        })
+        .collect();
+    let stats =
+        serde_json::json!({"frames": store.len(), "buildings": buildings, "robots": robots, "versions": versions});
+    println!("{}", serde_json::to_string_pretty(&stats)?);
     Ok(())
 }
