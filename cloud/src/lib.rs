@@ -48,7 +48,7 @@
 //! }
 //! let memory = memory_for_strategy(&config.continual, past, config.training.seed);
 //! let model = planloc_model::FastScnnConfig::new().init(&planloc_model::cpu_device());
-//! let data = StageData { current: &current, holdout: &[], memory: &memory };
+//! let data = StageData { current: &current, holdout: &[], memory: &memory, cancel: None };
 //! let train = adaptation_config(&config.training);
 //! let (model, report) = run_stage(model, data, &config.continual, &train, &mut |_| ControlFlow::Continue(()))?;
 //! # let _ = (model, report, MemoryBuffer::<usize>::new(0.1, 0));

@@ -41,6 +41,8 @@ pub enum CloudError {
     Model(#[from] planloc_model::ModelError),
     #[error("no model to start from: give cloud.initial_model or a pretrained model")]
     NoInitialModel,
+    #[error("stopped before the round finished; it runs again at the next start")]
+    Stopped,
 }
 
 fn zenoh_error(e: impl std::fmt::Display) -> CloudError {
@@ -463,11 +465,17 @@ fn train_round(shared: &Shared, floorplan: &FloorplanId) -> Result<Round, CloudE
     let frames = current.len() + holdout.len();
     let memory = memory_for_strategy(&shared.config.continual, past, shared.config.training.seed);
     let train = adaptation_config(&shared.config.training);
-    let data = StageData { current: &current, holdout: &holdout, memory: &memory };
+    let data = StageData { current: &current, holdout: &holdout, memory: &memory, cancel: Some(&shared.stop) };
     let stop = |_: &crate::stage::StageEpoch| {
         if shared.stop.load(Ordering::Relaxed) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
     };
     let (model, report) = run_stage(model, data, &shared.config.continual, &train, &mut { stop })?;
+    if shared.stop.load(Ordering::Relaxed) {
+        // Shutting down mid-round: no half-trained version. The frames stay due (a restarted
+        // cloud counts them again from the store).
+        lock(&shared.new_frames).insert(floorplan.clone(), taken);
+        return Err(CloudError::Stopped);
+    }
     let memory_tasks = memory.iter().filter(|t| !t.samples.is_empty()).map(|t| t.name.clone()).collect();
     let replayed_frames = report.history.iter().map(|e| e.replayed_frames).sum();
 

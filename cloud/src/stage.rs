@@ -50,6 +50,9 @@ pub struct StageData<'a> {
     /// The past tasks (source set included), as [`crate::memory_for_strategy`] chose them for
     /// the strategy: memory buffers for `replay`, full sets for `replay-ratio` and `ewc`.
     pub memory: &'a [TaskSamples],
+    /// Set (by a node shutting down) to end the stage between two batches, as `Cancelled`: an
+    /// epoch over a large task takes minutes, too long to wait for at SIGTERM.
+    pub cancel: Option<&'a std::sync::atomic::AtomicBool>,
 }
 
 /// One epoch of a stage.
@@ -167,7 +170,11 @@ pub fn run_stage(
     for epoch in 1..=train.max_epochs {
         let (mut ce_sum, mut ce_pixels, mut extra_sum, mut extra_steps) = (0f64, 0u64, 0f64, 0usize);
         let (mut current_frames, mut replayed_frames) = (0, 0);
+        let cancelled = || data.cancel.is_some_and(|c| c.load(std::sync::atomic::Ordering::Relaxed));
         for picks in composer.epoch() {
+            if cancelled() {
+                break;
+            }
             let frames: Vec<&Sample> = picks
                 .iter()
                 .map(|pick| match *pick {
@@ -190,6 +197,10 @@ pub fn run_stage(
                 extra_sum += e;
                 extra_steps += 1;
             }
+        }
+        if cancelled() {
+            stop = StopReason::Cancelled;
+            break;
         }
         let train_loss = if ce_pixels == 0 { 0.0 } else { ce_sum / ce_pixels as f64 };
         let validation =
@@ -287,13 +298,26 @@ mod tests {
     fn replay_by_ratio_trains_on_the_configured_share_of_past_frames() {
         let current = samples(8, 0, 32);
         let memory = vec![TaskSamples::new("source", samples(6, 100, 32))];
-        let data = StageData { current: &current, holdout: &[], memory: &memory };
+        let data = StageData { current: &current, holdout: &[], memory: &memory, cancel: None };
         let config = ContinualConfig { replay_ratio: 3.0, ..continual(Strategy::ReplayRatio) };
         let (_, report) =
             run_stage(tiny_model(1), data, &config, &quick(1), &mut |_| ControlFlow::Continue(())).unwrap();
         let epoch = &report.history[0];
         assert_eq!((epoch.current_frames, epoch.replayed_frames), (8, 3), "{epoch:?}");
         assert_eq!(epoch.extra_loss, None);
+    }
+
+    #[test]
+    fn a_cancelled_stage_stops_between_batches() {
+        let current = samples(8, 0, 32);
+        let cancel = std::sync::atomic::AtomicBool::new(true);
+        let data = StageData { current: &current, holdout: &[], memory: &[], cancel: Some(&cancel) };
+        let (_, report) = run_stage(tiny_model(1), data, &continual(Strategy::Finetune), &quick(5), &mut |_| {
+            ControlFlow::Continue(())
+        })
+        .unwrap();
+        assert_eq!(report.stop, StopReason::Cancelled);
+        assert!(report.history.is_empty(), "an epoch ran: {:?}", report.history);
     }
 
     #[test]
@@ -309,7 +333,7 @@ mod tests {
             Strategy::FeatureDistillation,
             Strategy::Ewc,
         ] {
-            let data = StageData { current: &current, holdout: &holdout, memory: &memory };
+            let data = StageData { current: &current, holdout: &holdout, memory: &memory, cancel: None };
             let (model, report) =
                 run_stage(tiny_model(1), data, &continual(strategy), &quick(2), &mut |_| ControlFlow::Continue(()))
                     .unwrap();
@@ -329,7 +353,7 @@ mod tests {
     #[test]
     fn ewc_without_past_frames_is_a_clear_error() {
         let current = samples(2, 0, 32);
-        let data = StageData { current: &current, holdout: &[], memory: &[] };
+        let data = StageData { current: &current, holdout: &[], memory: &[], cancel: None };
         let result =
             run_stage(tiny_model(1), data, &continual(Strategy::Ewc), &quick(1), &mut |_| ControlFlow::Continue(()));
         assert!(matches!(result, Err(StageError::NoMemoryForEwc)));

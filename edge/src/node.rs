@@ -304,6 +304,15 @@ impl EdgeNode {
         self.shared.models.rollback()
     }
 
+    /// Seconds from each announcement to the swap it led to, of the updates the robot ran.
+    pub fn announce_to_swap_secs(&self) -> Vec<f64> {
+        lock(&self.shared.events)
+            .iter()
+            .filter(|e| e.outcome.is_ok())
+            .map(|e| e.swapped_secs - e.announced_secs)
+            .collect()
+    }
+
     /// Every model update the robot saw, in order.
     pub fn model_events(&self) -> Vec<ModelEvent> {
         lock(&self.shared.events).clone()

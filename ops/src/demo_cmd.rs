@@ -358,12 +358,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         .map(|((robot, b), (m1, m2))| {
             let mut versions: Vec<Option<u64>> = m1.model_versions.iter().chain(&m2.model_versions).copied().collect();
             versions.dedup();
-            let swaps: Vec<f64> = robot
-                .model_events()
-                .iter()
-                .filter(|e| e.outcome.is_ok())
-                .map(|e| e.swapped_secs - e.announced_secs)
-                .collect();
+            let swaps = robot.announce_to_swap_secs();
             json!({"id": robot.robot(), "building": b.name, "model_versions": versions,
                    "announce_to_swap_secs": swaps, "pseudolabel_miou": m1.pseudolabel_miou})
         })

@@ -76,11 +76,27 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
-            // One line: the error and its causes, outermost first.
-            eprintln!("error: {err:#}");
+            eprintln!("error: {}", one_line(&err));
             ExitCode::from(1)
         }
     }
+}
+
+/// The error and its causes, outermost first, on one line; a cause that its outer message already
+/// ends with (a library error that prints its source) is not said twice.
+fn one_line(err: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in err.chain() {
+        let text = cause.to_string();
+        if line.ends_with(&text) {
+            continue;
+        }
+        if !line.is_empty() {
+            line += ": ";
+        }
+        line += &text;
+    }
+    line
 }
 
 /// `--help` and `--version` print in full; bad usage prints one line and exits 2.
@@ -111,11 +127,12 @@ fn usage_error(err: clap::Error) -> ExitCode {
     }
 }
 
-/// Logs go to stderr; `RUST_LOG` picks the level (default `info`).
+/// Logs go to stderr; `RUST_LOG` picks the level (default `info`, Zenoh's own at `warn`).
 fn init_logging() {
     use std::io::IsTerminal;
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+        // Zenoh says at info what only matters when debugging the network (ids, endpoints).
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
     // Colour only on a terminal: in a file or a pipe the escape codes are noise. NO_COLOR too.
     let colour = std::io::stderr().is_terminal() && std::env::var_os("NO_COLOR").is_none_or(|v| v.is_empty());
     tracing_subscriber::fmt()

@@ -70,6 +70,7 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
     };
     let mut missions = Vec::new();
     let started = std::time::Instant::now();
+    let live_heap_mb_start = crate::heap::live_heap_mb();
     let rounds = match args.until_secs {
         Some(_) => usize::MAX,
         None => 1,
@@ -100,6 +101,7 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
             "frames_dropped": report.frames_dropped,
             "model_versions": report.model_versions,
             "duration_secs": report.duration_secs,
+            "live_heap_mb_after": crate::heap::live_heap_mb(),
         }));
     }
     let flushed = robot.flush(Duration::from_secs_f64(args.flush_secs));
@@ -113,12 +115,7 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
         let percentiles = |values: &[f64]| {
             planloc_edge::localise::Timing::of(values).map(|t| serde_json::json!({"p50": t.median, "p95": t.p95}))
         };
-        let swaps: Vec<f64> = robot
-            .model_events()
-            .iter()
-            .filter(|e| e.outcome.is_ok())
-            .map(|e| e.swapped_secs - e.announced_secs)
-            .collect();
+        let swaps = robot.announce_to_swap_secs();
         let acks = robot.ack_latencies_ms();
         let report = serde_json::json!({
             "robot": robot.robot(),
@@ -127,6 +124,8 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
             "frame_to_ack_ms": percentiles(&acks),
             "frames_acked": acks.len(),
             "announce_to_swap_secs": percentiles(&swaps),
+            // Allocated and not freed (ops/src/heap.rs): flat over many missions, or a leak.
+            "live_heap_mb": {"start": live_heap_mb_start, "end": crate::heap::live_heap_mb()},
             "swaps": swaps.len(),
             "outbox": {
                 "incarnation": incarnation,
@@ -227,7 +226,11 @@ pub fn run_cloud(args: CloudArgs) -> Result<()> {
     let cloud = CloudNode::start(config, source, None, true).context("starting the cloud node")?;
     tracing::info!("cloud running; robots need its public key {}", cloud.public_key_hex());
     tokio::runtime::Builder::new_current_thread().enable_all().build()?.block_on(until_stopped())?;
-    tracing::info!("stopping: {} frames stored", cloud.counters().stored.load(std::sync::atomic::Ordering::Relaxed));
+    tracing::info!(
+        "stopping: {} frames stored; live heap {:.1} MiB",
+        cloud.counters().stored.load(std::sync::atomic::Ordering::Relaxed),
+        crate::heap::live_heap_mb()
+    );
     Ok(())
 }
 

@@ -845,7 +845,7 @@ pub fn run(train: &TrainArgs) -> Result<()> {
         let past: Vec<TaskSamples> =
             tasks[..k].iter().map(|t| TaskSamples::new(t.name.as_str(), t.train.clone())).collect();
         let memory = memory_for_strategy(&continual, past, seed);
-        let data = StageData { current: &tasks[k].train, holdout: &tasks[k].holdout, memory: &memory };
+        let data = StageData { current: &tasks[k].train, holdout: &tasks[k].holdout, memory: &memory, cancel: None };
         let progress =
             bar(adapt.max_epochs as u64, &format!("stage {k}: {} on {}", continual.strategy.name(), tasks[k].name));
         let mut on_epoch = |e: &StageEpoch| {

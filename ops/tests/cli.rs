@@ -21,6 +21,11 @@ fn version_and_help_succeed_for_every_subcommand() {
         vec!["config", "check", "--help"],
         vec!["config", "defaults", "--help"],
         vec!["config", "floorplan-id", "--help"],
+        vec!["router", "--help"],
+        vec!["cloud", "--help"],
+        vec!["cloud", "rollback", "--help"],
+        vec!["cloud", "stats", "--help"],
+        vec!["edge", "--help"],
     ] {
         let out = planloc(&args);
         assert!(out.status.success(), "{args:?}");
@@ -278,4 +283,29 @@ fn localise_refuses_a_broken_model_with_one_line() {
     assert!(stderr.contains("segmentation model") && stderr.contains("broken.bin"), "{stderr}");
     let result = planloc(&["localise", "--floorplan", &floorplan, "--bag", &bag, "--segmentation", "model:"]);
     assert_eq!(result.status.code(), Some(2));
+}
+
+#[test]
+fn a_missing_file_is_one_line_that_names_it_and_its_cause_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("nowhere.ply");
+    let result = planloc(&["localise", "--floorplan", missing.to_str().unwrap(), "--bag", "nowhere"]);
+    assert_eq!(result.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    let error = stderr.lines().find(|l| l.starts_with("error:")).unwrap_or_else(|| panic!("no error line: {stderr}"));
+    assert!(error.contains("nowhere.ply"), "{error}");
+    assert_eq!(error.matches("os error 2").count(), 1, "the cause is said twice: {error}");
+}
+
+#[test]
+fn the_router_refuses_a_config_that_is_not_a_router() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("router.toml");
+    std::fs::write(&config, "[fleet.zenoh]\nmode = \"peer\"\n").unwrap();
+    let result = planloc(&["router", "--config", config.to_str().unwrap()]);
+    assert_eq!(result.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert!(stderr.contains("fleet.zenoh.mode") && stderr.contains("router.toml"), "{stderr}");
+    let result = planloc(&["config", "check", "--kind", "router", &config_file("router.toml")]);
+    assert!(result.status.success(), "{}", String::from_utf8_lossy(&result.stderr));
 }

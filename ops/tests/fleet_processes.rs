@@ -1,3 +1,5 @@
+//! Fault tests with separate `planloc` processes.
+//!
 //! The fleet across machines: a router, the cloud and two robots, each a separate `planloc`
 //! process in its own Linux network namespace, joined to the router's namespace by a veth pair
 //! with its own addresses. All traffic is mutual TLS through the router, under the access rules
@@ -19,7 +21,11 @@
 //! may skip one number, never lose a frame), no frame twice, no outbox left, no dead letter, the
 //! registry's every version verifies.
 //!
-//! Needs root (network namespaces) and iproute2 and openssl, as CI has.
+//! A second test fills the cloud's disk (a small tmpfs it mounts) and frees it, and loses and
+//! restores the cloud's signing key.
+//!
+//! Needs root (network namespaces, mount) and iproute2 and openssl, as CI has. The two tests run
+//! side by side.
 
 use std::collections::BTreeSet;
 use std::fs;
@@ -32,6 +38,28 @@ const FLEET: &str = "netns";
 /// Scans per drive: 80 s at the recorded 5 Hz.
 const SCANS: usize = 400;
 const PARTITION: Duration = Duration::from_secs(60);
+
+/// Whether the test can go on: it needs root. Not root is a failure, unless ops/test.sh said
+/// to skip (`PLANLOC_SKIP_ROOT_TESTS`, when a normal user runs it), which the test says.
+fn runs_as_root(why: &str) -> bool {
+    if Command::new("id").arg("-u").output().is_ok_and(|o| o.stdout.starts_with(b"0\n")) {
+        return true;
+    }
+    assert!(
+        std::env::var_os("PLANLOC_SKIP_ROOT_TESTS").is_some(),
+        "this test {why}: run it as root (CI does), or set PLANLOC_SKIP_ROOT_TESTS=1 to skip it"
+    );
+    eprintln!("SKIPPED: this test {why}, which needs root");
+    false
+}
+
+/// Drives through the office of seed 5 (the same building whatever the drives), small images.
+fn sim_office(out: &Path, trajectories: usize, frames: usize) {
+    let (trajectories, frames) = (trajectories.to_string(), frames.to_string());
+    let out = out.to_str().unwrap();
+    let args = ["sim", "--style", "office", "--seed", "5", "--trajectories", &trajectories, "--frames", &frames];
+    run(PLANLOC, &[&args[..], &["--image-size", "48x64", "--lidar", "16x512", "--out", out]].concat());
+}
 
 fn run(program: &str, args: &[&str]) {
     let out = Command::new(program).args(args).output().unwrap_or_else(|e| panic!("{program}: {e}"));
@@ -47,10 +75,6 @@ struct Network {
 
 impl Network {
     fn create(nodes: &[&'static str]) -> Network {
-        assert!(
-            Command::new("id").arg("-u").output().is_ok_and(|o| o.stdout.starts_with(b"0\n")),
-            "this test makes network namespaces: run it as root (CI does)"
-        );
         let network = Network { prefix: format!("pl{}", std::process::id() % 100_000), nodes: nodes.to_vec() };
         run("ip", &["netns", "add", &network.ns("router")]);
         run("ip", &["-n", &network.ns("router"), "link", "set", "lo", "up"]);
@@ -113,11 +137,19 @@ struct Node {
 }
 
 impl Node {
-    fn start(network: &Network, node: &str, dir: &Path, log_name: &str, args: &[&str]) -> Node {
+    /// `planloc args` in `dir`, inside network namespace `ns` if one is given.
+    fn start(ns: Option<&str>, dir: &Path, log_name: &str, args: &[&str]) -> Node {
         let log = dir.join(format!("{log_name}.log"));
         let file = fs::File::create(&log).unwrap();
-        let child = Command::new("ip")
-            .args(["netns", "exec", &network.ns(node), PLANLOC])
+        let mut command = match ns {
+            Some(ns) => {
+                let mut c = Command::new("ip");
+                c.args(["netns", "exec", ns, PLANLOC]);
+                c
+            }
+            None => Command::new(PLANLOC),
+        };
+        let child = command
             .args(args)
             .current_dir(dir)
             .env("NO_COLOR", "1")
@@ -127,6 +159,11 @@ impl Node {
             .spawn()
             .expect("start planloc");
         Node { child, log }
+    }
+
+    /// [`Node::start`] in `node`'s namespace of `network`.
+    fn start_in(network: &Network, node: &str, dir: &Path, log_name: &str, args: &[&str]) -> Node {
+        Node::start(Some(&network.ns(node)), dir, log_name, args)
     }
 
     fn log_text(&self) -> String {
@@ -160,12 +197,21 @@ impl Node {
     }
 
     /// Waits for the process to exit by itself, successfully.
-    fn finish(mut self, timeout: Duration) {
+    fn finish(self, timeout: Duration) {
+        let name = self.log.display().to_string();
+        let status = self.exit_status(timeout);
+        assert!(status.success(), "{name} exited with {status} (its log is above)");
+    }
+
+    /// Waits for the process to exit by itself; its exit status.
+    fn exit_status(mut self, timeout: Duration) -> std::process::ExitStatus {
         let deadline = Instant::now() + timeout;
         loop {
             if let Some(status) = self.child.try_wait().unwrap() {
-                assert!(status.success(), "{} exited with {status}:\n{}", self.log.display(), self.log_text());
-                return;
+                if !status.success() {
+                    eprintln!("{} exited with {status}:\n{}", self.log.display(), self.log_text());
+                }
+                return status;
             }
             assert!(Instant::now() < deadline, "{} still running after {timeout:?}", self.log.display());
             std::thread::sleep(Duration::from_millis(200));
@@ -262,52 +308,17 @@ fn report(dir: &Path, name: &str) -> serde_json::Value {
 
 #[test]
 fn a_fleet_across_namespaces_survives_a_partition_router_and_cloud_kills_and_attacks() {
+    if !runs_as_root("makes network namespaces") {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let network = Network::create(&["cloud", "r1", "r2", "r3"]);
 
     // Two drives through one office, and certificates naming each node's address.
-    run(
-        PLANLOC,
-        &[
-            "sim",
-            "--style",
-            "office",
-            "--seed",
-            "5",
-            "--trajectories",
-            "2",
-            "--frames",
-            &SCANS.to_string(),
-            "--image-size",
-            "48x64",
-            "--lidar",
-            "16x512",
-            "--out",
-            d.join("office").to_str().unwrap(),
-        ],
-    );
+    sim_office(&d.join("office"), 2, SCANS);
     // The same office (same seed), a short drive: for the attackers and the last robot.
-    run(
-        PLANLOC,
-        &[
-            "sim",
-            "--style",
-            "office",
-            "--seed",
-            "5",
-            "--trajectories",
-            "1",
-            "--frames",
-            "40",
-            "--image-size",
-            "48x64",
-            "--lidar",
-            "16x512",
-            "--out",
-            d.join("short").to_str().unwrap(),
-        ],
-    );
+    sim_office(&d.join("short"), 1, 40);
     assert_eq!(
         fs::read(d.join("short/floorplan.ply")).unwrap(),
         fs::read(d.join("office/floorplan.ply")).unwrap(),
@@ -330,15 +341,15 @@ fn a_fleet_across_namespaces_survives_a_partition_router_and_cloud_kills_and_att
     // robot-1's certificate, claiming robot-2's id.
     fs::write(d.join("impostor.toml"), robot_toml(&network, "r3", "robot-2", "robot-1")).unwrap();
 
-    let mut router = Node::start(&network, "router", d, "router", &["router", "--config", "router.toml"]);
+    let mut router = Node::start_in(&network, "router", d, "router", &["router", "--config", "router.toml"]);
     router.wait_for("routing fleet", Duration::from_secs(30));
     // Rounds off for now: training would take the robots' CPU (phase 5 trains).
-    let mut cloud = Node::start(&network, "cloud", d, "cloud-1", &["cloud", "--config", "cloud.toml"]);
+    let mut cloud = Node::start_in(&network, "cloud", d, "cloud-1", &["cloud", "--config", "cloud.toml"]);
     cloud.wait_for("cloud running", Duration::from_secs(60));
 
     let edge = |node: &str, config: &str, log: &str, bag: &str, pace: &str, flush_secs: &str| {
         let report = format!("{log}.json");
-        Node::start(
+        Node::start_in(
             &network,
             node,
             d,
@@ -371,12 +382,12 @@ fn a_fleet_across_namespaces_survives_a_partition_router_and_cloud_kills_and_att
     std::thread::sleep(Duration::from_secs(15));
     router.sigkill();
     std::thread::sleep(Duration::from_secs(3));
-    let mut router = Node::start(&network, "router", d, "router-2", &["router", "--config", "router.toml"]);
+    let mut router = Node::start_in(&network, "router", d, "router-2", &["router", "--config", "router.toml"]);
     router.wait_for("routing fleet", Duration::from_secs(30));
     std::thread::sleep(Duration::from_secs(12));
     cloud.sigkill();
     std::thread::sleep(Duration::from_secs(3));
-    let mut cloud = Node::start(&network, "cloud", d, "cloud-2", &["cloud", "--config", "cloud.toml"]);
+    let mut cloud = Node::start_in(&network, "cloud", d, "cloud-2", &["cloud", "--config", "cloud.toml"]);
     cloud.wait_for("cloud running", Duration::from_secs(60));
     std::thread::sleep(PARTITION.saturating_sub(partition_started.elapsed()));
     let (depth_cut_off, healed_at) = (outbox_depth(&robot_1_dir), seconds_of_day());
@@ -418,17 +429,17 @@ fn a_fleet_across_namespaces_survives_a_partition_router_and_cloud_kills_and_att
     // 5. Rounds on: the restarted cloud finds the untrained frames; killed mid-round; again.
     cloud.sigterm();
     fs::write(d.join("cloud.toml"), cloud_toml(&network, 50)).unwrap();
-    let mut cloud = Node::start(&network, "cloud", d, "cloud-3", &["cloud", "--config", "cloud.toml"]);
+    let mut cloud = Node::start_in(&network, "cloud", d, "cloud-3", &["cloud", "--config", "cloud.toml"]);
     cloud.wait_for(": training,", Duration::from_secs(60));
     std::thread::sleep(Duration::from_secs(1));
     cloud.sigkill();
-    let mut cloud = Node::start(&network, "cloud", d, "cloud-4", &["cloud", "--config", "cloud.toml"]);
+    let mut cloud = Node::start_in(&network, "cloud", d, "cloud-4", &["cloud", "--config", "cloud.toml"]);
     cloud.wait_for(": version 1 from", Duration::from_secs(400));
 
     // 6. A robot that starts now runs the newest version (rounds off again, so it stays newest).
     cloud.sigterm();
     fs::write(d.join("cloud.toml"), cloud_toml(&network, 1_000_000)).unwrap();
-    let mut cloud = Node::start(&network, "cloud", d, "cloud-5", &["cloud", "--config", "cloud.toml"]);
+    let mut cloud = Node::start_in(&network, "cloud", d, "cloud-5", &["cloud", "--config", "cloud.toml"]);
     cloud.wait_for("cloud running", Duration::from_secs(60));
     let robot_2 = edge("r2", "robot-2.toml", "robot-2d", "short/drive-0", "fastest", "60");
     robot_2.finish(Duration::from_secs(300));
@@ -445,7 +456,7 @@ fn a_fleet_across_namespaces_survives_a_partition_router_and_cloud_kills_and_att
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "2");
-    let mut cloud = Node::start(&network, "cloud", d, "cloud-6", &["cloud", "--config", "cloud.toml"]);
+    let mut cloud = Node::start_in(&network, "cloud", d, "cloud-6", &["cloud", "--config", "cloud.toml"]);
     cloud.wait_for("cloud running", Duration::from_secs(60));
     let robot_2 = edge("r2", "robot-2.toml", "robot-2e", "short/drive-0", "fastest", "60");
     robot_2.finish(Duration::from_secs(300));
@@ -489,4 +500,126 @@ fn a_fleet_across_namespaces_survives_a_partition_router_and_cloud_kills_and_att
     registry.verify(2).unwrap();
     assert_eq!(registry.entry(2).unwrap().rollback_of, Some(1));
     assert_eq!(registry.entry(2).unwrap().manifest.fleet, FLEET);
+}
+
+/// A tmpfs of `size` at `path`, unmounted on drop.
+struct Tmpfs(PathBuf);
+
+impl Tmpfs {
+    fn mount(path: &Path, size: &str) -> Tmpfs {
+        fs::create_dir_all(path).unwrap();
+        run("mount", &["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs", path.to_str().unwrap()]);
+        Tmpfs(path.into())
+    }
+}
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(&self.0).status();
+    }
+}
+
+#[test]
+fn a_full_disk_holds_frames_back_until_it_frees_and_a_lost_key_stops_the_cloud() {
+    if !runs_as_root("mounts a tmpfs") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    sim_office(&d.join("office"), 1, 40);
+    let disk = Tmpfs::mount(&d.join("disk"), "64m");
+    let endpoint = planloc_config::session::free_loopback_endpoint().unwrap();
+    fs::write(
+        d.join("cloud.toml"),
+        format!(
+            "[fleet]\nname = \"faults\"\n[fleet.zenoh]\nlisten = [\"{endpoint}\"]\n\
+             [cloud]\ndata_dir = \"disk/cloud\"\nsigning_key = \"keys/signing.key\"\n\
+             [rounds]\nmin_new_frames = 30\n\
+             [training]\ninput_height = 64\ninput_width = 64\nmax_epochs = 1\nbatch_size = 4\n"
+        ),
+    )
+    .unwrap();
+    fs::write(
+        d.join("robot.toml"),
+        format!(
+            "[fleet]\nname = \"faults\"\n[fleet.zenoh]\nconnect = [\"{endpoint}\"]\n\
+             [robot]\nid = \"robot-1\"\ndata_dir = \"robot-1\"\nfloorplan = \"office/floorplan.ply\"\n\
+             cloud_public_key = \"keys/signing.key.pub\"\n\
+             [segmentation]\ninput_height = 64\ninput_width = 64\n\
+             [pseudolabel]\nevery_nth_frame = 1\n[outbox]\nresend_after_secs = 0.5\n"
+        ),
+    )
+    .unwrap();
+    let edge = |log: &str, flush_secs: &str| {
+        let report_name = format!("{log}.json");
+        let args = [
+            "edge",
+            "--config",
+            "robot.toml",
+            "--bag",
+            "office/drive-0",
+            "--pace",
+            "fastest",
+            "--flush-secs",
+            flush_secs,
+            "--report",
+            &report_name,
+        ];
+        let status = Node::start(None, d, log, &args).exit_status(Duration::from_secs(300));
+        assert!(status.success(), "{log}: {status}");
+        report(d, &report_name)
+    };
+
+    let mut cloud = Node::start(None, d, "cloud-1", &["cloud", "--config", "cloud.toml"]);
+    cloud.wait_for("cloud running", Duration::from_secs(60));
+    let first = edge("robot-a", "60");
+    assert_eq!(first["outbox"]["flushed"], true, "{first}");
+    cloud.wait_for(": version 1 from", Duration::from_secs(300));
+
+    // The disk fills (a file takes what is left): frames are not stored, so not acked, and the
+    // robot keeps them.
+    let filler = d.join("disk/filler");
+    let _ = Command::new("dd").args(["if=/dev/zero", &format!("of={}", filler.display()), "bs=64k"]).output();
+    let second = edge("robot-b", "5");
+    assert_eq!(second["outbox"]["flushed"], false, "frames were acked on a full disk: {second}");
+    let held_back = second["outbox"]["depth"].as_u64().unwrap();
+    assert!(held_back > 0);
+    cloud.wait_for("not stored for now", Duration::from_secs(10));
+
+    // Freed: the robot's next run delivers what was held back, and its own frames.
+    fs::remove_file(&filler).unwrap();
+    let third = edge("robot-c", "60");
+    assert_eq!(third["outbox"]["flushed"], true, "{third}");
+    assert_eq!(third["outbox"]["dead_letters"], 0);
+    cloud.sigterm();
+
+    // Every frame the robot numbered is stored, once.
+    let stats =
+        Command::new(PLANLOC).args(["cloud", "stats", "--config", "cloud.toml"]).current_dir(d).output().unwrap();
+    assert!(stats.status.success(), "{}", String::from_utf8_lossy(&stats.stderr));
+    let stats: serde_json::Value = serde_json::from_slice(&stats.stdout).unwrap();
+    let produced = third["outbox"]["next_seq"].as_u64().unwrap() - 1;
+    let robots = stats["robots"].as_array().unwrap();
+    assert_eq!(robots.len(), 1, "{stats}");
+    assert_eq!(robots[0]["frames"].as_u64(), Some(produced), "{stats}");
+    assert_eq!(robots[0]["highest_seq"].as_u64(), Some(produced), "{stats}");
+    eprintln!("{produced} frames produced and stored; {held_back} held back while the disk was full");
+
+    // The signing key is lost: the cloud refuses to start (its versions could not be signed
+    // for again). Restored: it starts, and a robot still verifies its version.
+    let key = d.join("keys/signing.key");
+    fs::rename(&key, d.join("keys/signing.key.saved")).unwrap();
+    let refused = Node::start(None, d, "cloud-2", &["cloud", "--config", "cloud.toml"]);
+    let status = refused.exit_status(Duration::from_secs(60));
+    assert!(!status.success());
+    assert!(!key.exists(), "a new key was made behind the operator's back");
+    let log = fs::read_to_string(d.join("cloud-2.log")).unwrap();
+    assert!(log.contains("--new-signing-key"), "the error does not say what to do: {log}");
+    fs::rename(d.join("keys/signing.key.saved"), &key).unwrap();
+    let mut cloud = Node::start(None, d, "cloud-3", &["cloud", "--config", "cloud.toml"]);
+    cloud.wait_for("cloud running", Duration::from_secs(60));
+    let fourth = edge("robot-d", "60");
+    assert!(fourth["model_version"].as_u64().is_some_and(|v| v >= 1), "no version verified: {fourth}");
+    cloud.sigterm();
+    drop(disk);
 }
