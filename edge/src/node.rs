@@ -586,7 +586,6 @@ fn fetch_weights(session: &zenoh::Session, fleet: &str, manifest: &ModelManifest
     }
 }
 
-/// Takes manifests as they come, newest wins: checks, fetches, loads and swaps in.
 /// How often a robot asks the cloud for its newest manifest, besides hearing announcements: a
 /// robot that was cut off when a version was announced, or that started before the cloud could
 /// answer, still catches up.
@@ -594,6 +593,8 @@ const MANIFEST_POLL: Duration = Duration::from_secs(30);
 /// Until the cloud first answers, the robot asks this often.
 const MANIFEST_POLL_UNANSWERED: Duration = Duration::from_secs(2);
 
+/// Takes manifests as they come (announced, or the answer to a poll), newest wins: checks,
+/// fetches, loads and swaps in.
 fn run_updater(shared: &Shared, cloud_key: Option<VerifyingKey>, manifests: mpsc::Receiver<(ModelManifest, f64)>) {
     let (mut answered, mut next_poll) = (false, Instant::now());
     while !shared.stop.load(Ordering::Relaxed) {
