@@ -36,7 +36,7 @@ pub struct DemoArgs {
     /// outboxes, report.json and plot.png. The pretrained model is kept for the next run.
     #[arg(long, default_value = "planloc-demo")]
     out: PathBuf,
-    /// A small run of about two minutes (tiny images, few scans).
+    /// A small run of under a minute (tiny images, few scans): a check that everything works.
     #[arg(long)]
     quick: bool,
     /// Continual-learning strategy of the cloud.

@@ -131,8 +131,9 @@ fn usage_error(err: clap::Error) -> ExitCode {
 fn init_logging() {
     use std::io::IsTerminal;
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        // Zenoh says at info what only matters when debugging the network (ids, endpoints).
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+        // Zenoh says at info what only matters when debugging the network (ids, endpoints), and
+        // warns at every peer's start that gossip is off, which planloc's config does on purpose.
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh::net::routing::hat::peer=error"));
     // Colour only on a terminal: in a file or a pipe the escape codes are noise. NO_COLOR too.
     let colour = std::io::stderr().is_terminal() && std::env::var_os("NO_COLOR").is_none_or(|v| v.is_empty());
     tracing_subscriber::fmt()

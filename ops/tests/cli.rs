@@ -309,3 +309,28 @@ fn the_router_refuses_a_config_that_is_not_a_router() {
     let result = planloc(&["config", "check", "--kind", "router", &config_file("router.toml")]);
     assert!(result.status.success(), "{}", String::from_utf8_lossy(&result.stderr));
 }
+
+#[test]
+fn the_quick_demo_runs_the_whole_loop_and_writes_its_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let result = planloc(&["demo", "--quick", "--out", out.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert!(result.status.success(), "{stderr}");
+    assert!(!stderr.contains("WARN Gossip") && !stderr.contains("Using ZID"), "Zenoh's start-up noise: {stderr}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    for building in ["garage", "office"] {
+        for segmentation in ["none", "pretrained", "self_improving"] {
+            let row = &report["buildings"][building][segmentation];
+            assert!(row["scans"].as_u64().is_some_and(|n| n > 0), "{building} {segmentation}: {row}");
+            assert_eq!(row["unnoticed_losses"], 0, "{building} {segmentation}: {row}");
+        }
+    }
+    // Both robots ended on a version the cloud trained and pushed.
+    for robot in report["robots"].as_array().unwrap() {
+        let versions = robot["model_versions"].as_array().unwrap();
+        assert!(versions.last().is_some_and(|v| v.as_u64().is_some_and(|v| v >= 1)), "{robot}");
+    }
+    assert!(out.join("plot.png").is_file());
+}
