@@ -92,6 +92,8 @@ struct Shared {
     highest_version: Mutex<HighestVersion>,
     /// When each unacked frame of this run was queued, and how long acks took.
     ack_times: Mutex<AckTimes>,
+    /// The cloud has answered a manifest poll and the updater has acted on the answer.
+    caught_up: AtomicBool,
     stop: AtomicBool,
 }
 
@@ -215,6 +217,7 @@ impl EdgeNode {
             resend: Mutex::new(ResendPacer::new(config.outbox.resend_after_secs)),
             highest_version: Mutex::new(HighestVersion::open(&config.robot.data_dir.join("highest_model_version"))?),
             ack_times: Mutex::new(AckTimes::default()),
+            caught_up: AtomicBool::new(false),
             stop: AtomicBool::new(false),
         });
         let (fleet, robot) = (shared.fleet.clone(), shared.robot.clone());
@@ -302,6 +305,19 @@ impl EdgeNode {
     /// Goes back to the model before the current one.
     pub fn rollback(&self) -> bool {
         self.shared.models.rollback()
+    }
+
+    /// Waits until the cloud has told the robot its newest version and the robot runs it (or
+    /// refused it); false if `timeout` passed first (no cloud, or a slow one).
+    pub fn wait_for_newest_model(&self, timeout: Duration) -> bool {
+        let deadline = Instant::now() + timeout;
+        while !self.shared.caught_up.load(Ordering::Relaxed) {
+            if Instant::now() >= deadline {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        true
     }
 
     /// Seconds from each announcement to the swap it led to, of the updates the robot ran.
@@ -598,6 +614,10 @@ const MANIFEST_POLL_UNANSWERED: Duration = Duration::from_secs(2);
 fn run_updater(shared: &Shared, cloud_key: Option<VerifyingKey>, manifests: mpsc::Receiver<(ModelManifest, f64)>) {
     let (mut answered, mut next_poll) = (false, Instant::now());
     while !shared.stop.load(Ordering::Relaxed) {
+        // An answer is acted on (swapped in, or refused) within the iteration that polled it.
+        if answered {
+            shared.caught_up.store(true, Ordering::Relaxed);
+        }
         let running = shared.models.version();
         let highest = lock(&shared.highest_version).version();
         let mut burst: Vec<(ModelManifest, f64)> = Vec::new();

@@ -46,6 +46,10 @@ pub struct EdgeArgs {
     /// end.
     #[arg(long)]
     report: Option<PathBuf>,
+    /// Before the first mission, wait up to this many seconds for the cloud's newest model
+    /// (0: start at once, and take it when it comes).
+    #[arg(long, default_value_t = 0.0)]
+    wait_for_model_secs: f64,
     /// Run the bags again and again, in order, until this many seconds have passed (the
     /// mission in progress then ends); without it each bag runs once. For soak tests.
     #[arg(long)]
@@ -68,6 +72,14 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
         PaceArg::Recorded => Pace::Recorded,
         PaceArg::Fastest => Pace::Fastest,
     };
+    if args.wait_for_model_secs > 0.0 && !robot.wait_for_newest_model(Duration::from_secs_f64(args.wait_for_model_secs))
+    {
+        tracing::warn!(
+            "no answer from the cloud in {} s: starting with model {:?}",
+            args.wait_for_model_secs,
+            robot.model_version()
+        );
+    }
     let mut missions = Vec::new();
     let started = std::time::Instant::now();
     let live_heap_mb_start = crate::heap::live_heap_mb();

@@ -347,7 +347,8 @@ fn a_fleet_across_namespaces_survives_a_partition_router_and_cloud_kills_and_att
     let mut cloud = Node::start_in(&network, "cloud", d, "cloud-1", &["cloud", "--config", "cloud.toml"]);
     cloud.wait_for("cloud running", Duration::from_secs(60));
 
-    let edge = |node: &str, config: &str, log: &str, bag: &str, pace: &str, flush_secs: &str| {
+    // `wait_secs`: how long the robot waits for the cloud's newest model before it drives.
+    let edge = |node: &str, config: &str, log: &str, bag: &str, pace: &str, flush_secs: &str, wait_secs: &str| {
         let report = format!("{log}.json");
         Node::start_in(
             &network,
@@ -364,13 +365,15 @@ fn a_fleet_across_namespaces_survives_a_partition_router_and_cloud_kills_and_att
                 pace,
                 "--flush-secs",
                 flush_secs,
+                "--wait-for-model-secs",
+                wait_secs,
                 "--report",
                 &report,
             ],
         )
     };
-    let mut robot_1 = edge("r1", "robot-1.toml", "robot-1", "office/drive-0", "recorded", "120");
-    let mut robot_2 = edge("r2", "robot-2.toml", "robot-2a", "office/drive-1", "recorded", "120");
+    let mut robot_1 = edge("r1", "robot-1.toml", "robot-1", "office/drive-0", "recorded", "120", "0");
+    let mut robot_2 = edge("r2", "robot-2.toml", "robot-2a", "office/drive-1", "recorded", "120", "0");
     robot_1.wait_for("100 scans:", Duration::from_secs(60));
     robot_2.wait_for("100 scans:", Duration::from_secs(60));
 
@@ -412,17 +415,17 @@ fn a_fleet_across_namespaces_survives_a_partition_router_and_cloud_kills_and_att
 
     // 3. Attacks: an unenrolled certificate, and a fleet certificate speaking for another robot.
     for (config, log) in [("robot-3.toml", "robot-3"), ("impostor.toml", "impostor")] {
-        let attacker = edge("r3", config, log, "short/drive-0", "fastest", "5");
+        let attacker = edge("r3", config, log, "short/drive-0", "fastest", "5", "0");
         attacker.finish(Duration::from_secs(120));
         let outbox = &report(d, &format!("{log}.json"))["outbox"];
         assert_eq!(outbox["flushed"], false, "{log}'s frames were acked: {outbox}");
     }
 
     // 4. robot-2 SIGKILLed mid-mission, then run again with the same data.
-    let mut robot_2 = edge("r2", "robot-2.toml", "robot-2b", "office/drive-1", "fastest", "60");
+    let mut robot_2 = edge("r2", "robot-2.toml", "robot-2b", "office/drive-1", "fastest", "60", "0");
     robot_2.wait_for("100 scans:", Duration::from_secs(120));
     robot_2.sigkill();
-    let robot_2 = edge("r2", "robot-2.toml", "robot-2c", "short/drive-0", "fastest", "120");
+    let robot_2 = edge("r2", "robot-2.toml", "robot-2c", "short/drive-0", "fastest", "120", "0");
     robot_2.finish(Duration::from_secs(300));
     assert_eq!(report(d, "robot-2c.json")["outbox"]["flushed"], true);
 
@@ -441,7 +444,7 @@ fn a_fleet_across_namespaces_survives_a_partition_router_and_cloud_kills_and_att
     fs::write(d.join("cloud.toml"), cloud_toml(&network, 1_000_000)).unwrap();
     let mut cloud = Node::start_in(&network, "cloud", d, "cloud-5", &["cloud", "--config", "cloud.toml"]);
     cloud.wait_for("cloud running", Duration::from_secs(60));
-    let robot_2 = edge("r2", "robot-2.toml", "robot-2d", "short/drive-0", "fastest", "60");
+    let robot_2 = edge("r2", "robot-2.toml", "robot-2d", "short/drive-0", "fastest", "60", "60");
     robot_2.finish(Duration::from_secs(300));
     let robot_2_end = report(d, "robot-2d.json");
     assert_eq!(robot_2_end["model_version"], 1, "{robot_2_end}");
@@ -458,7 +461,7 @@ fn a_fleet_across_namespaces_survives_a_partition_router_and_cloud_kills_and_att
     assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "2");
     let mut cloud = Node::start_in(&network, "cloud", d, "cloud-6", &["cloud", "--config", "cloud.toml"]);
     cloud.wait_for("cloud running", Duration::from_secs(60));
-    let robot_2 = edge("r2", "robot-2.toml", "robot-2e", "short/drive-0", "fastest", "60");
+    let robot_2 = edge("r2", "robot-2.toml", "robot-2e", "short/drive-0", "fastest", "60", "60");
     robot_2.finish(Duration::from_secs(300));
     cloud.sigterm();
     router.sigterm();
@@ -550,7 +553,7 @@ fn a_full_disk_holds_frames_back_until_it_frees_and_a_lost_key_stops_the_cloud()
         ),
     )
     .unwrap();
-    let edge = |log: &str, flush_secs: &str| {
+    let edge = |log: &str, flush_secs: &str, wait_secs: &str| {
         let report_name = format!("{log}.json");
         let args = [
             "edge",
@@ -562,6 +565,8 @@ fn a_full_disk_holds_frames_back_until_it_frees_and_a_lost_key_stops_the_cloud()
             "fastest",
             "--flush-secs",
             flush_secs,
+            "--wait-for-model-secs",
+            wait_secs,
             "--report",
             &report_name,
         ];
@@ -572,7 +577,7 @@ fn a_full_disk_holds_frames_back_until_it_frees_and_a_lost_key_stops_the_cloud()
 
     let mut cloud = Node::start(None, d, "cloud-1", &["cloud", "--config", "cloud.toml"]);
     cloud.wait_for("cloud running", Duration::from_secs(60));
-    let first = edge("robot-a", "60");
+    let first = edge("robot-a", "60", "0");
     assert_eq!(first["outbox"]["flushed"], true, "{first}");
     cloud.wait_for(": version 1 from", Duration::from_secs(300));
 
@@ -580,7 +585,7 @@ fn a_full_disk_holds_frames_back_until_it_frees_and_a_lost_key_stops_the_cloud()
     // robot keeps them.
     let filler = d.join("disk/filler");
     let _ = Command::new("dd").args(["if=/dev/zero", &format!("of={}", filler.display()), "bs=64k"]).output();
-    let second = edge("robot-b", "5");
+    let second = edge("robot-b", "5", "0");
     assert_eq!(second["outbox"]["flushed"], false, "frames were acked on a full disk: {second}");
     let held_back = second["outbox"]["depth"].as_u64().unwrap();
     assert!(held_back > 0);
@@ -588,7 +593,7 @@ fn a_full_disk_holds_frames_back_until_it_frees_and_a_lost_key_stops_the_cloud()
 
     // Freed: the robot's next run delivers what was held back, and its own frames.
     fs::remove_file(&filler).unwrap();
-    let third = edge("robot-c", "60");
+    let third = edge("robot-c", "60", "0");
     assert_eq!(third["outbox"]["flushed"], true, "{third}");
     assert_eq!(third["outbox"]["dead_letters"], 0);
     cloud.sigterm();
@@ -618,7 +623,7 @@ fn a_full_disk_holds_frames_back_until_it_frees_and_a_lost_key_stops_the_cloud()
     fs::rename(d.join("keys/signing.key.saved"), &key).unwrap();
     let mut cloud = Node::start(None, d, "cloud-3", &["cloud", "--config", "cloud.toml"]);
     cloud.wait_for("cloud running", Duration::from_secs(60));
-    let fourth = edge("robot-d", "60");
+    let fourth = edge("robot-d", "60", "60");
     assert!(fourth["model_version"].as_u64().is_some_and(|v| v >= 1), "no version verified: {fourth}");
     cloud.sigterm();
     drop(disk);
