@@ -307,8 +307,8 @@ impl EdgeNode {
         self.shared.models.rollback()
     }
 
-    /// Waits until the cloud has told the robot its newest version and the robot runs it (or
-    /// refused it); false if `timeout` passed first (no cloud, or a slow one).
+    /// Waits until the cloud has told the robot its newest version and the robot runs it; false
+    /// if `timeout` passed first (no cloud, a slow one, or a version the robot refuses).
     pub fn wait_for_newest_model(&self, timeout: Duration) -> bool {
         let deadline = Instant::now() + timeout;
         while !self.shared.caught_up.load(Ordering::Relaxed) {
@@ -613,17 +613,19 @@ const MANIFEST_POLL_UNANSWERED: Duration = Duration::from_secs(2);
 /// fetches, loads and swaps in.
 fn run_updater(shared: &Shared, cloud_key: Option<VerifyingKey>, manifests: mpsc::Receiver<(ModelManifest, f64)>) {
     let (mut answered, mut next_poll) = (false, Instant::now());
+    // The newest version the cloud named in a poll.
+    let mut newest_heard: Option<u64> = None;
     while !shared.stop.load(Ordering::Relaxed) {
-        // An answer is acted on (swapped in, or refused) within the iteration that polled it.
-        if answered {
-            shared.caught_up.store(true, Ordering::Relaxed);
-        }
         let running = shared.models.version();
         let highest = lock(&shared.highest_version).version();
+        if newest_heard.is_some_and(|v| running.unwrap_or(0).max(highest) >= v) {
+            shared.caught_up.store(true, Ordering::Relaxed);
+        }
         let mut burst: Vec<(ModelManifest, f64)> = Vec::new();
         if Instant::now() >= next_poll {
             let polled = query_manifest(&shared.session, &shared.fleet);
             answered |= polled.is_some();
+            newest_heard = polled.as_ref().map(|m| m.version).or(newest_heard);
             next_poll = Instant::now() + if answered { MANIFEST_POLL } else { MANIFEST_POLL_UNANSWERED };
             // The version it runs (or has run) comes back on every poll: not news.
             let news = polled.filter(|m| m.version > running.unwrap_or(0).max(highest));
@@ -644,10 +646,12 @@ fn run_updater(shared: &Shared, cloud_key: Option<VerifyingKey>, manifests: mpsc
         }
         let Some(chosen) = choice.chosen else { continue };
         let (manifest, announced_secs) = chosen;
+        let mut fetch_failed = false;
         let outcome = (|| -> Result<(), String> {
             let key = cloud_key.as_ref().ok_or("no cloud public key configured (robot.cloud_public_key)")?;
             check_manifest(&manifest, key, &shared.fleet).map_err(|e| e.to_string())?;
-            let weights = fetch_weights(&shared.session, &shared.fleet, &manifest)?;
+            let weights =
+                fetch_weights(&shared.session, &shared.fleet, &manifest).inspect_err(|_| fetch_failed = true)?;
             let segmenter = load_bundle(&manifest, &weights).map_err(|e: Refused| e.to_string())?;
             if shared.gate.enabled {
                 let recent: Vec<GateFrame> = lock(&shared.recent).iter().cloned().collect();
@@ -674,6 +678,10 @@ fn run_updater(shared: &Shared, cloud_key: Option<VerifyingKey>, manifests: mpsc
             shared.models.install(Installed { version: Some(manifest.version), segmenter: Arc::new(segmenter) });
             Ok(())
         })();
+        if fetch_failed {
+            // Most likely the network or a busy cloud: ask again soon, not in MANIFEST_POLL.
+            next_poll = Instant::now() + MANIFEST_POLL_UNANSWERED;
+        }
         match &outcome {
             Ok(()) => tracing::info!("{}: running model version {}", shared.robot, manifest.version),
             Err(e) => tracing::warn!(

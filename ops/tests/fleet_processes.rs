@@ -447,7 +447,10 @@ fn a_fleet_across_namespaces_survives_a_partition_router_and_cloud_kills_and_att
     let robot_2 = edge("r2", "robot-2.toml", "robot-2d", "short/drive-0", "fastest", "60", "60");
     robot_2.finish(Duration::from_secs(300));
     let robot_2_end = report(d, "robot-2d.json");
-    assert_eq!(robot_2_end["model_version"], 1, "{robot_2_end}");
+    let logs = |names: &[&str]| -> String {
+        names.iter().map(|n| format!("\n--- {n}:\n{}", fs::read_to_string(d.join(n)).unwrap_or_default())).collect()
+    };
+    assert_eq!(robot_2_end["model_version"], 1, "{robot_2_end}{}", logs(&["robot-2d.log", "cloud-5.log"]));
 
     // 7. `planloc cloud rollback --to 1` with the cloud stopped: version 2 carries version 1's
     // weights, and a robot that ran version 1 takes it.
