@@ -183,21 +183,39 @@ fn same_type(a: &str, b: &str) -> bool {
 /// `MessageStream` trusts record lengths, so a corrupt length inside a chunk would make it
 /// allocate exabytes; this bounds every record by what the file could plausibly hold.
 fn scan_messages(file: &[u8], mut on_message: impl FnMut(mcap::Message<'static>)) -> Result<(), mcap::McapError> {
-    use mcap::sans_io::{MessageReadEvent, MessageReader};
-    let mut reader = MessageReader::new_with_options(scan_options(file));
-    let mut offset = 0;
-    while let Some(event) = reader.next_event() {
-        match event? {
-            MessageReadEvent::ReadRequest(need) => {
-                let n = need.min(file.len() - offset);
-                reader.insert(n).copy_from_slice(&file[offset..offset + n]);
-                reader.notify_read(n);
-                offset += n;
-            }
-            MessageReadEvent::Message(message) => on_message(message),
-        }
+    let mut messages = LinearMessages::new(file);
+    while let Some(message) = messages.next(file) {
+        on_message(message?);
     }
     Ok(())
+}
+
+/// A file's messages in file order, read by mcap's sans-io reader from the mapped bytes.
+struct LinearMessages {
+    reader: mcap::sans_io::MessageReader,
+    offset: usize,
+}
+
+impl LinearMessages {
+    fn new(file: &[u8]) -> LinearMessages {
+        LinearMessages { reader: mcap::sans_io::MessageReader::new_with_options(scan_options(file)), offset: 0 }
+    }
+
+    fn next(&mut self, file: &[u8]) -> Option<Result<mcap::Message<'static>, mcap::McapError>> {
+        use mcap::sans_io::MessageReadEvent;
+        loop {
+            match self.reader.next_event()? {
+                Err(e) => return Some(Err(e)),
+                Ok(MessageReadEvent::ReadRequest(need)) => {
+                    let n = need.min(file.len() - self.offset);
+                    self.reader.insert(n).copy_from_slice(&file[self.offset..self.offset + n]);
+                    self.reader.notify_read(n);
+                    self.offset += n;
+                }
+                Ok(MessageReadEvent::Message(message)) => return Some(Ok(message)),
+            }
+        }
+    }
 }
 
 /// How a file without a usable summary is read: every record bounded by what the file could
@@ -498,8 +516,7 @@ type ScannedMessage = (u64, u64, u16, Vec<u8>);
 
 /// The linear scan of a file without a usable summary, sorted within [`MAX_REORDER_BYTES`].
 struct Scan {
-    reader: mcap::sans_io::MessageReader,
-    offset: usize,
+    messages: LinearMessages,
     topic: Option<String>,
     window: std::collections::BinaryHeap<Scanned>,
     window_bytes: usize,
@@ -511,8 +528,7 @@ struct Scan {
 impl Scan {
     fn new(file: &[u8], topic: Option<&str>, max_window_bytes: usize) -> Scan {
         Scan {
-            reader: mcap::sans_io::MessageReader::new_with_options(scan_options(file)),
-            offset: 0,
+            messages: LinearMessages::new(file),
             topic: topic.map(str::to_owned),
             window: Default::default(),
             window_bytes: 0,
@@ -524,31 +540,17 @@ impl Scan {
 
     /// The next message by log time among the window's: (log, publish, channel, data).
     fn next(&mut self, file: &[u8]) -> Option<Result<ScannedMessage, mcap::McapError>> {
-        use mcap::sans_io::MessageReadEvent;
         while !self.ended && self.window_bytes < self.max_window_bytes {
-            match self.reader.next_event() {
+            match self.messages.next(file) {
                 None => self.ended = true,
                 Some(Err(e)) => return Some(Err(e)),
-                Some(Ok(MessageReadEvent::ReadRequest(need))) => {
-                    let n = need.min(file.len() - self.offset);
-                    self.reader.insert(n).copy_from_slice(&file[self.offset..self.offset + n]);
-                    self.reader.notify_read(n);
-                    self.offset += n;
+                Some(Ok(m)) if self.topic.as_deref().is_none_or(|t| t == m.channel.topic) => {
+                    let data = m.data.into_owned();
+                    self.window_bytes += data.len();
+                    self.read += 1;
+                    self.window.push(std::cmp::Reverse((m.log_time, self.read, m.publish_time, m.channel.id, data)));
                 }
-                Some(Ok(MessageReadEvent::Message(m))) => {
-                    if self.topic.as_deref().is_none_or(|t| t == m.channel.topic) {
-                        let data = m.data.into_owned();
-                        self.window_bytes += data.len();
-                        self.read += 1;
-                        self.window.push(std::cmp::Reverse((
-                            m.log_time,
-                            self.read,
-                            m.publish_time,
-                            m.channel.id,
-                            data,
-                        )));
-                    }
-                }
+                Some(Ok(_)) => {}
             }
         }
         let std::cmp::Reverse((log_time, _, publish_time, channel_id, data)) = self.window.pop()?;
@@ -728,7 +730,7 @@ mod scan_tests {
             assert!(scan.window_bytes <= 5_000 + 1000, "the window grew to {} bytes", scan.window_bytes);
             order.push(message.unwrap().0);
             if order.len() == 1 {
-                assert!(scan.offset < bytes.len() / 2, "the first message waited for the whole file");
+                assert!(scan.messages.offset < bytes.len() / 2, "the first message waited for the whole file");
             }
         }
         // Pairs come sorted; the earliest message, written last, comes as soon as it is in the

@@ -465,11 +465,9 @@ fn train_round(shared: &Shared, floorplan: &FloorplanId) -> Result<Round, CloudE
     let frames = current.len() + holdout.len();
     let memory = memory_for_strategy(&shared.config.continual, past, shared.config.training.seed);
     let train = adaptation_config(&shared.config.training);
+    // A stop (shutdown) ends the stage between two batches, through `cancel`.
     let data = StageData { current: &current, holdout: &holdout, memory: &memory, cancel: Some(&shared.stop) };
-    let stop = |_: &crate::stage::StageEpoch| {
-        if shared.stop.load(Ordering::Relaxed) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
-    };
-    let (model, report) = run_stage(model, data, &shared.config.continual, &train, &mut { stop })?;
+    let (model, report) = run_stage(model, data, &shared.config.continual, &train, &mut |_| ControlFlow::Continue(()))?;
     if shared.stop.load(Ordering::Relaxed) {
         // Shutting down mid-round: no half-trained version. The frames stay due (a restarted
         // cloud counts them again from the store).

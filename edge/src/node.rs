@@ -612,8 +612,8 @@ const MANIFEST_POLL_UNANSWERED: Duration = Duration::from_secs(2);
 /// Takes manifests as they come (announced, or the answer to a poll), newest wins: checks,
 /// fetches, loads and swaps in.
 fn run_updater(shared: &Shared, cloud_key: Option<VerifyingKey>, manifests: mpsc::Receiver<(ModelManifest, f64)>) {
-    let (mut answered, mut next_poll) = (false, Instant::now());
-    // The newest version the cloud named in a poll.
+    let mut next_poll = Instant::now();
+    // The newest version the cloud named in a poll (`None`: it has not answered yet).
     let mut newest_heard: Option<u64> = None;
     while !shared.stop.load(Ordering::Relaxed) {
         let running = shared.models.version();
@@ -624,9 +624,8 @@ fn run_updater(shared: &Shared, cloud_key: Option<VerifyingKey>, manifests: mpsc
         let mut burst: Vec<(ModelManifest, f64)> = Vec::new();
         if Instant::now() >= next_poll {
             let polled = query_manifest(&shared.session, &shared.fleet);
-            answered |= polled.is_some();
             newest_heard = polled.as_ref().map(|m| m.version).or(newest_heard);
-            next_poll = Instant::now() + if answered { MANIFEST_POLL } else { MANIFEST_POLL_UNANSWERED };
+            next_poll = Instant::now() + if newest_heard.is_some() { MANIFEST_POLL } else { MANIFEST_POLL_UNANSWERED };
             // The version it runs (or has run) comes back on every poll: not news.
             let news = polled.filter(|m| m.version > running.unwrap_or(0).max(highest));
             burst.extend(news.map(|m| (m, shared.started.elapsed().as_secs_f64())));

@@ -83,12 +83,9 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
     let mut missions = Vec::new();
     let started = std::time::Instant::now();
     let live_heap_mb_start = crate::heap::live_heap_mb();
-    let rounds = match args.until_secs {
-        Some(_) => usize::MAX,
-        None => 1,
-    };
-    let bags = (0..rounds).flat_map(|_| args.bags.iter());
-    for bag in bags {
+    // Each bag once, or round and round until `--until-secs`.
+    let missions_to_run = if args.until_secs.is_some() { usize::MAX } else { args.bags.len() };
+    for bag in args.bags.iter().cycle().take(missions_to_run) {
         if args.until_secs.is_some_and(|s| started.elapsed().as_secs_f64() >= s) {
             break;
         }

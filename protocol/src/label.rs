@@ -155,7 +155,7 @@ mod tests {
         ihdr.extend_from_slice(&[8, 6, 0, 0, 0]);
         png.extend_from_slice(&13u32.to_be_bytes());
         png.extend_from_slice(&ihdr);
-        png.extend_from_slice(&crc32(&ihdr).to_be_bytes());
+        png.extend_from_slice(&crc32fast::hash(&ihdr).to_be_bytes());
         let err = load_png(&png).unwrap_err();
         assert!(matches!(err, image::ImageError::Limits(_)), "{err}");
     }
@@ -176,16 +176,5 @@ mod tests {
         let err = load_image(&jpeg).unwrap_err();
         assert!(matches!(err, image::ImageError::Limits(_)), "{err}");
         assert!(load_image(b"GIF89a, or anything else").is_err());
-    }
-
-    fn crc32(bytes: &[u8]) -> u32 {
-        let mut crc = 0xffff_ffffu32;
-        for &b in bytes {
-            crc ^= u32::from(b);
-            for _ in 0..8 {
-                crc = if crc & 1 == 1 { (crc >> 1) ^ 0xedb8_8320 } else { crc >> 1 };
-            }
-        }
-        !crc
     }
 }

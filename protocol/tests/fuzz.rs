@@ -193,21 +193,10 @@ fn fix_png_crcs(png: &mut [u8]) {
     while at + 12 <= png.len() {
         let len = u32::from_be_bytes(png[at..at + 4].try_into().unwrap()) as usize;
         let Some(end) = (at + 8).checked_add(len).filter(|&e| e + 4 <= png.len()) else { return };
-        let crc = crc32(&png[at + 4..end]);
+        let crc = crc32fast::hash(&png[at + 4..end]);
         png[end..end + 4].copy_from_slice(&crc.to_be_bytes());
         at = end + 4;
     }
-}
-
-fn crc32(bytes: &[u8]) -> u32 {
-    let mut crc = 0xffff_ffffu32;
-    for &b in bytes {
-        crc ^= u32::from(b);
-        for _ in 0..8 {
-            crc = if crc & 1 == 1 { (crc >> 1) ^ 0xedb8_8320 } else { crc >> 1 };
-        }
-    }
-    !crc
 }
 
 fn fuzz_png(inputs: u64) {
