@@ -102,7 +102,7 @@ impl IcpConfig {
 }
 
 /// Tracking health and recovery: when a robot knows it is lost and how it finds itself again
-/// (`planloc_edge::tracking`).
+/// (`planloc_edge::localise::tracking`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrackingConfig {

@@ -2,12 +2,17 @@
 //! ([`RouterConfig`]) and the fleet they share ([`FleetConfig`]), read from TOML.
 //!
 //! Every option has a default in code (the paper's values, see its appendix) and a doc comment;
-//! the files under `ops/config/` are those defaults written out. Unknown keys are errors, and so
+//! `config/defaults/*.toml` write every key out with a comment (`planloc config defaults`), and
+//! the files under `ops/config/` are working examples. Unknown keys are errors, and so
 //! are invalid values and missing files: [`load_edge`] and [`load_cloud`] either return a config
 //! that passed [`Validate`] or an error that names the file, the key and what is wrong.
 //! [`session::open_session`] opens the Zenoh session a fleet config describes.
+//!
+//! Start reading at [`load_edge`] and [`nodes::EdgeConfig`]; each section's type says what its
+//! keys mean.
 
 pub mod algorithms;
+pub mod defaults;
 pub mod fleet;
 pub mod nodes;
 pub mod session;
@@ -15,6 +20,7 @@ pub mod session;
 pub use algorithms::{
     ContinualConfig, Dof, IcpConfig, OnlineLearningConfig, PseudolabelConfig, Strategy, TrackingConfig, TrainingConfig,
 };
+pub use defaults::{CLOUD_DEFAULTS_TOML, EDGE_DEFAULTS_TOML, ROUTER_DEFAULTS_TOML};
 pub use fleet::{FleetConfig, TlsConfig, ZenohConfig, ZenohMode};
 pub use nodes::{
     CloudConfig, CloudNodeConfig, EdgeConfig, ModelGateConfig, OutboxConfig, RobotConfig, RoundConfig, RouterConfig,
@@ -102,13 +108,28 @@ where
     T: DeserializeOwned + Validate + ResolvePaths,
 {
     let mut config: T =
-        toml::from_str(text).map_err(|e| ConfigError::Parse { path: path.into(), message: e.to_string() })?;
+        toml::from_str(text).map_err(|e| ConfigError::Parse { path: path.into(), message: describe(text, &e) })?;
     config.resolve_paths(base_dir);
     config.validate().map_err(|problem| match problem.missing_file {
         Some(file) => ConfigError::MissingFile { path: path.into(), key: problem.key, file },
         None => ConfigError::Invalid { path: path.into(), key: problem.key, reason: problem.reason },
     })?;
     Ok(config)
+}
+
+/// A TOML error on one line: where (line, table, the line itself) and what is wrong. toml's own
+/// message spreads over several lines with a caret, and its first line names no key.
+fn describe(text: &str, error: &toml::de::Error) -> String {
+    let what = error.message().trim().replace('\n', " ");
+    let Some(before) = error.span().and_then(|span| text.get(..span.start)) else { return what };
+    let line_number = before.matches('\n').count() + 1;
+    let line = text.lines().nth(line_number - 1).unwrap_or("").trim();
+    let table = before.lines().rev().map(str::trim).find(|l| l.starts_with('['));
+    let shown: String = line.chars().take(80).collect();
+    match table {
+        Some(table) if table != line => format!("line {line_number} in {table}, `{shown}`: {what}"),
+        _ => format!("line {line_number}, `{shown}`: {what}"),
+    }
 }
 
 /// Reads, parses and validates a config file.

@@ -64,6 +64,18 @@ fn an_unknown_key_is_an_error_naming_the_key_and_file() {
 }
 
 #[test]
+fn a_toml_error_is_one_line_that_names_the_line_the_table_and_the_key() {
+    let text = "[robot]\nid = \"r1\"\n\n[icp]\ntrimmed_ratio = 0.8\nnormal_neighbours = \"ten\"\n";
+    let err = parse_edge(text).unwrap_err().to_string();
+    assert!(!err.contains('\n'), "{err}");
+    assert!(err.contains("robot.toml") && err.contains("line 6 in [icp]"), "{err}");
+    assert!(err.contains("normal_neighbours = \"ten\""), "{err}");
+    assert!(err.contains("invalid type"), "{err}");
+    let err = parse_edge("[icp]\nmin_pionts = 3\n").unwrap_err().to_string();
+    assert!(err.contains("line 2 in [icp]") && err.contains("unknown field `min_pionts`"), "{err}");
+}
+
+#[test]
 fn invalid_values_say_what_is_wrong() {
     let cases: &[(&str, &str)] = &[
         ("[pseudolabel]\ndistance_threshold_m = -0.1\n", "pseudolabel.distance_threshold_m"),
@@ -136,4 +148,146 @@ fn a_missing_file_is_named() {
     }
     let err = load_edge(Path::new("/no/such/robot.toml")).unwrap_err().to_string();
     assert!(err.contains("/no/such/robot.toml"), "{err}");
+}
+
+// The commented defaults files of `planloc config defaults` (config/defaults/*.toml).
+
+use serde::Serialize;
+use std::collections::BTreeSet;
+
+/// Each defaults file parses to exactly the config's `Default` (paths resolved the same way).
+fn assert_parses_to_default<T>(name: &str, text: &str)
+where
+    T: Default + DeserializeOwned + Validate + ResolvePaths + PartialEq + std::fmt::Debug,
+{
+    let base = Path::new("/nonexistent-base");
+    let mut expected = T::default();
+    expected.resolve_paths(base);
+    let parsed: T = parse(text, Path::new(name), base).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(parsed, expected, "{name} does not hold the defaults");
+}
+
+#[test]
+fn each_defaults_file_parses_to_the_default_config() {
+    assert_parses_to_default::<EdgeConfig>("edge.toml", EDGE_DEFAULTS_TOML);
+    assert_parses_to_default::<CloudConfig>("cloud.toml", CLOUD_DEFAULTS_TOML);
+    assert_parses_to_default::<RouterConfig>("router.toml", ROUTER_DEFAULTS_TOML);
+}
+
+/// The dotted path of every key in `table`, tables included: `fleet`, `fleet.zenoh`,
+/// `fleet.zenoh.mode`, ...
+fn dotted_keys(table: &toml::Table) -> BTreeSet<String> {
+    fn walk(table: &toml::Table, prefix: &str, keys: &mut BTreeSet<String>) {
+        for (key, value) in table {
+            let path = if prefix.is_empty() { key.clone() } else { format!("{prefix}.{key}") };
+            if let toml::Value::Table(inner) = value {
+                walk(inner, &path, keys);
+            }
+            keys.insert(path);
+        }
+    }
+    let mut keys = BTreeSet::new();
+    walk(table, "", &mut keys);
+    keys
+}
+
+/// The dotted keys of `config` written as TOML (an option that is `None` is left out).
+fn keys_of<T: Serialize>(config: &T) -> BTreeSet<String> {
+    dotted_keys(&toml::to_string(config).unwrap().parse().unwrap())
+}
+
+/// Those of `expected` that `text` (TOML) lacks.
+fn keys_missing(expected: &BTreeSet<String>, text: &str) -> Vec<String> {
+    let table: toml::Table = text.parse().unwrap_or_else(|e| panic!("{e}\n{text}"));
+    expected.difference(&dotted_keys(&table)).cloned().collect()
+}
+
+/// The file with its commented-out examples switched on: a comment line whose text is TOML on
+/// its own (`# key = value`, `# [table]`) becomes that text; prose stays a comment.
+fn uncomment(text: &str) -> String {
+    let is_toml = |rest: &str| rest.parse::<toml::Table>().is_ok_and(|table| !table.is_empty());
+    let lines: Vec<&str> = text
+        .lines()
+        .map(|line| match line.strip_prefix("# ") {
+            Some(rest) if is_toml(rest) => rest,
+            _ => line,
+        })
+        .collect();
+    lines.join("\n")
+}
+
+/// Every key of the default config is in the file, and with its examples uncommented the file
+/// has every key of `full` (a config with every option set) and still reads as a `T`.
+fn assert_holds_every_key<T: Serialize + DeserializeOwned + Default>(name: &str, text: &str, full: &T) {
+    assert!(keys_of(full).is_superset(&keys_of(&T::default())), "{name}: the reference lacks keys");
+    assert_eq!(keys_missing(&keys_of(&T::default()), text), Vec::<String>::new(), "{name} leaves these keys out");
+    let uncommented = uncomment(text);
+    if let Err(e) = toml::from_str::<T>(&uncommented) {
+        panic!("{name} with its examples uncommented: {e}\n{uncommented}");
+    }
+    assert_eq!(
+        keys_missing(&keys_of(full), &uncommented),
+        Vec::<String>::new(),
+        "{name} leaves these optional keys out, even commented"
+    );
+}
+
+/// `fleet` with TLS and access rules.
+fn fleet_with_every_option(mut fleet: FleetConfig) -> FleetConfig {
+    fleet.zenoh.tls = Some(TlsConfig {
+        root_ca_certificate: "ca.pem".into(),
+        certificate: "node.pem".into(),
+        private_key: "node.key".into(),
+        mutual: true,
+    });
+    fleet.zenoh.access_control = Some("acl.json5".into());
+    fleet
+}
+
+fn edge_with_every_option() -> EdgeConfig {
+    let mut edge = EdgeConfig::default();
+    edge.fleet = fleet_with_every_option(edge.fleet);
+    edge.robot.floorplan = Some("floorplan.ply".into());
+    edge.robot.cloud_public_key = Some("signing.key.pub".into());
+    edge.segmentation.initial_model = Some("pretrained.plnw".into());
+    edge.tracking.initial_pose = Some([1.0, 2.0, 0.0, 90.0]);
+    edge
+}
+
+fn cloud_with_every_option() -> CloudConfig {
+    let mut cloud = CloudConfig::default();
+    cloud.fleet = fleet_with_every_option(cloud.fleet);
+    cloud.cloud.initial_model = Some("pretrained.plnw".into());
+    cloud
+}
+
+fn router_with_every_option() -> RouterConfig {
+    let mut router = RouterConfig::default();
+    router.fleet = fleet_with_every_option(router.fleet);
+    router
+}
+
+#[test]
+fn each_defaults_file_holds_every_key_and_every_optional_key_commented_out() {
+    assert_holds_every_key("edge.toml", EDGE_DEFAULTS_TOML, &edge_with_every_option());
+    assert_holds_every_key("cloud.toml", CLOUD_DEFAULTS_TOML, &cloud_with_every_option());
+    assert_holds_every_key("router.toml", ROUTER_DEFAULTS_TOML, &router_with_every_option());
+}
+
+#[test]
+fn the_key_check_notices_a_key_or_an_optional_key_left_out() {
+    let without_key = EDGE_DEFAULTS_TOML.replace("min_direction_weight = 30.0\n", "");
+    let without_option = EDGE_DEFAULTS_TOML.replace("# mutual = true\n", "");
+    assert!(without_key != EDGE_DEFAULTS_TOML && without_option != EDGE_DEFAULTS_TOML);
+    assert_eq!(keys_missing(&keys_of(&EdgeConfig::default()), &without_key), ["icp.min_direction_weight"]);
+    assert_eq!(keys_missing(&keys_of(&EdgeConfig::default()), &without_option), Vec::<String>::new());
+    assert_eq!(
+        keys_missing(&keys_of(&edge_with_every_option()), &uncomment(&without_option)),
+        ["fleet.zenoh.tls.mutual"]
+    );
+    // Prose stays a comment; an example, table header included, is switched on.
+    assert_eq!(
+        uncomment("# Off: no TLS.\n# [fleet.zenoh.tls]\n# mutual = true"),
+        "# Off: no TLS.\n[fleet.zenoh.tls]\nmutual = true"
+    );
 }

@@ -12,7 +12,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use planloc_config::IcpConfig;
 use planloc_edge::floorplan::{PLAN_GRID_CELL_M, PLAN_GRID_REACH_M};
-use planloc_edge::icp::{estimate_normals, prepare_scan, register, subsample_by_density};
+use planloc_edge::localise::icp::{estimate_normals, prepare_scan, register, subsample_by_density};
 use planloc_mesh::MeshIndex;
 use rand::SeedableRng;
 use std::hint::black_box;
@@ -120,8 +120,8 @@ fn bench_icp(c: &mut Criterion) {
         normals.as_secs_f64() * 1e3,
         normals_one.as_secs_f64() * 1e3
     );
-    let tree_build = median_time(21, || drop(black_box(planloc_edge::kdtree::KdTree::new(&subsampled))));
-    let tree = planloc_edge::kdtree::KdTree::new(&subsampled);
+    let tree_build = median_time(21, || drop(black_box(planloc_edge::localise::kdtree::KdTree::new(&subsampled))));
+    let tree = planloc_edge::localise::kdtree::KdTree::new(&subsampled);
     let mut found = Vec::new();
     let knn = median_time(21, || {
         for p in &subsampled {
@@ -145,7 +145,7 @@ fn bench_icp(c: &mut Criterion) {
     let chained = |k: usize, runs: usize| {
         let mut found = Vec::new();
         median_time(runs, || {
-            let mut chain = planloc_edge::kdtree::ChainedQueries::default();
+            let mut chain = planloc_edge::localise::kdtree::ChainedQueries::default();
             for p in &subsampled {
                 chain.nearest(&tree, p, k, &mut found);
                 black_box(&found);

@@ -11,7 +11,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use planloc_config::{PseudolabelConfig, SensorTopics};
 use planloc_edge::floorplan::Floorplan;
-use planloc_edge::projection::LidarToCamera;
+use planloc_edge::localise::projection::LidarToCamera;
 use planloc_edge::pseudolabel::{
     LidarResolution, RgbImage, label_points_by_distance, project_points, pseudolabel_frame, slic_params,
 };

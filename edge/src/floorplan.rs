@@ -1,6 +1,6 @@
 //! The building plan a robot localises in: the mesh, its BVH and its floorplan ID.
 
-use crate::relocalise::WallMap;
+use crate::localise::relocalise::WallMap;
 use planloc_mesh::{MeshError, MeshIndex, load_mesh};
 use planloc_protocol::FloorplanId;
 use std::path::{Path, PathBuf};

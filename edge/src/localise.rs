@@ -1,18 +1,32 @@
-//! The localisation pipeline over a recording: segment, filter, track (ICP from the predicted
-//! pose, health, recovery: [`crate::tracking`]), and the report against ground truth where the
-//! bag has it, tails and unnoticed losses included.
+//! Localisation in the floorplan, scan by scan. The parts, each plain functions on plain data:
+//! [`icp`] (point-to-plane registration against the plan, through [`kdtree`] normals),
+//! [`filter`] (only background points go into ICP), [`projection`] (LiDAR points into camera
+//! pixels, to read the segmentation at each point), [`tracking`] (ICP from the predicted pose,
+//! a health score per scan, recovery when lost) and [`relocalise`] (the search over x, y and
+//! yaw that finds the robot with no pose to start from).
+//!
+//! This file is the pipeline over a recording: segment, filter, track, and the report against
+//! ground truth where the bag has it, tails and unnoticed losses included. Start reading at
+//! [`localise_bag`], then [`tracking::Localiser::localise`].
 
-use crate::filter::{MaskView, keep_background};
+pub mod filter;
+pub mod icp;
+pub mod kdtree;
+pub mod projection;
+pub mod relocalise;
+pub mod tracking;
+
 use crate::floorplan::Floorplan;
 use crate::segmenter::ModelSegmenter;
 use crate::sensors::{BagSensors, SensorFrame};
-pub use crate::tracking::Localiser;
-use crate::tracking::{Relocalisation, ScanHealth, TrackingError, TrackingState};
+use filter::{MaskView, keep_background};
 use nalgebra::Isometry3;
 use planloc_config::{IcpConfig, TrackingConfig};
 use serde::Serialize;
 use std::sync::Arc;
 use std::time::Instant;
+pub use tracking::Localiser;
+use tracking::{Relocalisation, ScanHealth, TrackingError, TrackingState};
 
 /// A pose farther than this from the truth is lost; one not flagged is an unnoticed loss.
 pub const LOSS_THRESHOLD_M: f64 = 0.3;
@@ -68,7 +82,7 @@ impl FramePose {
         let gt = self.gt_map_from_lidar?;
         let (_, _, yaw) = self.map_from_lidar.rotation.euler_angles();
         let (_, _, gt_yaw) = gt.rotation.euler_angles();
-        Some(crate::relocalise::normalise_angle(yaw - gt_yaw).abs().to_degrees())
+        Some(crate::localise::relocalise::normalise_angle(yaw - gt_yaw).abs().to_degrees())
     }
 
     /// A pose more than [`LOSS_THRESHOLD_M`] from the truth that its health did not flag.

@@ -4,13 +4,13 @@
 //! the node and offline evaluation share one pipeline.
 
 use crate::floorplan::Floorplan;
+use crate::localise::tracking::TrackingState;
 use crate::localise::{
     FramePose, LocaliseError, Localiser, Stats, TrackingSummary, TrackingTally, keep_background_by_masks,
     localise_frame,
 };
 use crate::pseudolabel::{CameraPseudolabel, RgbImage, pseudolabel_frame, resolution::LidarResolution};
 use crate::sensors::{BagSensors, CameraCalibration, CameraImage, SensorFrame};
-use crate::tracking::TrackingState;
 use crate::update::Installed;
 use nalgebra::Isometry3;
 use planloc_config::EdgeConfig;

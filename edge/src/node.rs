@@ -94,6 +94,8 @@ struct Shared {
     ack_times: Mutex<AckTimes>,
     /// The cloud has answered a manifest poll and the updater has acted on the answer.
     caught_up: AtomicBool,
+    /// What the updater has heard from the cloud, for a robot that waits for it.
+    polls: Mutex<PollStatus>,
     stop: AtomicBool,
 }
 
@@ -218,6 +220,7 @@ impl EdgeNode {
             highest_version: Mutex::new(HighestVersion::open(&config.robot.data_dir.join("highest_model_version"))?),
             ack_times: Mutex::new(AckTimes::default()),
             caught_up: AtomicBool::new(false),
+            polls: Mutex::new(PollStatus::default()),
             stop: AtomicBool::new(false),
         });
         let (fleet, robot) = (shared.fleet.clone(), shared.robot.clone());
@@ -307,17 +310,29 @@ impl EdgeNode {
         self.shared.models.rollback()
     }
 
-    /// Waits until the cloud has told the robot its newest version and the robot runs it; false
-    /// if `timeout` passed first (no cloud, a slow one, or a version the robot refuses).
-    pub fn wait_for_newest_model(&self, timeout: Duration) -> bool {
+    /// Waits until the cloud has told the robot its newest version and the robot runs it. If
+    /// `timeout` passes first (no cloud, a slow one, or a version the robot refuses), says what
+    /// the robot heard and why it does not run the newest version.
+    pub fn wait_for_newest_model(&self, timeout: Duration) -> Result<(), String> {
         let deadline = Instant::now() + timeout;
         while !self.shared.caught_up.load(Ordering::Relaxed) {
             if Instant::now() >= deadline {
-                return false;
+                let polls = lock(&self.shared.polls).clone();
+                let last_try = lock(&self.shared.events).last().and_then(|e| e.outcome.clone().err());
+                return Err(match polls.newest_heard {
+                    None => format!("the cloud answered none of {} manifest polls", polls.sent),
+                    Some(v) => format!(
+                        "the cloud names version {v} ({} of {} polls unanswered); the robot runs {:?}; last try: {}",
+                        polls.unanswered,
+                        polls.sent,
+                        self.model_version(),
+                        last_try.as_deref().unwrap_or("none")
+                    ),
+                });
             }
             std::thread::sleep(Duration::from_millis(50));
         }
-        true
+        Ok(())
     }
 
     /// Seconds from each announcement to the swap it led to, of the updates the robot ran.
@@ -609,25 +624,55 @@ const MANIFEST_POLL: Duration = Duration::from_secs(30);
 /// Until the cloud first answers, the robot asks this often.
 const MANIFEST_POLL_UNANSWERED: Duration = Duration::from_secs(2);
 
+/// The updater's manifest polls so far.
+#[derive(Debug, Clone, Default)]
+struct PollStatus {
+    sent: u64,
+    unanswered: u64,
+    /// The newest version the cloud named (`None`: it has not answered yet).
+    newest_heard: Option<u64>,
+}
+
+/// Whether a robot that runs `running` (`None`: its initial model) and once ran `highest` has
+/// caught up with the newest version the cloud named: it runs that version or a newer one, or
+/// the cloud's is older than one it ran (a cloud restored from an old backup; it refuses that).
+fn caught_up(newest_heard: u64, running: Option<u64>, highest: u64) -> bool {
+    running.unwrap_or(0) >= newest_heard || newest_heard < highest
+}
+
+/// Whether a polled version is worth fetching: newer than the running one and not older than
+/// the highest ever run (after a restart the robot runs its initial model, and fetches the
+/// version it ran before again).
+fn worth_fetching(version: u64, running: Option<u64>, highest: u64) -> bool {
+    version > running.unwrap_or(0) && version >= highest
+}
+
 /// Takes manifests as they come (announced, or the answer to a poll), newest wins: checks,
 /// fetches, loads and swaps in.
 fn run_updater(shared: &Shared, cloud_key: Option<VerifyingKey>, manifests: mpsc::Receiver<(ModelManifest, f64)>) {
     let mut next_poll = Instant::now();
-    // The newest version the cloud named in a poll (`None`: it has not answered yet).
-    let mut newest_heard: Option<u64> = None;
     while !shared.stop.load(Ordering::Relaxed) {
         let running = shared.models.version();
         let highest = lock(&shared.highest_version).version();
-        if newest_heard.is_some_and(|v| running.unwrap_or(0).max(highest) >= v) {
+        let newest_heard = lock(&shared.polls).newest_heard;
+        if newest_heard.is_some_and(|v| caught_up(v, running, highest)) {
             shared.caught_up.store(true, Ordering::Relaxed);
         }
         let mut burst: Vec<(ModelManifest, f64)> = Vec::new();
         if Instant::now() >= next_poll {
             let polled = query_manifest(&shared.session, &shared.fleet);
-            newest_heard = polled.as_ref().map(|m| m.version).or(newest_heard);
+            let newest_heard = {
+                let mut polls = lock(&shared.polls);
+                polls.sent += 1;
+                match &polled {
+                    Some(m) => polls.newest_heard = Some(m.version),
+                    None => polls.unanswered += 1,
+                }
+                polls.newest_heard
+            };
             next_poll = Instant::now() + if newest_heard.is_some() { MANIFEST_POLL } else { MANIFEST_POLL_UNANSWERED };
-            // The version it runs (or has run) comes back on every poll: not news.
-            let news = polled.filter(|m| m.version > running.unwrap_or(0).max(highest));
+            // The version it runs comes back on every poll: not news.
+            let news = polled.filter(|m| worth_fetching(m.version, running, highest));
             burst.extend(news.map(|m| (m, shared.started.elapsed().as_secs_f64())));
         }
         if burst.is_empty() {
@@ -701,6 +746,21 @@ fn run_updater(shared: &Shared, cloud_key: Option<VerifyingKey>, manifests: mpsc
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_restarted_robot_fetches_the_version_it_ran_before_and_waits_for_nothing_older() {
+        // Restarted after running version 3: it runs its initial model and fetches 3 again.
+        assert!(worth_fetching(3, None, 3));
+        assert!(!caught_up(3, None, 3));
+        assert!(caught_up(3, Some(3), 3));
+        // Never an older one (a replay), and a cloud behind the robot is not waited for.
+        assert!(!worth_fetching(2, None, 3));
+        assert!(caught_up(2, None, 3));
+        // Running version 3: 3 is not news, 4 is.
+        assert!(!worth_fetching(3, Some(3), 3));
+        assert!(worth_fetching(4, Some(3), 3));
+        assert!(!caught_up(4, Some(3), 3));
+    }
 
     #[test]
     fn resends_back_off_while_nothing_is_acked_and_speed_up_when_acks_come() {

@@ -30,7 +30,7 @@ pub use zbuffer::{
     CameraProjection, FOOTPRINT_STEPS, HIDDEN_MARGIN_M, HIDDEN_MARGIN_RELATIVE, ImagePoint, project_points,
 };
 
-use crate::projection::LidarToCamera;
+use crate::localise::projection::LidarToCamera;
 use crate::sensors::CameraCalibration;
 use crate::slic::{SlicError, SlicParams, Superpixels, slic};
 use nalgebra::{Isometry3, Point3};

@@ -2,7 +2,6 @@
 
 use anyhow::{Context, Result};
 use clap::{Subcommand, ValueEnum};
-use planloc_config::{CloudConfig, EdgeConfig, RouterConfig};
 use planloc_protocol::FloorplanId;
 use std::path::PathBuf;
 
@@ -26,7 +25,8 @@ pub enum ConfigCommand {
         /// The TOML file.
         file: PathBuf,
     },
-    /// Print the default configuration (the paper's parameters) as TOML.
+    /// Print the default configuration (the paper's parameters) as TOML: every key with a
+    /// comment and its default, optional keys commented out with an example.
     Defaults {
         #[arg(value_enum)]
         kind: NodeKind,
@@ -51,9 +51,9 @@ pub fn run(command: ConfigCommand) -> Result<()> {
         }
         ConfigCommand::Defaults { kind } => {
             let text = match kind {
-                NodeKind::Edge => toml::to_string(&EdgeConfig::default())?,
-                NodeKind::Cloud => toml::to_string(&CloudConfig::default())?,
-                NodeKind::Router => toml::to_string(&RouterConfig::default())?,
+                NodeKind::Edge => planloc_config::EDGE_DEFAULTS_TOML,
+                NodeKind::Cloud => planloc_config::CLOUD_DEFAULTS_TOML,
+                NodeKind::Router => planloc_config::ROUTER_DEFAULTS_TOML,
             };
             print!("{text}");
         }

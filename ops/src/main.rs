@@ -1,15 +1,13 @@
-//! `planloc`: the one binary. Each subcommand is a thin wrapper over a library crate.
+//! `planloc`: the one binary. Each subcommand is a thin wrapper over a library crate: it parses
+//! flags and calls the library (`*_cmd.rs`, one file a subcommand; start at [`Command`]).
 
 mod config_cmd;
-mod demo_cmd;
 mod eval_cmd;
 mod heap;
 mod localise_cmd;
 mod node_cmd;
-mod plot;
 mod pseudolabel_cmd;
 mod router_cmd;
-mod sequence;
 mod sim_cmd;
 mod train_cmd;
 
@@ -32,7 +30,7 @@ struct Cli {
 enum Command {
     /// The whole system on this machine: two buildings, a cloud and two robots over Zenoh on
     /// loopback, learning between two missions; prints error and mIoU before and after.
-    Demo(demo_cmd::DemoArgs),
+    Demo(planloc_experiments::demo::DemoArgs),
     /// Check configuration files, print the defaults, or name a floorplan.
     #[command(subcommand)]
     Config(config_cmd::ConfigCommand),
@@ -62,7 +60,7 @@ fn main() -> ExitCode {
     init_logging();
     planloc_model::retain_freed_memory();
     let result = match cli.command {
-        Command::Demo(args) => demo_cmd::run(args),
+        Command::Demo(args) => planloc_experiments::demo::run(args),
         Command::Config(command) => config_cmd::run(command),
         Command::Sim(args) => sim_cmd::run(args),
         Command::Localise(args) => localise_cmd::run(args),
@@ -142,4 +140,60 @@ fn init_logging() {
         .with_target(false)
         .with_ansi(colour)
         .init();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+    use clap::error::ErrorKind;
+
+    /// Every `planloc ...` example in a `--help` text, at every level of subcommand.
+    fn help_examples(command: &mut clap::Command, found: &mut Vec<(String, String)>) {
+        let name = command.get_name().to_owned();
+        let help = command.render_long_help().to_string();
+        for (i, piece) in help.split('`').enumerate() {
+            // Odd pieces are inside backticks.
+            if i % 2 == 1 && piece.starts_with("planloc ") {
+                found.push((name.clone(), piece.to_owned()));
+            }
+        }
+        for sub in command.get_subcommands_mut() {
+            help_examples(sub, found);
+        }
+    }
+
+    #[test]
+    fn every_example_in_the_help_texts_names_real_subcommands_flags_and_values() {
+        let mut examples = Vec::new();
+        help_examples(&mut Cli::command(), &mut examples);
+        assert!(examples.len() >= 10, "too few examples found: {examples:?}");
+        for (help_of, example) in &examples {
+            // Placeholders in capitals stand for a value: a number where a number is expected.
+            let words: Vec<&str> = example
+                .split_whitespace()
+                .map(|w| match w {
+                    "N" | "K" => "1",
+                    w if w.chars().all(|c| c.is_ascii_uppercase() || c == '.' || c == '_') => "x",
+                    w => w,
+                })
+                .collect();
+            // An example may show a flag without the rest of its command (`planloc edge --config`):
+            // required arguments and the last flag's value may be missing, but every subcommand,
+            // flag and value shown must be real.
+            let mut words = words;
+            if words.last().is_some_and(|w| w.starts_with("--"))
+                && Cli::try_parse_from(&words).is_err_and(|e| e.kind() == ErrorKind::InvalidValue)
+            {
+                // The flag exists (it asks for its value); check the rest.
+                words.pop();
+            }
+            match Cli::try_parse_from(&words) {
+                Ok(_) => {}
+                Err(e) if matches!(e.kind(), ErrorKind::MissingRequiredArgument | ErrorKind::DisplayHelp) => {}
+                Err(e) if e.kind() == ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => {}
+                Err(e) => panic!("the help of `{help_of}` shows `{example}`, which does not parse: {e}"),
+            }
+        }
+    }
 }

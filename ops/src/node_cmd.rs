@@ -72,10 +72,11 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
         PaceArg::Recorded => Pace::Recorded,
         PaceArg::Fastest => Pace::Fastest,
     };
-    if args.wait_for_model_secs > 0.0 && !robot.wait_for_newest_model(Duration::from_secs_f64(args.wait_for_model_secs))
+    if args.wait_for_model_secs > 0.0
+        && let Err(why) = robot.wait_for_newest_model(Duration::from_secs_f64(args.wait_for_model_secs))
     {
         tracing::warn!(
-            "no answer from the cloud in {} s: starting with model {:?}",
+            "not on the cloud's newest model after {} s ({why}): starting with model {:?}",
             args.wait_for_model_secs,
             robot.model_version()
         );

@@ -2,8 +2,9 @@
 //!
 //! Output folder (a dataset reader depends on it):
 //! `pseudolabels.jsonl` (one line per labelled camera image), `images/` (RGB PNG), `labels/`
-//! (0 background, 1 foreground, 255 ignore), `fov/` (255 inside the LiDAR's field of view),
-//! `gt/` (the bag's ground truth, where it has one) and `report.json`.
+//! (palette PNGs: index 0 background, 1 foreground, 255 ignore, shown black, white and grey),
+//! `fov/` (255 inside the LiDAR's field of view), `gt/` (the bag's ground truth, where it has
+//! one, as `labels/`), `report.json` and `LABELS.md`, which says all this to whoever opens it.
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -11,13 +12,13 @@ use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use planloc_config::EdgeConfig;
 use planloc_edge::floorplan::Floorplan;
+use planloc_edge::localise::tracking::TrackingState;
 use planloc_edge::localise::{InitialPose, LocaliseOptions, Segmentation, localise_bag};
 use planloc_edge::pseudolabel::run::{LabelledImage, PoseSource, PseudolabelRun, PseudolabelSummary, SkippedFrame};
 use planloc_edge::pseudolabel::{gray_png, rgb_png};
 use planloc_edge::segmenter::ModelSegmenter;
 use planloc_edge::sensors::BagSensors;
-use planloc_edge::tracking::TrackingState;
-use planloc_protocol::Pose;
+use planloc_protocol::{LabelMask, Pose};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -172,6 +173,20 @@ fn create_dir(path: &Path) -> Result<()> {
     std::fs::create_dir_all(path).with_context(|| format!("creating {}", path.display()))
 }
 
+/// What the files of an output folder hold, written beside them.
+const LABELS_NOTE: &str = "\
+# What these files hold
+
+- `images/*.png`: the camera images, RGB.
+- `labels/*.png`: the pseudolabels, palette PNGs. Each pixel's index is its label: 0 background
+  (what the floorplan has), 1 foreground (clutter), 255 ignore (no label). Viewers show them
+  black, white and grey; PIL and numpy read the indices.
+- `gt/*.png`: the recording's ground-truth labels, where it has them, in the same form.
+- `fov/*.png`: 8-bit grey, 255 inside the LiDAR's field of view, 0 outside.
+- `pseudolabels.jsonl`: one line per image: its files, stamp, camera and camera pose in the map.
+- `report.json`: how many images were labelled, and their scores where ground truth exists.
+";
+
 fn write(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
 }
@@ -182,13 +197,13 @@ fn write_image(out: &Path, frame: usize, stamp_ns: u64, floorplan_id: &str, imag
     let (w, h) = (image.image.width, image.image.height);
     let rgb = rgb_png(&image.image.rgb, w, h).with_context(|| format!("encoding image {stem}"))?;
     write(&out.join(format!("images/{stem}.png")), &rgb)?;
-    write(&out.join(format!("labels/{stem}.png")), &image.pseudolabel.labels.to_png())?;
+    write(&out.join(format!("labels/{stem}.png")), &image.pseudolabel.labels.to_palette_png())?;
     let fov = gray_png(&image.pseudolabel.fov_mask, w, h).with_context(|| format!("encoding fov mask {stem}"))?;
     write(&out.join(format!("fov/{stem}.png")), &fov)?;
     let gt_label = match &image.image.gt_labels {
         Some(gt) => {
-            let png = gray_png(gt, w, h).with_context(|| format!("encoding ground truth {stem}"))?;
-            write(&out.join(format!("gt/{stem}.png")), &png)?;
+            let gt = LabelMask::from_raw(w, h, gt.clone()).with_context(|| format!("ground truth {stem}"))?;
+            write(&out.join(format!("gt/{stem}.png")), &gt.to_palette_png())?;
             Some(format!("gt/{stem}.png"))
         }
         None => None,
@@ -276,6 +291,7 @@ pub fn run(args: PseudolabelArgs) -> Result<()> {
     for sub in ["images", "labels", "fov", "gt"] {
         create_dir(&out.join(sub))?;
     }
+    write(&out.join("LABELS.md"), LABELS_NOTE.as_bytes())?;
     let jsonl_path = out.join("pseudolabels.jsonl");
     let mut jsonl = std::fs::File::create(&jsonl_path).with_context(|| format!("creating {}", jsonl_path.display()))?;
     let floorplan_id = plan.id.as_str().to_owned();

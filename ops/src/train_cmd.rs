@@ -1,7 +1,7 @@
 //! `planloc train`: train the segmentation network offline on labelled images from disk.
 
 use std::ops::ControlFlow;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
@@ -9,6 +9,8 @@ use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use planloc_config::TrainingConfig;
 use planloc_data::{Dataset, LabelChoice, ReadOptions, read_dataset};
+use planloc_experiments::sequence::{SequenceArgs, TrainOverrides};
+pub use planloc_experiments::{parse_size, save_atomic, write_json};
 use planloc_model::{EpochStats, FastScnn, FastScnnConfig, StopReason, TrainConfig, cpu_device, no_extra_loss};
 use serde_json::json;
 
@@ -88,17 +90,6 @@ pub fn dataset_json(dataset: &Dataset) -> serde_json::Value {
     })
 }
 
-/// `HxW`, both positive multiples of 32 (the network size).
-pub fn parse_size(s: &str) -> Result<(usize, usize), String> {
-    let (h, w) = s.split_once('x').ok_or_else(|| format!("{s:?} is not HEIGHTxWIDTH, e.g. 480x640"))?;
-    let parse = |v: &str| v.trim().parse::<usize>().map_err(|_| format!("{v:?} in {s:?} is not a whole number"));
-    let (h, w) = (parse(h)?, parse(w)?);
-    if h == 0 || w == 0 || h % 32 != 0 || w % 32 != 0 {
-        return Err(format!("{s:?}: both sides must be positive multiples of 32 (e.g. 480x640, 256x320)"));
-    }
-    Ok((h, w))
-}
-
 /// Train Fast-SCNN on labelled images (pretraining on a source set, or adapting a model to
 /// pseudolabels with --init), with the paper's recipe: Adam, batch 10, a seeded 10 % hold-out,
 /// early stopping on its loss (the best epoch's weights are kept), lr halved on plateaus,
@@ -118,51 +109,51 @@ pub struct TrainArgs {
     data: Vec<PathBuf>,
     /// Keep every n-th frame (per camera) of the datasets read from disk.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
-    pub(crate) every_nth: u64,
+    every_nth: u64,
     /// NYU folders: a class name that is background besides wall, floor and ceiling (repeatable).
     #[arg(long = "background-class", value_name = "NAME")]
-    pub(crate) background_class: Vec<String>,
+    background_class: Vec<String>,
     #[command(flatten)]
-    pub(crate) sequence: Box<crate::sequence::SequenceArgs>,
+    sequence: Box<SequenceArgs>,
     /// Write the weights here (planloc weight file); with --sequence, the last stage's weights
     /// (optional: every stage's are in --work).
     #[arg(long, required_unless_present = "sequence")]
-    pub(crate) out: Option<PathBuf>,
+    out: Option<PathBuf>,
     /// Start from these weights instead of a fresh network (adaptation; the default learning
     /// rate is then the adaptation rate, 1e-5). With --sequence: instead of pretraining on the
     /// first task.
     #[arg(long, value_name = "WEIGHTS")]
-    pub(crate) init: Option<PathBuf>,
+    init: Option<PathBuf>,
     /// Cloud config whose [training] section gives the defaults (default: the paper's values).
     /// With --sequence its [continual] section too; sizes, epochs and learning rates then come
     /// from the preset (--quick or the default) and the flags.
     #[arg(long)]
-    pub(crate) config: Option<PathBuf>,
+    config: Option<PathBuf>,
     /// Network input HEIGHTxWIDTH, multiples of 32; frames are resized to it (default: the
     /// --init weights' size, else the config's, 480x640).
     #[arg(long, value_parser = parse_size)]
-    pub(crate) size: Option<(usize, usize)>,
+    size: Option<(usize, usize)>,
     /// Most epochs (default 100).
     #[arg(long)]
-    pub(crate) epochs: Option<usize>,
+    epochs: Option<usize>,
     /// Frames per Adam step (default 10).
     #[arg(long)]
-    pub(crate) batch_size: Option<usize>,
+    batch_size: Option<usize>,
     /// Initial learning rate (default 1e-4, or 1e-5 with --init).
     #[arg(long)]
-    pub(crate) lr: Option<f64>,
+    lr: Option<f64>,
     /// Seed of the initial weights, the hold-out split, shuffling and augmentation.
     #[arg(long)]
-    pub(crate) seed: Option<u64>,
+    seed: Option<u64>,
     /// Stop after this many epochs without a lower validation loss (default 20).
     #[arg(long)]
-    pub(crate) patience: Option<usize>,
+    patience: Option<usize>,
     /// Share of frames held out for validation (default 0.1).
     #[arg(long)]
-    pub(crate) validation_fraction: Option<f64>,
+    validation_fraction: Option<f64>,
     /// Turn augmentation (flip, brightness, hue) off.
     #[arg(long)]
-    pub(crate) no_augment: bool,
+    no_augment: bool,
     /// Pseudolabel folders: train on the pseudolabels or the ground truth.
     #[arg(long, value_enum, default_value = "pseudo", conflicts_with = "sequence")]
     labels: LabelsArg,
@@ -173,10 +164,30 @@ pub struct TrainArgs {
     /// --sequence: `{"strategy", "stages": [{"trained_on": [..], "miou": {TASK: {"gt", "pseudo"}}}]}`
     /// and more (hold-out sizes, pseudolabel quality, timings).
     #[arg(long)]
-    pub(crate) json: Option<PathBuf>,
+    json: Option<PathBuf>,
 }
 
 impl TrainArgs {
+    /// The flags a `--sequence` run shares with plain training.
+    fn overrides(&self) -> TrainOverrides {
+        TrainOverrides {
+            config: self.config.clone(),
+            size: self.size,
+            epochs: self.epochs,
+            batch_size: self.batch_size,
+            lr: self.lr,
+            seed: self.seed,
+            patience: self.patience,
+            validation_fraction: self.validation_fraction,
+            no_augment: self.no_augment,
+            every_nth: self.every_nth,
+            background_class: self.background_class.clone(),
+            init: self.init.clone(),
+            out: self.out.clone(),
+            json: self.json.clone(),
+        }
+    }
+
     fn data_args(&self) -> DataArgs {
         DataArgs { data: self.data.clone(), every_nth: self.every_nth, background_class: self.background_class.clone() }
     }
@@ -207,16 +218,6 @@ fn train_config(args: &TrainArgs) -> Result<(TrainConfig, (usize, usize))> {
     Ok((config, size))
 }
 
-/// Saves through a temporary file and a rename, so `path` always holds a whole weight file.
-pub fn save_atomic(model: &FastScnn, path: &Path) -> Result<()> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    planloc_model::save(model, &tmp)?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
-    Ok(())
-}
-
 fn stop_name(stop: StopReason) -> &'static str {
     match stop {
         StopReason::MaxEpochs => "max-epochs",
@@ -238,7 +239,7 @@ fn epoch_json(e: &EpochStats) -> serde_json::Value {
 
 pub fn run(args: TrainArgs) -> Result<()> {
     if !args.sequence.sequence.is_empty() {
-        return crate::sequence::run(&args);
+        return planloc_experiments::sequence::run(&args.overrides(), &args.sequence);
     }
     let Some(out) = args.out.clone() else { bail!("--out is required with --data") };
     let start = Instant::now();
@@ -366,9 +367,4 @@ pub fn run(args: TrainArgs) -> Result<()> {
         write_json(path, &report_json)?;
     }
     Ok(())
-}
-
-pub fn write_json(path: &Path, value: &serde_json::Value) -> Result<()> {
-    let text = serde_json::to_string_pretty(value).expect("invariant: reports are plain data");
-    std::fs::write(path, text + "\n").with_context(|| format!("writing --json {}", path.display()))
 }

@@ -332,5 +332,13 @@ fn the_quick_demo_runs_the_whole_loop_and_writes_its_report() {
         let versions = robot["model_versions"].as_array().unwrap();
         assert!(versions.last().is_some_and(|v| v.as_u64().is_some_and(|v| v >= 1)), "{robot}");
     }
+    // Rounds are named by building, not by floorplan hash.
+    let rounds = report["rounds"].as_array().unwrap();
+    let trained_on: Vec<&str> = rounds.iter().map(|r| r["trained_on"].as_str().unwrap()).collect();
+    assert_eq!(trained_on, ["garage", "office"], "{}", report["rounds"]);
+    for round in rounds {
+        let hash = round["floorplan_id"].as_str().unwrap();
+        assert!(!round["metrics"].to_string().contains(&hash[..12]), "a floorplan hash in {round}");
+    }
     assert!(out.join("plot.png").is_file());
 }

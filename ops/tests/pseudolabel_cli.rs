@@ -70,7 +70,21 @@ fn pseudolabel_writes_image_label_pairs_a_jsonl_index_and_a_report() {
         assert!(fov.labels().contains(&255));
         let gt = LabelMask::from_png(&png("gt_label")).unwrap();
         assert_eq!(gt.labels().len(), labels.labels().len());
+        // What a viewer shows: background black, foreground white, ignore grey (not 0/1 grey).
+        for (key, mask) in [("label", &labels), ("gt_label", &gt)] {
+            let shown = image::load_from_memory(&png(key)).unwrap().into_rgb8();
+            for (pixel, label) in shown.pixels().zip(mask.labels()) {
+                let expected = match *label {
+                    LabelMask::BACKGROUND => [0, 0, 0],
+                    LabelMask::FOREGROUND => [255, 255, 255],
+                    _ => [128, 128, 128],
+                };
+                assert_eq!(pixel.0, expected, "{key} of {line}");
+            }
+        }
     }
+    let note = std::fs::read_to_string(out.join("LABELS.md")).unwrap();
+    assert!(note.contains("255 ignore"), "{note}");
 
     // Poses from a localisation CSV, and localising in the same run, label the same scans the
     // same way, and nearly as the ground-truth poses do (both localise without segmentation,

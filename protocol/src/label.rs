@@ -20,6 +20,20 @@ pub enum LabelError {
     BadValue { value: u8, index: usize },
     #[error("label PNG could not be decoded: {0}")]
     Png(#[from] image::ImageError),
+    #[error("label PNG could not be decoded: {0}")]
+    PaletteOrGrey(#[from] png::DecodingError),
+    #[error("label PNG is {width}x{height}, over {MAX_IMAGE_SIDE} pixels a side")]
+    TooLarge { width: u32, height: u32 },
+}
+
+/// What viewers show for the labels of [`LabelMask::to_palette_png`]: background black,
+/// foreground white, ignore mid grey (indices 2-254 are never used: magenta).
+fn label_palette() -> Vec<u8> {
+    let mut palette = [[255, 0, 255]; 256];
+    palette[LabelMask::BACKGROUND as usize] = [0, 0, 0];
+    palette[LabelMask::FOREGROUND as usize] = [255, 255, 255];
+    palette[LabelMask::IGNORE as usize] = [128, 128, 128];
+    palette.concat()
 }
 
 impl LabelMask {
@@ -86,11 +100,45 @@ impl LabelMask {
         png
     }
 
-    /// Reads a label PNG (8-bit grayscale) and checks every value.
+    /// The same labels as a palette PNG, for files people open: each pixel's index is its label
+    /// (what [`LabelMask::from_png`], PIL or numpy read), and viewers show background black,
+    /// foreground white and ignore grey, where the grey PNG of [`LabelMask::to_png`] looks black.
+    pub fn to_palette_png(&self) -> Vec<u8> {
+        let mut png = Vec::new();
+        let mut encoder = png::Encoder::new(&mut png, self.width, self.height);
+        encoder.set_color(png::ColorType::Indexed);
+        encoder.set_depth(png::BitDepth::Eight);
+        encoder.set_palette(label_palette());
+        let mut writer = encoder.write_header().expect("invariant: a palette PNG header encodes into memory");
+        writer.write_image_data(&self.labels).expect("invariant: labels hold width*height bytes");
+        writer.finish().expect("invariant: encoding into memory cannot fail");
+        png
+    }
+
+    /// Reads a label PNG and checks every value: 8-bit grey ([`LabelMask::to_png`]) or 8-bit
+    /// palette ([`LabelMask::to_palette_png`]), whose indices are the labels. Other PNGs are
+    /// converted to grey.
     pub fn from_png(png: &[u8]) -> Result<Self, LabelError> {
-        let image = load_png(png)?.into_luma8();
-        let (width, height) = image.dimensions();
-        Self::from_raw(width, height, image.into_raw())
+        let limits = png::Limits { bytes: MAX_IMAGE_BYTES as usize };
+        let mut decoder = png::Decoder::new_with_limits(Cursor::new(png), limits);
+        decoder.set_transformations(png::Transformations::IDENTITY);
+        let mut reader = decoder.read_info()?;
+        let (width, height) = reader.info().size();
+        if width > MAX_IMAGE_SIDE || height > MAX_IMAGE_SIDE {
+            return Err(LabelError::TooLarge { width, height });
+        }
+        let indices = matches!(
+            reader.output_color_type(),
+            (png::ColorType::Grayscale | png::ColorType::Indexed, png::BitDepth::Eight)
+        );
+        if !indices {
+            let image = load_png(png)?.into_luma8();
+            let (width, height) = image.dimensions();
+            return Self::from_raw(width, height, image.into_raw());
+        }
+        let mut labels = vec![0; width as usize * height as usize];
+        reader.next_frame(&mut labels)?;
+        Self::from_raw(width, height, labels)
     }
 }
 
@@ -125,6 +173,18 @@ fn bounded<R: std::io::BufRead + std::io::Seek>(mut reader: image::ImageReader<R
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_palette_png_keeps_every_label_and_shows_them_black_white_and_grey() {
+        let labels = vec![0, 1, 255, 1, 0, 0];
+        let mask = LabelMask::from_raw(3, 2, labels.clone()).unwrap();
+        let png = mask.to_palette_png();
+        assert_eq!(LabelMask::from_png(&png).unwrap(), mask);
+        // What a viewer shows: the image crate expands the palette.
+        let shown = load_png(&png).unwrap().into_rgb8();
+        let colours: Vec<[u8; 3]> = shown.pixels().map(|p| p.0).collect();
+        assert_eq!(colours[..3], [[0, 0, 0], [255, 255, 255], [128, 128, 128]]);
+    }
 
     #[test]
     fn png_round_trip_keeps_every_label() {

@@ -1,6 +1,8 @@
 //! Integration tests across planloc nodes, processes and foreign peers (Python), in `tests/`.
 //!
-//! This library holds the small helpers they share.
+//! This library holds the small helpers they share. Start reading at `tests/fleet.rs` (a cloud
+//! and robots over real Zenoh sessions) and `tests/mission_length.rs` (localisation over whole
+//! missions, tails and unnoticed losses).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

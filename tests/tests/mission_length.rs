@@ -9,12 +9,12 @@ use planloc_bag::BagWriter;
 use planloc_bag::messages::{PointCloud2, PoseStamped, Time};
 use planloc_config::{IcpConfig, SensorTopics, TrackingConfig};
 use planloc_edge::floorplan::Floorplan;
+use planloc_edge::localise::tracking::TrackingState;
 use planloc_edge::localise::{
     FramePose, InitialPose, LocaliseOptions, LocaliseReport, Localiser, Segmentation, TrackingSummary, localise_bag,
     localise_frame,
 };
 use planloc_edge::sensors::BagSensors;
-use planloc_edge::tracking::TrackingState;
 use planloc_mesh::TriangleMesh;
 use planloc_sim::{SimConfig, Style};
 use std::path::Path;
@@ -194,7 +194,7 @@ fn with_no_initial_pose_global_localisation_finds_the_first_scans() {
                 let kept = localiser.hypotheses().iter().any(|h| {
                     let xy = (h.translation.vector - truth.translation.vector).xy().norm();
                     let yaw = h.rotation.euler_angles().2 - truth.rotation.euler_angles().2;
-                    xy < 0.1 && planloc_edge::relocalise::normalise_angle(yaw).abs() < 2f64.to_radians()
+                    xy < 0.1 && planloc_edge::localise::relocalise::normalise_angle(yaw).abs() < 2f64.to_radians()
                 });
                 if kept && truth_kept_from.is_none() {
                     truth_kept_from = Some(frame.index);

@@ -14,7 +14,7 @@
 //! any footprint covers are the LiDAR's field of view in that image.
 
 use super::LidarResolution;
-use crate::projection::LidarToCamera;
+use crate::localise::projection::LidarToCamera;
 use nalgebra::Point3;
 
 /// Half the footprint of a point, in LiDAR steps: over 0.5 so neighbours' footprints overlap,

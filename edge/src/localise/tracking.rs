@@ -7,7 +7,7 @@
 //! ([`Constraint`]: a corridor leaves its length free, and the pose is then `weak`). A scan is
 //! bad when ICP fails or its inlier share drops below an absolute floor or well below the recent
 //! good scans' median, and `suspect` when it sags; `lost_after_bad_scans` bad scans in a row make
-//! the robot lost. A lost robot searches for itself ([`crate::relocalise`]): in windows around
+//! the robot lost. A lost robot searches for itself ([`crate::localise::relocalise`]): in windows around
 //! its last poses, widening, and over the whole plan. Every candidate is checked by ICP, and
 //! every place that fits about as well as the best becomes a hypothesis: in a building of
 //! repeated rooms one scan fits several, so the pose is `ambiguous` (flagged) until the drive
@@ -18,8 +18,8 @@
 //! (a sharp turn, a U-turn in a corridor).
 
 use crate::floorplan::Floorplan;
-use crate::icp::{Constraint, IcpFailure, IcpResult, PreparedScan, prepare_scan, register};
-use crate::relocalise::{Candidate, SearchScan, SearchWindow, candidate_pose, search};
+use crate::localise::icp::{Constraint, IcpFailure, IcpResult, PreparedScan, prepare_scan, register};
+use crate::localise::relocalise::{Candidate, SearchScan, SearchWindow, candidate_pose, search};
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion};
 use planloc_config::{IcpConfig, TrackingConfig};
 use planloc_protocol::{compose, relative};

@@ -28,11 +28,11 @@ use planloc_cloud::{StageData, StageEpoch, TaskSamples, adaptation_config, memor
 use planloc_config::{CloudConfig, ContinualConfig, EdgeConfig, Strategy, TrainingConfig};
 use planloc_data::{DatasetKind, LabelChoice, ReadOptions, read_dataset};
 use planloc_edge::floorplan::Floorplan;
+use planloc_edge::localise::tracking::TrackingState;
 use planloc_edge::localise::{InitialPose, LocaliseOptions, Segmentation, localise_bag};
 use planloc_edge::pseudolabel::run::{PoseSource, PseudolabelRun, PseudolabelSummary};
 use planloc_edge::segmenter::ModelSegmenter;
 use planloc_edge::sensors::BagSensors;
-use planloc_edge::tracking::TrackingState;
 use planloc_model::{
     FastScnn, FastScnnConfig, Sample, TrainConfig, cpu_device, evaluate_regions, holdout_split, no_extra_loss,
     resize_labels_nearest, resize_rgb_bilinear,
@@ -41,7 +41,7 @@ use planloc_sim::{SimConfig, Style, WorldInfo};
 use serde::Serialize;
 use serde_json::json;
 
-use crate::train_cmd::{TrainArgs, save_atomic, write_json};
+use crate::{parse_size, save_atomic, write_json};
 
 /// Where the scans of a building were when it is pseudolabelled.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
@@ -99,7 +99,7 @@ pub struct SequenceArgs {
     #[arg(long, value_name = "SHARE", conflicts_with = "data")]
     pub replay_fraction: Option<f64>,
     /// Generated buildings: camera image size HEIGHTxWIDTH (default: the network size).
-    #[arg(long, value_parser = crate::train_cmd::parse_size, value_name = "HxW", conflicts_with = "data")]
+    #[arg(long, value_parser = parse_size, value_name = "HxW", conflicts_with = "data")]
     pub image_size: Option<(usize, usize)>,
     /// Generated buildings: drives (trajectories) per building.
     #[arg(long, value_name = "N", conflicts_with = "data")]
@@ -117,6 +117,33 @@ pub struct SequenceArgs {
     /// paper's values).
     #[arg(long, value_name = "FILE", conflicts_with = "data")]
     pub edge_config: Option<PathBuf>,
+}
+
+/// The flags of `planloc train` that a sequence shares with plain training: each `None` (or
+/// empty) keeps the preset's or the config's value.
+#[derive(Debug, Clone, Default)]
+pub struct TrainOverrides {
+    /// Cloud config: its [training] and [continual] sections.
+    pub config: Option<PathBuf>,
+    /// Network input (height, width).
+    pub size: Option<(usize, usize)>,
+    pub epochs: Option<usize>,
+    pub batch_size: Option<usize>,
+    pub lr: Option<f64>,
+    pub seed: Option<u64>,
+    pub patience: Option<usize>,
+    pub validation_fraction: Option<f64>,
+    pub no_augment: bool,
+    /// Keep every n-th frame of the datasets read from disk.
+    pub every_nth: u64,
+    /// NYU folders: class names that are background besides wall, floor and ceiling.
+    pub background_class: Vec<String>,
+    /// Start from these weights instead of pretraining on the first task.
+    pub init: Option<PathBuf>,
+    /// Write the last stage's weights here.
+    pub out: Option<PathBuf>,
+    /// Write the report here.
+    pub json: Option<PathBuf>,
 }
 
 /// The sizes and schedule of a run: `--quick` or the default, each flag overriding its part.
@@ -178,7 +205,7 @@ const FULL: Preset = Preset {
 };
 
 impl Preset {
-    fn with_flags(mut self, args: &SequenceArgs, train: &TrainArgs) -> Preset {
+    fn with_flags(mut self, args: &SequenceArgs, train: &TrainOverrides) -> Preset {
         if let Some(size) = train.size {
             self.network = size;
             self.image = size;
@@ -440,7 +467,11 @@ fn resolve(spec: &TaskSpec, first: bool, seed: u64, preset: &Preset, work: &Path
 }
 
 /// The first task's frames with their ground truth.
-fn read_source(source: &Source, size: (usize, usize), train: &TrainArgs) -> Result<(Vec<Frame>, serde_json::Value)> {
+fn read_source(
+    source: &Source,
+    size: (usize, usize),
+    train: &TrainOverrides,
+) -> Result<(Vec<Frame>, serde_json::Value)> {
     let (path, generated) = match source {
         Source::Sim { dir, generated, .. } => (dir.as_path(), *generated),
         Source::Dataset { path, .. } => (path.as_path(), false),
@@ -468,7 +499,7 @@ fn read_source(source: &Source, size: (usize, usize), train: &TrainArgs) -> Resu
 fn read_pseudolabel_folder(
     path: &Path,
     size: (usize, usize),
-    train: &TrainArgs,
+    train: &TrainOverrides,
 ) -> Result<(Vec<Frame>, serde_json::Value)> {
     let options = |labels| ReadOptions {
         size: Some(size),
@@ -697,8 +728,8 @@ struct StageRow {
     extra: serde_json::Value,
 }
 
-pub fn run(train: &TrainArgs) -> Result<()> {
-    let args = &*train.sequence;
+/// Runs the sequence of `args` with the shared training flags of `train`.
+pub fn run(train: &TrainOverrides, args: &SequenceArgs) -> Result<()> {
     let started = Instant::now();
     let cloud = match &train.config {
         Some(path) => planloc_config::load_cloud(path)?,

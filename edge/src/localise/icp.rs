@@ -7,7 +7,7 @@
 //! linearised point-to-plane step is solved in 6 or 4 degrees of freedom; repeat until the
 //! step is small.
 
-use crate::kdtree::{ChainedQueries, KdTree};
+use crate::localise::kdtree::{ChainedQueries, KdTree};
 use nalgebra::{Isometry3, Matrix3, Matrix4, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector4, Vector6};
 use planloc_config::{Dof, IcpConfig};
 use planloc_mesh::MeshIndex;

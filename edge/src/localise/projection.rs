@@ -1,5 +1,5 @@
 //! Where a LiDAR point lands in a camera image: the one place a scan meets an image, shared by
-//! semantic filtering ([`crate::filter`]) and pseudolabels ([`crate::pseudolabel`]).
+//! semantic filtering ([`crate::localise::filter`]) and pseudolabels ([`crate::pseudolabel`]).
 
 use crate::sensors::CameraCalibration;
 use nalgebra::{Isometry3, Point3};

@@ -363,19 +363,32 @@ pub fn run(args: DemoArgs) -> Result<()> {
                    "announce_to_swap_secs": swaps, "pseudolabel_miou": m1.pseudolabel_miou})
         })
         .collect();
+    // The cloud names tasks by floorplan ID; the demo knows which building each one is.
+    let named = |text: &str| {
+        robots.iter().zip(&buildings).fold(text.to_owned(), |text, (robot, b)| {
+            let id = robot.floorplan_id();
+            text.replace(id.as_str(), b.name).replace(id.short(), b.name)
+        })
+    };
     let report = json!({
         "buildings": table,
         "robots": robots_json,
         "strategy": args.strategy.name(),
         "size": size,
-        "rounds": rounds.iter().map(|r| json!({"version": r.manifest.version, "trained_on": r.trained_on.short(),
-            "frames": r.frames, "epochs": r.epochs, "duration_secs": r.duration_secs,
-            "metrics": r.manifest.metrics})).collect::<Vec<_>>(),
+        "rounds": rounds.iter().map(|r| {
+            let metrics: serde_json::Map<String, serde_json::Value> = r.manifest.metrics.iter()
+                .map(|(key, value)| (named(key), json!(value))).collect();
+            json!({"version": r.manifest.version, "trained_on": named(r.trained_on.as_str()),
+                   "floorplan_id": r.trained_on.as_str(), "frames": r.frames, "epochs": r.epochs,
+                   "duration_secs": r.duration_secs, "metrics": metrics})
+        }).collect::<Vec<_>>(),
         "duration_secs": started.elapsed().as_secs_f64(),
     });
     let report_path = args.out.join("report.json");
     std::fs::write(&report_path, serde_json::to_string_pretty(&report)?)?;
-    crate::plot::write_plot(&args.out.join("plot.png"), &first, &second)?;
+    let labels: Vec<String> =
+        robots.iter().zip(&buildings).map(|(r, b)| format!("{} ({})", r.robot(), b.name)).collect();
+    crate::plot::write_plot(&args.out.join("plot.png"), &labels, &first, &second)?;
     print_table(&report);
     println!("report: {}, plot: {}", report_path.display(), args.out.join("plot.png").display());
     Ok(())

@@ -1,6 +1,6 @@
 //! Semantic filtering: only scan points that a camera sees as background go into ICP.
 
-use crate::projection::LidarToCamera;
+use crate::localise::projection::LidarToCamera;
 use crate::sensors::CameraCalibration;
 use nalgebra::Point3;
 use planloc_protocol::LabelMask;

@@ -20,7 +20,7 @@
 //! Local recovery is the same search in a window around the last good pose, widened step by
 //! step; a global search is the window of the whole plan.
 
-use crate::icp::PreparedScan;
+use crate::localise::icp::PreparedScan;
 use nalgebra::{Point2, Point3, UnitQuaternion, Vector2};
 use planloc_mesh::TriangleMesh;
 use rayon::prelude::*;
@@ -483,7 +483,7 @@ mod tests {
     /// edges too, where part of a block lies off the map.
     #[test]
     fn a_block_bounds_every_pose_in_it() {
-        use crate::icp::tests::office_plan;
+        use crate::localise::icp::tests::office_plan;
         let walls = WallMap::new(office_plan().mesh()).expect("an office has walls");
         let offsets: Vec<(i64, i64)> = (0..40).map(|i| ((i * 37 % 90) - 45, (i * 53 % 70) - 35)).collect();
         for level in 1..=TOP_LEVEL {
@@ -507,13 +507,13 @@ mod tests {
     /// depend on it (a robot's relocalisation and a replayed mission must be reproducible).
     #[test]
     fn the_search_gives_the_same_candidates_on_any_number_of_threads() {
-        use crate::icp::tests::{office_plan, scan_of};
+        use crate::localise::icp::tests::{office_plan, scan_of};
         use nalgebra::{Isometry3, Translation3};
         let plan = office_plan();
         let walls = WallMap::new(plan.mesh()).expect("an office has walls");
         let truth =
             Isometry3::from_parts(Translation3::new(6.0, 7.0, 1.0), UnitQuaternion::from_euler_angles(0.0, 0.0, 0.4));
-        let scan = crate::icp::prepare_scan(&scan_of(&plan, &truth), &planloc_config::IcpConfig::default());
+        let scan = crate::localise::icp::prepare_scan(&scan_of(&plan, &truth), &planloc_config::IcpConfig::default());
         let search_scan = SearchScan::new(&scan, &UnitQuaternion::identity());
         let on_threads = |threads: usize| {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
