@@ -569,10 +569,14 @@ fn now_ns() -> u64 {
     SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
 }
 
-/// The cloud's newest manifest, if a cloud answers within a second.
+/// How long a manifest poll waits for the cloud's answer (a cloud that trains on a loaded
+/// machine can take more than a second).
+const MANIFEST_QUERY_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// The cloud's newest manifest, if a cloud answers within [`MANIFEST_QUERY_TIMEOUT`].
 fn query_manifest(session: &zenoh::Session, fleet: &str) -> Option<ModelManifest> {
     let replies =
-        session.get(Key::Manifest { fleet: fleet.into() }.to_string()).timeout(Duration::from_secs(1)).wait().ok()?;
+        session.get(Key::Manifest { fleet: fleet.into() }.to_string()).timeout(MANIFEST_QUERY_TIMEOUT).wait().ok()?;
     while let Ok(reply) = replies.recv() {
         if let Ok(sample) = reply.result() {
             match decode::<ModelManifest>(&sample.payload().to_bytes()) {

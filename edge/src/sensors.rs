@@ -1,5 +1,6 @@
 //! A robot's sensors read from a ROS 2 bag: LiDAR scans with the camera images nearest in time,
-//! the calibration (CameraInfo, tf_static) and, where the bag has it, ground truth.
+//! the calibration (CameraInfo, and each camera's pose in the LiDAR's frame through the [`tf`]
+//! tree of `/tf_static`, any number of hops) and, where the bag has it, ground truth.
 //!
 //! Frames stream in time order; images are matched to each scan by nearest stamp within a
 //! tolerance. A malformed message spoils one frame (an `Err` item, counted by the caller), never
@@ -12,6 +13,8 @@ use planloc_config::SensorTopics;
 use planloc_protocol::PinholeCamera;
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
+
+pub mod tf;
 
 /// One camera's model and mounting.
 #[derive(Debug, Clone, PartialEq)]
@@ -52,6 +55,13 @@ pub enum SensorError {
     NoLidar { path: PathBuf, topic: String, present: String },
     #[error("bag {path}: camera {camera}: {reason}")]
     BadCalibration { path: PathBuf, camera: String, reason: String },
+    #[error("bag {path}: {topic}: {source}")]
+    BadTf {
+        path: PathBuf,
+        topic: String,
+        #[source]
+        source: Box<tf::TfError>,
+    },
     #[error("scan {index} at {stamp_ns} ns: {reason}")]
     BadFrame { index: usize, stamp_ns: u64, reason: String },
     #[error("image on {topic} at {stamp_ns} ns: {reason}")]
@@ -90,6 +100,27 @@ pub struct BagSensors {
     pub has_ground_truth_pose: bool,
 }
 
+/// The LiDAR's frame is that of the first decodable scan among this many.
+const MAX_SCANS_FOR_FRAME: usize = 100;
+
+/// A bag's `/tf_static` holds at most this many messages (one per static broadcaster).
+const MAX_TF_STATIC_MESSAGES: usize = 10_000;
+
+/// Every transform on `topic` (none if the bag lacks it), at most [`MAX_TF_STATIC_MESSAGES`]
+/// messages.
+fn all_transforms(reader: &BagReader, topic: &str) -> Result<Vec<planloc_bag::messages::TransformStamped>, BagError> {
+    let messages = match reader.read_topic::<TFMessage>(topic) {
+        Ok(messages) => messages,
+        Err(BagError::UnknownTopic { .. }) => return Ok(Vec::new()),
+        Err(e) => return Err(e),
+    };
+    let mut transforms = Vec::new();
+    for message in messages.take(MAX_TF_STATIC_MESSAGES) {
+        transforms.extend(message?.message.transforms);
+    }
+    Ok(transforms)
+}
+
 fn first_message<M: RosMessage>(reader: &BagReader, topic: &str) -> Result<Option<M>, BagError> {
     match reader.read_topic::<M>(topic) {
         Ok(mut messages) => messages.next().transpose().map(|m| m.map(|m| m.message)),
@@ -114,8 +145,15 @@ impl BagSensors {
                 present: names.join(", "),
             });
         }
-        let transforms =
-            first_message::<TFMessage>(&reader, &topics.tf_static)?.map(|m| m.transforms).unwrap_or_default();
+        let tree = tf::StaticTree::new(&all_transforms(&reader, &topics.tf_static)?).map_err(|source| {
+            SensorError::BadTf { path: path.into(), topic: topics.tf_static.clone(), source: Box::new(source) }
+        })?;
+        // Cameras are placed in the frame the scans are stamped with (that of the first scan that
+        // decodes: a malformed scan spoils only itself).
+        let lidar_frame = reader
+            .read_topic::<PointCloud2>(&topics.lidar_points)?
+            .take(MAX_SCANS_FOR_FRAME)
+            .find_map(|scan| scan.ok().map(|scan| scan.message.header.frame_id));
         let mut cameras = Vec::new();
         let mut camera_topic_list = Vec::new();
         let mut missing_cameras = Vec::new();
@@ -136,17 +174,19 @@ impl BagSensors {
                         camera: name.clone(),
                         reason: e.to_string(),
                     })?;
-            // The transform from the LiDAR to the camera's frame (as named in its CameraInfo).
-            let frame = &info.header.frame_id;
-            let Some(mount) = transforms.iter().find(|tf| &tf.child_frame_id == frame) else {
-                missing_cameras.push((name.clone(), format!("no {} transform to frame {frame:?}", topics.tf_static)));
+            // The camera's frame (as its CameraInfo names it) in the LiDAR's, through the tree.
+            let Some(lidar_frame) = &lidar_frame else {
+                missing_cameras
+                    .push((name.clone(), format!("no scan on {} decodes: its frame is unknown", topics.lidar_points)));
                 continue;
             };
-            let lidar_from_camera = mount.transform.to_isometry().ok_or_else(|| SensorError::BadCalibration {
-                path: path.into(),
-                camera: name.clone(),
-                reason: "tf_static transform is not rigid".into(),
-            })?;
+            let lidar_from_camera = match tree.transform(lidar_frame, &info.header.frame_id) {
+                Ok(lidar_from_camera) => lidar_from_camera,
+                Err(e) => {
+                    missing_cameras.push((name.clone(), format!("{}: {e}", topics.tf_static)));
+                    continue;
+                }
+            };
             cameras.push(CameraCalibration { name: name.clone(), camera, lidar_from_camera });
             camera_topic_list.push(t);
         }

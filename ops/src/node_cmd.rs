@@ -127,6 +127,12 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
         };
         let swaps = robot.announce_to_swap_secs();
         let acks = robot.ack_latencies_ms();
+        // Every model version the robot tried, and why any was refused.
+        let model_events: Vec<_> = robot
+            .model_events()
+            .iter()
+            .map(|e| serde_json::json!({"version": e.version, "refused": e.outcome.as_ref().err()}))
+            .collect();
         let report = serde_json::json!({
             "robot": robot.robot(),
             "missions": missions,
@@ -137,6 +143,7 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
             // Allocated and not freed (ops/src/heap.rs): flat over many missions, or a leak.
             "live_heap_mb": {"start": live_heap_mb_start, "end": crate::heap::live_heap_mb()},
             "swaps": swaps.len(),
+            "model_events": model_events,
             "outbox": {
                 "incarnation": incarnation,
                 "next_seq": next_seq,

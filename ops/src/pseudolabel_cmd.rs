@@ -191,9 +191,15 @@ fn write(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
 }
 
+/// A camera name as part of a file name: ROS names such as `camera/color` keep their letters,
+/// and anything but letters, digits, `-` and `.` becomes `_` (`camera_color`).
+fn file_safe(name: &str) -> String {
+    name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '.' { c } else { '_' }).collect()
+}
+
 /// Writes one image's files and returns its jsonl line.
 fn write_image(out: &Path, frame: usize, stamp_ns: u64, floorplan_id: &str, image: &LabelledImage) -> Result<String> {
-    let stem = format!("{frame:06}_{}", image.camera);
+    let stem = format!("{frame:06}_{}", file_safe(&image.camera));
     let (w, h) = (image.image.width, image.image.height);
     let rgb = rgb_png(&image.image.rgb, w, h).with_context(|| format!("encoding image {stem}"))?;
     write(&out.join(format!("images/{stem}.png")), &rgb)?;
@@ -368,4 +374,18 @@ fn progress(len: u64, what: &str) -> ProgressBar {
             .expect("invariant: valid template"),
     );
     bar
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn camera_names_with_slashes_make_file_names_inside_the_folder() {
+        assert_eq!(file_safe("camera/color"), "camera_color");
+        assert_eq!(file_safe("cam0"), "cam0");
+        // No separator is left, so a name cannot reach outside images/ or labels/.
+        assert_eq!(file_safe("../up"), ".._up");
+        assert!(!file_safe("a/b\\c:d").contains(['/', '\\', ':']));
+    }
 }

@@ -22,8 +22,9 @@
 //! may skip one number, never lose a frame), no frame twice, no outbox left, no dead letter, the
 //! registry's every version verifies.
 //!
-//! A second test fills the cloud's disk (a small tmpfs it mounts) and frees it, and loses and
-//! restores the cloud's signing key.
+//! A second test fills the cloud's disk (a small tmpfs it mounts) and frees it, loses and
+//! restores the cloud's signing key, and puts a poison frame (PNGs that do not decode) first in
+//! a robot's outbox: refused with its reason, set aside, and everything after it delivered.
 //!
 //! Needs root (network namespaces, mount) and iproute2 and openssl, as CI has. The two tests run
 //! side by side.
@@ -446,7 +447,7 @@ fn a_fleet_across_namespaces_survives_a_partition_router_and_cloud_kills_and_att
     fs::write(d.join("cloud.toml"), cloud_toml(&network, 1_000_000)).unwrap();
     let mut cloud = Node::start_in(&network, "cloud", d, "cloud-5", &["cloud", "--config", "cloud.toml"]);
     cloud.wait_for("cloud running", Duration::from_secs(60));
-    let robot_2 = edge("r2", "robot-2.toml", "robot-2d", "short/drive-0", "fastest", "60", "60");
+    let robot_2 = edge("r2", "robot-2.toml", "robot-2d", "short/drive-0", "fastest", "60", "120");
     robot_2.finish(Duration::from_secs(300));
     let robot_2_end = report(d, "robot-2d.json");
     let logs = |names: &[&str]| -> String {
@@ -466,13 +467,13 @@ fn a_fleet_across_namespaces_survives_a_partition_router_and_cloud_kills_and_att
     assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "2");
     let mut cloud = Node::start_in(&network, "cloud", d, "cloud-6", &["cloud", "--config", "cloud.toml"]);
     cloud.wait_for("cloud running", Duration::from_secs(60));
-    let robot_2 = edge("r2", "robot-2.toml", "robot-2e", "short/drive-0", "fastest", "60", "60");
+    let robot_2 = edge("r2", "robot-2.toml", "robot-2e", "short/drive-0", "fastest", "60", "120");
     robot_2.finish(Duration::from_secs(300));
     let robot_2_end = report(d, "robot-2e.json");
     assert_eq!(robot_2_end["model_version"], 2, "{robot_2_end}{}", logs(&["robot-2e.log", "cloud-6.log"]));
 
     // 8. Restarted with nothing newer: it fetches the version it ran before, not its initial model.
-    let robot_2 = edge("r2", "robot-2.toml", "robot-2f", "short/drive-0", "fastest", "60", "60");
+    let robot_2 = edge("r2", "robot-2.toml", "robot-2f", "short/drive-0", "fastest", "60", "120");
     robot_2.finish(Duration::from_secs(300));
     cloud.sigterm();
     router.sigterm();
@@ -534,7 +535,7 @@ impl Drop for Tmpfs {
 }
 
 #[test]
-fn a_full_disk_holds_frames_back_until_it_frees_and_a_lost_key_stops_the_cloud() {
+fn a_full_disk_holds_frames_back_a_lost_key_stops_the_cloud_and_a_poison_frame_is_set_aside() {
     if !runs_as_root("mounts a tmpfs") {
         return;
     }
@@ -634,8 +635,63 @@ fn a_full_disk_holds_frames_back_until_it_frees_and_a_lost_key_stops_the_cloud()
     fs::rename(d.join("keys/signing.key.saved"), &key).unwrap();
     let mut cloud = Node::start(None, d, "cloud-3", &["cloud", "--config", "cloud.toml"]);
     cloud.wait_for("cloud running", Duration::from_secs(60));
-    let fourth = edge("robot-d", "60", "60");
-    assert!(fourth["model_version"].as_u64().is_some_and(|v| v >= 1), "no version verified: {fourth}");
+
+    // A poison frame waits first in the robot's outbox (PNGs that do not decode, as from a
+    // broken camera driver): the cloud refuses it with its reason and goes on, the robot sets it
+    // aside in dead-letter/ and delivers everything after it.
+    let poison_seq = {
+        use planloc_protocol::{Pose, PseudolabelFrame, WIRE_SCHEMA, encode};
+        let mut outbox = planloc_edge::outbox::Outbox::open(&d.join("robot-1/outbox"), 1 << 30).unwrap();
+        let incarnation = outbox.incarnation();
+        let floorplan =
+            planloc_protocol::FloorplanId::from_mesh_bytes(&fs::read(d.join("office/floorplan.ply")).unwrap());
+        let pushed = outbox
+            .push(|seq| {
+                let poison = PseudolabelFrame {
+                    schema: WIRE_SCHEMA,
+                    robot: "robot-1".into(),
+                    incarnation,
+                    seq,
+                    floorplan,
+                    stamp_ns: 1,
+                    camera: "cam0".into(),
+                    map_from_camera: Pose::IDENTITY,
+                    model_version: None,
+                    rgb_png: b"not a png".to_vec(),
+                    label_png: b"nor this".to_vec(),
+                    fov_mask_png: Vec::new(),
+                };
+                Ok(encode(&poison).unwrap())
+            })
+            .unwrap();
+        match pushed {
+            planloc_edge::outbox::Pushed::Queued { seq } => seq,
+            other => panic!("the poison frame was not queued: {other:?}"),
+        }
+    };
+    let fourth = edge("robot-d", "60", "120");
+    let logs = |names: &[&str]| -> String {
+        names.iter().map(|n| format!("\n--- {n}:\n{}", fs::read_to_string(d.join(n)).unwrap_or_default())).collect()
+    };
+    assert!(
+        fourth["model_version"].as_u64().is_some_and(|v| v >= 1),
+        "no version verified: {fourth}{}",
+        logs(&["robot-d.log", "cloud-3.log"])
+    );
+    assert_eq!(fourth["outbox"]["flushed"], true, "the outbox stalled behind the poison frame: {fourth}");
+    assert_eq!(fourth["outbox"]["dead_letters"], 1, "{fourth}");
+    let reason = fs::read_to_string(d.join(format!("robot-1/outbox/dead-letter/{poison_seq:020}.reason"))).unwrap();
+    assert!(reason.contains("PNG"), "the refusal does not say why: {reason}");
     cloud.sigterm();
+    let stats =
+        Command::new(PLANLOC).args(["cloud", "stats", "--config", "cloud.toml"]).current_dir(d).output().unwrap();
+    let stats: serde_json::Value = serde_json::from_slice(&stats.stdout).unwrap();
+    let produced = fourth["outbox"]["next_seq"].as_u64().unwrap() - 1;
+    assert_eq!(stats["robots"][0]["frames"].as_u64(), Some(produced - 1), "all but the poison frame: {stats}");
+    eprintln!(
+        "poison frame {poison_seq} refused ({}); {} frames stored after it",
+        reason.trim(),
+        produced - poison_seq
+    );
     drop(disk);
 }

@@ -156,3 +156,68 @@ fn malformed_and_empty_scans_are_counted_not_fatal_and_missing_cameras_are_named
     let options = LocaliseOptions { segmentation: Segmentation::GroundTruth, ..options };
     assert!(localise_bag(&plan, &sensors, &options, |_| {}).is_err());
 }
+
+/// A real robot's tf tree has several hops (base_link -> os_lidar, base_link -> camera_link ->
+/// camera_color_optical_frame), spread over several `/tf_static` messages. Each camera's pose
+/// in the LiDAR's frame is the chain through the tree, as with one hop; a camera with no path to
+/// the LiDAR is left out with both frames named. Before, the last hop was taken for the whole.
+#[test]
+fn cameras_are_placed_through_a_tf_tree_of_several_hops_and_a_broken_tree_is_named() {
+    use planloc_bag::BagWriter;
+    use planloc_bag::messages::{CameraInfo, Header, Image, PointCloud2, TFMessage, Transform, TransformStamped};
+    let dir = tempfile::tempdir().unwrap();
+    record(Style::Garage, 43, 2, dir.path());
+    let one_hop = dir.path().join("drive-0");
+    let expected = BagSensors::open(&one_hop, &SensorTopics::default()).unwrap();
+    assert_eq!(expected.cameras().len(), 3);
+
+    let hop = |parent: &str, child: &str, parent_from_child: &nalgebra::Isometry3<f64>| TransformStamped {
+        header: Header { frame_id: parent.into(), ..Header::default() },
+        child_frame_id: child.into(),
+        transform: Transform::from_isometry(parent_from_child),
+    };
+    let write = |bag_dir: &Path, keep_link_of: usize| {
+        let mut bag = BagWriter::create(bag_dir).unwrap();
+        let cloud: PointCloud2 = planloc_tests::read_all(&one_hop, "/lidar/points").remove(0);
+        let stamp_ns = cloud.header.stamp.to_ns();
+        bag.write("/lidar/points", stamp_ns, &cloud).unwrap();
+        let base_from_lidar = nalgebra::Isometry3::new([0.1, -0.2, 0.6].into(), [0.0, 0.0, 0.4].into());
+        // The LiDAR under base_link, in one message; each camera two hops under base_link, in another.
+        let lidar_message = TFMessage { transforms: vec![hop("base_link", "lidar", &base_from_lidar)] };
+        let mut cameras = TFMessage { transforms: Vec::new() };
+        for (i, calibration) in expected.cameras().iter().enumerate() {
+            let name = &calibration.name;
+            let info: CameraInfo = planloc_tests::read_all(&one_hop, &format!("/{name}/camera_info")).remove(0);
+            let image: Image = planloc_tests::read_all(&one_hop, &format!("/{name}/image_raw")).remove(0);
+            bag.write(&format!("/{name}/camera_info"), stamp_ns, &info).unwrap();
+            bag.write(&format!("/{name}/image_raw"), stamp_ns, &image).unwrap();
+            let base_from_link = nalgebra::Isometry3::new([0.3, 0.1 * i as f64, 0.4].into(), [0.0, 0.1, -0.3].into());
+            let link_from_optical = base_from_link.inverse() * base_from_lidar * calibration.lidar_from_camera;
+            if i != keep_link_of {
+                cameras.transforms.push(hop("base_link", &format!("{name}_link"), &base_from_link));
+            }
+            cameras.transforms.push(hop(&format!("{name}_link"), &info.header.frame_id, &link_from_optical));
+        }
+        bag.write("/tf_static", stamp_ns, &lidar_message).unwrap();
+        bag.write("/tf_static", stamp_ns, &cameras).unwrap();
+        bag.finish().unwrap();
+    };
+
+    let tree_bag = dir.path().join("tree");
+    write(&tree_bag, usize::MAX);
+    let sensors = BagSensors::open(&tree_bag, &SensorTopics::default()).unwrap();
+    assert!(sensors.missing_cameras.is_empty(), "{:?}", sensors.missing_cameras);
+    for (got, want) in sensors.cameras().iter().zip(expected.cameras()) {
+        let difference = (got.lidar_from_camera.to_homogeneous() - want.lidar_from_camera.to_homogeneous()).norm();
+        assert!(difference < 1e-9, "{}: {} off", got.name, difference);
+    }
+
+    // cam1's link to base_link missing: cam1 is left out, and the reason names both frames.
+    let broken_bag = dir.path().join("broken-tree");
+    write(&broken_bag, 1);
+    let sensors = BagSensors::open(&broken_bag, &SensorTopics::default()).unwrap();
+    assert_eq!(sensors.cameras().len(), 2);
+    let (camera, reason) = &sensors.missing_cameras[0];
+    assert_eq!(camera, "cam1");
+    assert!(reason.contains("\"lidar\"") && reason.contains("cam1_optical"), "{reason}");
+}
