@@ -470,6 +470,35 @@ mod tests {
         assert_eq!(model.config().seed, 2);
     }
 
+    /// The registry keeps manifests as JSON, and a signature covers the exact bits of every
+    /// metric: a float that comes back one unit in the last place off breaks the signature, and
+    /// no robot could verify that version (seen in the fault tests: "version 3: the signature
+    /// does not verify"). serde_json parses floats exactly only with its `float_roundtrip`.
+    #[test]
+    fn every_metric_value_survives_the_registry_file_bit_for_bit() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let dir = tempfile::tempdir().unwrap();
+        let weights = planloc_model::to_bytes(&tiny_model(1)).unwrap();
+        let mut metrics = BTreeMap::new();
+        for i in 0..2000 {
+            // Losses and mIoUs as training makes them, and floats of every magnitude.
+            let value = match i % 3 {
+                0 => rng.random::<f64>(),
+                1 => rng.random::<f64>() * 3.0,
+                _ => f64::from_bits(rng.random::<u64>() >> 2).abs().min(1e300),
+            };
+            metrics.insert(format!("t{i}/loss"), value);
+        }
+        let lineage = Lineage { metrics: metrics.clone(), ..lineage(None, "a") };
+        Registry::open(dir.path(), key(), "test").unwrap().register(&weights, lineage).unwrap();
+        let registry = Registry::open(dir.path(), key(), "test").unwrap();
+        let reread = &registry.entry(1).unwrap().manifest.metrics;
+        let changed: Vec<_> = metrics.iter().filter(|(k, v)| reread[*k].to_bits() != v.to_bits()).collect();
+        assert!(changed.is_empty(), "{} of 2000 metrics changed, e.g. {:?}", changed.len(), changed.first());
+        registry.verify(1).unwrap();
+    }
+
     #[test]
     fn a_weight_file_changed_on_disk_fails_verification() {
         let dir = tempfile::tempdir().unwrap();

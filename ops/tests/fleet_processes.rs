@@ -410,9 +410,12 @@ fn a_fleet_across_namespaces_survives_a_partition_router_and_cloud_kills_and_att
         depth_cut_off >= depth_before + 5,
         "the outbox did not grow while cut off: {depth_before} -> {depth_cut_off}"
     );
-    for name in ["robot-1.json", "robot-2a.json"] {
+    let logs = |names: &[&str]| -> String {
+        names.iter().map(|n| format!("\n--- {n}:\n{}", fs::read_to_string(d.join(n)).unwrap_or_default())).collect()
+    };
+    for (name, log) in [("robot-1.json", "robot-1.log"), ("robot-2a.json", "robot-2a.log")] {
         let outbox = &report(d, name)["outbox"];
-        assert_eq!(outbox["flushed"], true, "{name}: {outbox}");
+        assert_eq!(outbox["flushed"], true, "{name}: {outbox}{}", logs(&[log, "cloud-2.log", "router-2.log"]));
         assert_eq!(outbox["dead_letters"], 0, "{name}: {outbox}");
     }
 
@@ -450,9 +453,6 @@ fn a_fleet_across_namespaces_survives_a_partition_router_and_cloud_kills_and_att
     let robot_2 = edge("r2", "robot-2.toml", "robot-2d", "short/drive-0", "fastest", "60", "120");
     robot_2.finish(Duration::from_secs(300));
     let robot_2_end = report(d, "robot-2d.json");
-    let logs = |names: &[&str]| -> String {
-        names.iter().map(|n| format!("\n--- {n}:\n{}", fs::read_to_string(d.join(n)).unwrap_or_default())).collect()
-    };
     assert_eq!(robot_2_end["model_version"], 1, "{robot_2_end}{}", logs(&["robot-2d.log", "cloud-5.log"]));
 
     // 7. `planloc cloud rollback --to 1` with the cloud stopped: version 2 carries version 1's
