@@ -22,10 +22,13 @@ pub(crate) fn read_rgb(path: &Path) -> Result<(usize, usize, Vec<u8>), DataError
 
 /// `(height, width, bytes)` of an 8-bit single-channel image (label and FOV masks): grey, or a
 /// palette PNG whose indices are the values (planloc's label files, see
-/// `planloc_protocol::LabelMask::to_palette_png`).
+/// `planloc_protocol::LabelMask::to_palette_png`). Anything else is decoded (or explained) by
+/// [`decode`].
 pub(crate) fn read_gray8(path: &Path) -> Result<(usize, usize, Vec<u8>), DataError> {
-    if let Some(indices) = read_palette_indices(path) {
-        return Ok(indices);
+    let bytes =
+        std::fs::read(path).map_err(|source| DataError::Io { path: path.to_path_buf(), action: "read", source })?;
+    if let Ok(Some((width, height, values))) = planloc_protocol::png_values(&bytes) {
+        return Ok((height as usize, width as usize, values));
     }
     match decode(path)? {
         DynamicImage::ImageLuma8(image) => Ok((image.height() as usize, image.width() as usize, image.into_raw())),
@@ -34,29 +37,6 @@ pub(crate) fn read_gray8(path: &Path) -> Result<(usize, usize, Vec<u8>), DataErr
             problem: format!("is {:?}, a mask must be 8-bit grey (one channel)", other.color()),
         }),
     }
-}
-
-/// A mask holds at most this many pixels (16k x 16k).
-const MAX_MASK_PIXELS: u64 = 1 << 28;
-
-/// The indices of an 8-bit palette PNG; `None` for anything else (which [`decode`] reads, or
-/// explains why it cannot).
-fn read_palette_indices(path: &Path) -> Option<(usize, usize, Vec<u8>)> {
-    let file = std::io::BufReader::new(std::fs::File::open(path).ok()?);
-    let mut decoder = png::Decoder::new(file);
-    decoder.set_transformations(png::Transformations::IDENTITY);
-    let mut reader = decoder.read_info().ok()?;
-    if reader.output_color_type() != (png::ColorType::Indexed, png::BitDepth::Eight) {
-        return None;
-    }
-    let (width, height) = reader.info().size();
-    // One byte a pixel, bounded before it is allocated (a header can claim any size).
-    if u64::from(width) * u64::from(height) > MAX_MASK_PIXELS {
-        return None;
-    }
-    let mut indices = vec![0; reader.output_buffer_size()?];
-    reader.next_frame(&mut indices).ok()?;
-    Some((height as usize, width as usize, indices))
 }
 
 /// `(height, width, class indices)` of an 8- or 16-bit single-channel image.

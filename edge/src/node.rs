@@ -92,8 +92,6 @@ struct Shared {
     highest_version: Mutex<HighestVersion>,
     /// When each unacked frame of this run was queued, and how long acks took.
     ack_times: Mutex<AckTimes>,
-    /// The cloud has answered a manifest poll and the updater has acted on the answer.
-    caught_up: AtomicBool,
     /// What the updater has heard from the cloud, for a robot that waits for it.
     polls: Mutex<PollStatus>,
     stop: AtomicBool,
@@ -219,7 +217,6 @@ impl EdgeNode {
             resend: Mutex::new(ResendPacer::new(config.outbox.resend_after_secs)),
             highest_version: Mutex::new(HighestVersion::open(&config.robot.data_dir.join("highest_model_version"))?),
             ack_times: Mutex::new(AckTimes::default()),
-            caught_up: AtomicBool::new(false),
             polls: Mutex::new(PollStatus::default()),
             stop: AtomicBool::new(false),
         });
@@ -315,7 +312,7 @@ impl EdgeNode {
     /// the robot heard and why it does not run the newest version.
     pub fn wait_for_newest_model(&self, timeout: Duration) -> Result<(), String> {
         let deadline = Instant::now() + timeout;
-        while !self.shared.caught_up.load(Ordering::Relaxed) {
+        while !self.runs_newest_heard() {
             if Instant::now() >= deadline {
                 let polls = lock(&self.shared.polls).clone();
                 let last_try = lock(&self.shared.events).last().and_then(|e| e.outcome.clone().err());
@@ -333,6 +330,13 @@ impl EdgeNode {
             std::thread::sleep(Duration::from_millis(50));
         }
         Ok(())
+    }
+
+    /// Whether the cloud has named its newest version and the robot runs it (see [`caught_up`]).
+    fn runs_newest_heard(&self) -> bool {
+        let newest_heard = lock(&self.shared.polls).newest_heard;
+        let highest = lock(&self.shared.highest_version).version();
+        newest_heard.is_some_and(|v| caught_up(v, self.shared.models.version(), highest))
     }
 
     /// Seconds from each announcement to the swap it led to, of the updates the robot ran.
@@ -658,10 +662,6 @@ fn run_updater(shared: &Shared, cloud_key: Option<VerifyingKey>, manifests: mpsc
     while !shared.stop.load(Ordering::Relaxed) {
         let running = shared.models.version();
         let highest = lock(&shared.highest_version).version();
-        let newest_heard = lock(&shared.polls).newest_heard;
-        if newest_heard.is_some_and(|v| caught_up(v, running, highest)) {
-            shared.caught_up.store(true, Ordering::Relaxed);
-        }
         let mut burst: Vec<(ModelManifest, f64)> = Vec::new();
         if Instant::now() >= next_poll {
             let polled = query_manifest(&shared.session, &shared.fleet);

@@ -298,6 +298,11 @@ fn scan_rate(log: &str, from: f64, to: f64) -> Option<f64> {
     (last.0 > first.0).then(|| (last.1 - first.1) / (last.0 - first.0))
 }
 
+/// The logs of the nodes named, for a failing assertion's message.
+fn node_logs(dir: &Path, names: &[&str]) -> String {
+    names.iter().map(|n| format!("\n--- {n}:\n{}", fs::read_to_string(dir.join(n)).unwrap_or_default())).collect()
+}
+
 fn seconds_of_day() -> f64 {
     let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_secs_f64();
     now % 86_400.0
@@ -410,9 +415,7 @@ fn a_fleet_across_namespaces_survives_a_partition_router_and_cloud_kills_and_att
         depth_cut_off >= depth_before + 5,
         "the outbox did not grow while cut off: {depth_before} -> {depth_cut_off}"
     );
-    let logs = |names: &[&str]| -> String {
-        names.iter().map(|n| format!("\n--- {n}:\n{}", fs::read_to_string(d.join(n)).unwrap_or_default())).collect()
-    };
+    let logs = |names: &[&str]| node_logs(d, names);
     for (name, log) in [("robot-1.json", "robot-1.log"), ("robot-2a.json", "robot-2a.log")] {
         let outbox = &report(d, name)["outbox"];
         assert_eq!(outbox["flushed"], true, "{name}: {outbox}{}", logs(&[log, "cloud-2.log", "router-2.log"]));
@@ -670,9 +673,7 @@ fn a_full_disk_holds_frames_back_a_lost_key_stops_the_cloud_and_a_poison_frame_i
         }
     };
     let fourth = edge("robot-d", "60", "120");
-    let logs = |names: &[&str]| -> String {
-        names.iter().map(|n| format!("\n--- {n}:\n{}", fs::read_to_string(d.join(n)).unwrap_or_default())).collect()
-    };
+    let logs = |names: &[&str]| node_logs(d, names);
     assert!(
         fourth["model_version"].as_u64().is_some_and(|v| v >= 1),
         "no version verified: {fourth}{}",

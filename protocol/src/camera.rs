@@ -164,19 +164,15 @@ impl PinholeCamera {
 
     /// Applies the lens distortion to normalised image coordinates (x/z, y/z).
     pub fn distort(&self, x: f64, y: f64) -> (f64, f64) {
+        let r2 = x * x + y * y;
+        if let Some((scale, p1, p2)) = self.distortion.brown_conrady(r2) {
+            let xd = x * scale + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
+            let yd = y * scale + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
+            return (xd, yd);
+        }
         match self.distortion {
-            Distortion::None => (x, y),
-            Distortion::PlumbBob { k1, k2, p1, p2, k3 } => {
-                let radial = |r2: f64| 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
-                brown_conrady(x, y, radial, p1, p2)
-            }
-            Distortion::RationalPolynomial { k1, k2, p1, p2, k3, k4, k5, k6 } => {
-                let radial =
-                    |r2: f64| (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1.0 + r2 * (k4 + r2 * (k5 + r2 * k6)));
-                brown_conrady(x, y, radial, p1, p2)
-            }
             Distortion::Equidistant { k1, k2, k3, k4 } => {
-                let r = (x * x + y * y).sqrt();
+                let r = r2.sqrt();
                 if r < 1e-12 {
                     return (x, y);
                 }
@@ -185,29 +181,26 @@ impl PinholeCamera {
                 let theta_d = theta * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))));
                 (x * theta_d / r, y * theta_d / r)
             }
+            _ => (x, y),
         }
     }
 
     /// Inverts [`PinholeCamera::distort`] by fixed-point iteration (as OpenCV's undistortPoints),
     /// and for the fisheye model by Newton's method on the angle.
     pub fn undistort(&self, xd: f64, yd: f64) -> (f64, f64) {
-        let iterate = |radial: &dyn Fn(f64) -> f64, p1: f64, p2: f64| {
+        if self.distortion.brown_conrady(0.0).is_some() {
             let (mut x, mut y) = (xd, yd);
             for _ in 0..20 {
                 let r2 = x * x + y * y;
+                let (scale, p1, p2) = self.distortion.brown_conrady(r2).unwrap_or((1.0, 0.0, 0.0));
                 let dx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
                 let dy = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
-                x = (xd - dx) / radial(r2);
-                y = (yd - dy) / radial(r2);
+                x = (xd - dx) / scale;
+                y = (yd - dy) / scale;
             }
-            (x, y)
-        };
+            return (x, y);
+        }
         match self.distortion {
-            Distortion::None => (xd, yd),
-            Distortion::PlumbBob { k1, k2, p1, p2, k3 } => iterate(&|r2| 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3)), p1, p2),
-            Distortion::RationalPolynomial { k1, k2, p1, p2, k3, k4, k5, k6 } => {
-                iterate(&|r2| (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1.0 + r2 * (k4 + r2 * (k5 + r2 * k6))), p1, p2)
-            }
             Distortion::Equidistant { k1, k2, k3, k4 } => {
                 let theta_d = (xd * xd + yd * yd).sqrt();
                 if theta_d < 1e-12 {
@@ -228,6 +221,7 @@ impl PinholeCamera {
                 let r = theta.tan();
                 (xd * r / theta_d, yd * r / theta_d)
             }
+            _ => (xd, yd),
         }
     }
 
@@ -260,13 +254,18 @@ impl PinholeCamera {
     }
 }
 
-/// Radial scale `radial(r^2)` and tangential p1, p2 on normalised coordinates (OpenCV's model).
-fn brown_conrady(x: f64, y: f64, radial: impl Fn(f64) -> f64, p1: f64, p2: f64) -> (f64, f64) {
-    let r2 = x * x + y * y;
-    let scale = radial(r2);
-    let xd = x * scale + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
-    let yd = y * scale + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
-    (xd, yd)
+impl Distortion {
+    /// The radial scale at r^2 and the tangential p1, p2 of the Brown-Conrady models (`plumb_bob`
+    /// and `rational_polynomial`, OpenCV's standard model); `None` for the others.
+    fn brown_conrady(&self, r2: f64) -> Option<(f64, f64, f64)> {
+        match *self {
+            Distortion::PlumbBob { k1, k2, p1, p2, k3 } => Some((1.0 + r2 * (k1 + r2 * (k2 + r2 * k3)), p1, p2)),
+            Distortion::RationalPolynomial { k1, k2, p1, p2, k3, k4, k5, k6 } => {
+                Some(((1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1.0 + r2 * (k4 + r2 * (k5 + r2 * k6))), p1, p2))
+            }
+            Distortion::None | Distortion::Equidistant { .. } => None,
+        }
+    }
 }
 
 #[cfg(test)]

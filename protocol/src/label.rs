@@ -119,27 +119,37 @@ impl LabelMask {
     /// palette ([`LabelMask::to_palette_png`]), whose indices are the labels. Other PNGs are
     /// converted to grey.
     pub fn from_png(png: &[u8]) -> Result<Self, LabelError> {
-        let limits = png::Limits { bytes: MAX_IMAGE_BYTES as usize };
-        let mut decoder = png::Decoder::new_with_limits(Cursor::new(png), limits);
-        decoder.set_transformations(png::Transformations::IDENTITY);
-        let mut reader = decoder.read_info()?;
-        let (width, height) = reader.info().size();
-        if width > MAX_IMAGE_SIDE || height > MAX_IMAGE_SIDE {
-            return Err(LabelError::TooLarge { width, height });
+        if let Some((width, height, labels)) = png_values(png)? {
+            return Self::from_raw(width, height, labels);
         }
-        let indices = matches!(
-            reader.output_color_type(),
-            (png::ColorType::Grayscale | png::ColorType::Indexed, png::BitDepth::Eight)
-        );
-        if !indices {
-            let image = load_png(png)?.into_luma8();
-            let (width, height) = image.dimensions();
-            return Self::from_raw(width, height, image.into_raw());
-        }
-        let mut labels = vec![0; width as usize * height as usize];
-        reader.next_frame(&mut labels)?;
-        Self::from_raw(width, height, labels)
+        let image = load_png(png)?.into_luma8();
+        let (width, height) = image.dimensions();
+        Self::from_raw(width, height, image.into_raw())
     }
+}
+
+/// `(width, height, values)` of an 8-bit grey or palette PNG: the stored bytes, a palette PNG's
+/// indices rather than its colours. `None` for any other kind of PNG. Bounded as [`load_png`]:
+/// the size is checked before the pixels are allocated.
+pub fn png_values(png: &[u8]) -> Result<Option<(u32, u32, Vec<u8>)>, LabelError> {
+    let limits = png::Limits { bytes: MAX_IMAGE_BYTES as usize };
+    let mut decoder = png::Decoder::new_with_limits(Cursor::new(png), limits);
+    decoder.set_transformations(png::Transformations::IDENTITY);
+    let mut reader = decoder.read_info()?;
+    let (width, height) = reader.info().size();
+    if width > MAX_IMAGE_SIDE || height > MAX_IMAGE_SIDE {
+        return Err(LabelError::TooLarge { width, height });
+    }
+    let one_byte = matches!(
+        reader.output_color_type(),
+        (png::ColorType::Grayscale | png::ColorType::Indexed, png::BitDepth::Eight)
+    );
+    if !one_byte {
+        return Ok(None);
+    }
+    let mut values = vec![0; width as usize * height as usize];
+    reader.next_frame(&mut values)?;
+    Ok(Some((width, height, values)))
 }
 
 /// Images on the wire are at most this many pixels a side.

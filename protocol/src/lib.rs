@@ -21,6 +21,6 @@ pub use cloud_to_robot::{Ack, ModelManifest, Refusal};
 pub use codec::{DecodeError, EncodeError, Message, WIRE_SCHEMA, decode, encode};
 pub use floorplan::{FloorplanId, FloorplanIdError};
 pub use keys::{Key, KeyError};
-pub use label::{LabelError, LabelMask, load_image, load_png};
+pub use label::{LabelError, LabelMask, load_image, load_png, png_values};
 pub use pose::{Pose, compose, relative, renormalised};
 pub use robot_to_cloud::{LocalisationHealth, PseudolabelFrame, RobotStatus};
