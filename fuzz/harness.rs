@@ -17,6 +17,8 @@
 //!
 //! `PLANLOC_FUZZ_INPUTS` sets the number of inputs of the `#[ignore]`d long runs (default 10^6);
 //! the CI slices run a few thousand. `PLANLOC_FUZZ_ONLY=i` runs input `i` alone and saves it.
+//! `PLANLOC_FUZZ_SHARD=k/n` runs the inputs `i` with `i % n == k`: n processes side by side
+//! cover a long run between them, each input exactly once.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::{Cell, RefCell};
@@ -36,6 +38,17 @@ pub fn long_run_inputs() -> u64 {
 /// `PLANLOC_FUZZ_ONLY=i`: run input `i` alone (to time it, or to debug it), saving it.
 fn only_input() -> Option<u64> {
     std::env::var("PLANLOC_FUZZ_ONLY").ok().and_then(|v| v.parse().ok())
+}
+
+/// `PLANLOC_FUZZ_SHARD=k/n`: this process runs the inputs `i % n == k` (k < n). Anything else
+/// set there is an error rather than a silently different run.
+fn shard() -> (u64, u64) {
+    let Ok(value) = std::env::var("PLANLOC_FUZZ_SHARD") else { return (0, 1) };
+    let parsed = value.split_once('/').and_then(|(k, n)| Some((k.parse::<u64>().ok()?, n.parse::<u64>().ok()?)));
+    match parsed {
+        Some((k, n)) if n > 0 && k < n => (k, n),
+        _ => panic!("PLANLOC_FUZZ_SHARD={value:?}: expected k/n with k < n, e.g. 0/2"),
+    }
 }
 
 fn base_seed() -> u64 {
@@ -441,11 +454,14 @@ pub fn run(
         peak_rss: 0,
     };
     let mut first_failure: Option<String> = None;
+    let (shard_index, shards) = shard();
     let indices = match only_input() {
         Some(i) => i..i + 1,
         None => 0..inputs,
     };
-    for i in indices {
+    let mut ran = 0;
+    for i in indices.filter(|i| only_input().is_some() || i % shards == shard_index) {
+        ran += 1;
         let mut rng = Rng::new(seed ^ i.wrapping_mul(0xa076_1d64_78bd_642f));
         let input = generate(&mut rng);
         let before = LIVE.with(Cell::get);
@@ -494,6 +510,7 @@ pub fn run(
             }
         }
     }
+    report.inputs = ran;
     report.elapsed = started.elapsed();
     report.peak_rss = peak_rss_bytes();
     println!("{report}");

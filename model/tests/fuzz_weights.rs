@@ -8,9 +8,13 @@
 //!   header's length and hash rewritten to match): every check it makes, 10^6 inputs.
 //! - `from_bytes` is fuzzed on the whole file, mutating the header (and, in a quarter of the
 //!   inputs, the record with the header's hash rewritten so the record decoder sees it). Each
-//!   such input builds a network: the long run takes `PLANLOC_FUZZ_INPUTS / 100` of them.
+//!   such input hashes 7 MB and may build a network: about 110 a second on one core, so the
+//!   long run of 10^6 is its own test, meant to run as shards side by side.
 //!
-//! `PLANLOC_FUZZ_INPUTS=1000000 cargo test --release -p planloc-model --test fuzz_weights -- --ignored --test-threads 1`
+//! `PLANLOC_FUZZ_INPUTS=1000000 cargo test --release -p planloc-model --test fuzz_weights weights_long -- --ignored`
+//!
+//! `PLANLOC_FUZZ_SHARD=0/2 cargo test --release -p planloc-model --test fuzz_weights weights_full_long -- --ignored`
+//! (and `1/2` beside it)
 
 #[path = "../../fuzz/harness.rs"]
 mod harness;
@@ -137,8 +141,13 @@ fn weights_ci_slice() {
 }
 
 #[test]
-#[ignore = "10^6 manifests and 10^4 full loads: run by hand, see the module doc"]
+#[ignore = "10^6 manifests: run by hand, see the module doc"]
 fn weights_long() {
     fuzz_manifest(long_run_inputs());
-    fuzz_full(long_run_inputs() / 100);
+}
+
+#[test]
+#[ignore = "10^6 full loads, hours on one core: run by hand in shards, see the module doc"]
+fn weights_full_long() {
+    fuzz_full(long_run_inputs());
 }
