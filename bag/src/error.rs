@@ -83,6 +83,13 @@ pub enum BagError {
         #[source]
         source: mcap::McapError,
     },
+    #[error("{path}: {doing}: {source}")]
+    Sqlite {
+        path: PathBuf,
+        doing: &'static str,
+        #[source]
+        source: rusqlite::Error,
+    },
     /// The bag or its layout is wrong in a way the MCAP library does not see.
     #[error("{path}: {problem}")]
     Bag { path: PathBuf, problem: String },

@@ -1,7 +1,8 @@
 //! planloc-bag: ROS 2 bags in and out of planloc.
 //!
-//! Writes and reads rosbag2 bags in MCAP storage (a bag directory with `metadata.yaml` and one
-//! `.mcap`, or a bare `.mcap`) for the few ROS 2 messages planloc uses: point clouds, images,
+//! Writes rosbag2 bags in MCAP storage (a bag directory with `metadata.yaml` and one `.mcap`) and
+//! reads them in MCAP or sqlite3 (`.db3`) storage, split or not, for the few ROS 2 messages
+//! planloc uses: point clouds, images,
 //! camera info, poses and transforms. Messages are plain Rust structs mirroring the ROS 2
 //! definitions field for field; they are serialised with a small hand-written CDR codec and
 //! stored with the `ros2msg` schemas rosbag2 writes, so ROS 2 tools, Python `rosbags` and any
@@ -12,7 +13,8 @@
 //!
 //! Where to start reading:
 //! - [`BagWriter`] (`writer.rs`): `create`, `write`, `finish`.
-//! - [`BagReader`] (`reader.rs`): `open`, `topics`, `messages`, `read_topic`.
+//! - [`BagReader`] (`reader.rs`): `open`, `topics`, `messages`, `read_topic`; the storage
+//!   formats under it in `mcap_file.rs` and `sqlite_file.rs`.
 //! - [`messages`]: the message structs and their helpers ([`PointCloud2::read_xyz`],
 //!   [`Image::to_rgb8`]).
 //! - [`cdr`]: the wire format and the [`RosMessage`] trait a new message type implements.
@@ -23,8 +25,10 @@
 pub mod cdr;
 mod error;
 mod geometry;
+mod mcap_file;
 pub mod messages;
 mod reader;
+mod sqlite_file;
 mod writer;
 
 #[cfg(test)]

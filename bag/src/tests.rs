@@ -614,15 +614,24 @@ fn reader_finds_the_mcap_without_metadata_and_reads_other_yaml_styles() {
                 relative_file_paths: [bag_0.db3]\n";
     std::fs::write(dir.join("metadata.yaml"), yaml).unwrap();
     let err = BagReader::open(&dir).err().unwrap();
-    assert!(err.to_string().contains("sqlite3"), "{err}");
-    let yaml = "rosbag2_bagfile_information:\n  relative_file_paths:\n    - a.mcap\n    - b.mcap\n";
+    assert!(err.to_string().contains("lists \"bag_0.db3\", which is not a file"), "{err}");
+    let yaml = "rosbag2_bagfile_information:\n  storage_identifier: rosbag_v2\n  relative_file_paths: [bag.mcap]\n";
     std::fs::write(dir.join("metadata.yaml"), yaml).unwrap();
     let err = BagReader::open(&dir).err().unwrap();
-    assert!(err.to_string().contains("lists 2 files"), "{err}");
+    assert!(err.to_string().contains("storage \"rosbag_v2\""), "{err}");
+    let yaml = "rosbag2_bagfile_information:\n  compression_format: zstd\n  compression_mode: FILE\n  \
+                relative_file_paths: [bag.mcap.zstd]\n";
+    std::fs::write(dir.join("metadata.yaml"), yaml).unwrap();
+    let err = BagReader::open(&dir).err().unwrap();
+    assert!(err.to_string().contains("compressed (zstd, mode FILE)"), "{err}");
+    let yaml = "rosbag2_bagfile_information:\n  relative_file_paths: []\n";
+    std::fs::write(dir.join("metadata.yaml"), yaml).unwrap();
+    let err = BagReader::open(&dir).err().unwrap();
+    assert!(err.to_string().contains("lists 0 files"), "{err}");
     std::fs::remove_file(dir.join("metadata.yaml")).unwrap();
     assert_eq!(BagReader::open(&dir).unwrap().topics().len(), 4);
     let err = BagReader::open(tmp.path()).err().unwrap();
-    assert!(err.to_string().contains("0 .mcap files"), "{err}");
+    assert!(err.to_string().contains("0 .mcap or .db3 files"), "{err}");
 }
 
 #[test]

@@ -173,12 +173,30 @@ fn topic_for<'t, M: RosMessage>(
                 .add_schema(M::TYPE, "ros2msg", M::DEFINITION.as_bytes())
                 .map_err(|e| mcap_error("adding a schema", e))?;
             // rosbag2 keeps each topic's QoS here; empty means "use the defaults".
-            let metadata = BTreeMap::from([("offered_qos_profiles".into(), String::new())]);
+            let metadata = BTreeMap::from([("offered_qos_profiles".into(), offered_qos_profiles(topic))]);
             let channel_id =
                 mcap.add_channel(schema_id, topic, "cdr", &metadata).map_err(|e| mcap_error("adding a channel", e))?;
             Ok(entry.insert(WriterTopic { message_type: M::TYPE, channel_id, message_count: 0 }))
         }
     }
+}
+
+/// The QoS a topic is recorded with, in rosbag2's YAML. `/tf_static` is latched: its broadcasters
+/// offer transient-local durability, and `ros2 bag play` must offer it the same way, or tf2's
+/// transient-local subscribers never get the transforms published before they joined. Every other
+/// topic: empty, which rosbag2 reads as its defaults (reliable, volatile).
+pub(crate) fn offered_qos_profiles(topic: &str) -> String {
+    if topic != "/tf_static" && !topic.ends_with("/tf_static") {
+        return String::new();
+    }
+    // Humble's encoding: history 1 keep last, reliability 1 reliable, durability 1 transient
+    // local, liveliness 1 automatic; durations of i32::MAX s and u32::MAX ns are infinite.
+    let infinite = "\n    sec: 2147483647\n    nsec: 4294967295";
+    format!(
+        "- history: 1\n  depth: 1\n  reliability: 1\n  durability: 1\n  deadline:{infinite}\n  \
+         lifespan:{infinite}\n  liveliness: 1\n  liveliness_lease_duration:{infinite}\n  \
+         avoid_ros_namespace_conventions: false"
+    )
 }
 
 /// A YAML double-quoted scalar.
@@ -226,7 +244,7 @@ fn metadata_yaml(
         y.push_str(&format!("        name: {}\n", quoted(&t.name)));
         y.push_str(&format!("        type: {}\n", quoted(&t.message_type)));
         y.push_str("        serialization_format: cdr\n");
-        y.push_str("        offered_qos_profiles: \"\"\n");
+        y.push_str(&format!("        offered_qos_profiles: {}\n", quoted(&offered_qos_profiles(&t.name))));
         y.push_str(&format!("      message_count: {}\n", t.message_count));
     }
     y.push_str("  compression_format: \"\"\n");
