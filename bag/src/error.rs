@@ -45,10 +45,10 @@ pub enum PointCloudProblem {
          the cloud is truncated"
     )]
     DataTruncated { data_len: usize, height: u32, row_step: u32, needed: u64 },
-    #[error("no field named {field} (fields: [{available}]); read_xyz needs float32 x, y and z")]
+    #[error("no field named {field} (fields: [{available}]); read_xyz needs x, y and z")]
     MissingField { field: &'static str, available: String },
-    #[error("field {field} has datatype {datatype} ({datatype_name}), read_xyz needs FLOAT32 (7)")]
-    FieldNotFloat32 { field: &'static str, datatype: u8, datatype_name: &'static str },
+    #[error("field {field} has datatype {datatype} ({datatype_name}), read_xyz needs FLOAT32 (7) or FLOAT64 (8)")]
+    FieldNotFloat { field: &'static str, datatype: u8, datatype_name: &'static str },
 }
 
 /// What is wrong with a `sensor_msgs/msg/Image` being built or converted.

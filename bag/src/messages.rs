@@ -290,32 +290,39 @@ impl PointCloud2 {
         }
     }
 
-    /// Offset of the float32 field `name`, or why it cannot be read.
-    fn float32_offset(&self, name: &'static str) -> Result<u32, PointCloudProblem> {
+    /// Offset and size (4 or 8 bytes) of the float field `name`, or why it cannot be read.
+    fn float_field(&self, name: &'static str) -> Result<(u32, u8), PointCloudProblem> {
         let Some(field) = self.fields.iter().find(|f| f.name == name) else {
             let available: Vec<&str> = self.fields.iter().map(|f| f.name.as_str()).collect();
             return Err(PointCloudProblem::MissingField { field: name, available: available.join(", ") });
         };
-        if field.datatype != PointField::FLOAT32 {
-            return Err(PointCloudProblem::FieldNotFloat32 {
+        match field.datatype {
+            PointField::FLOAT32 => Ok((field.offset, 4)),
+            PointField::FLOAT64 => Ok((field.offset, 8)),
+            datatype => Err(PointCloudProblem::FieldNotFloat {
                 field: name,
-                datatype: field.datatype,
-                datatype_name: PointField::datatype_name(field.datatype),
-            });
+                datatype,
+                datatype_name: PointField::datatype_name(datatype),
+            }),
         }
-        Ok(field.offset)
     }
 
-    /// The finite x, y, z of every point, whatever the field order, offsets, extra fields and
-    /// endianness; points with a NaN or infinite coordinate are skipped.
+    /// The finite x, y, z of every point, whatever the field order, offsets, extra fields,
+    /// float32 or float64 coordinates (Ouster, Velodyne, Hesai and Livox drivers' layouts) and
+    /// endianness; points with a NaN or infinite coordinate are skipped (an organised cloud's
+    /// beams without a return). float64 coordinates come back as f32: 18 µm at 300 m.
     pub fn read_xyz(&self) -> Result<Vec<[f32; 3]>, BagError> {
         self.read_xyz_inner().map_err(|problem| BagError::PointCloud { at: None, problem })
     }
 
     fn read_xyz_inner(&self) -> Result<Vec<[f32; 3]>, PointCloudProblem> {
-        let offsets = [self.float32_offset("x")?, self.float32_offset("y")?, self.float32_offset("z")?];
-        let (needed, field) =
-            offsets.iter().zip(["x", "y", "z"]).map(|(&o, name)| (u64::from(o) + 4, name)).max().unwrap_or((0, "x"));
+        let fields = [self.float_field("x")?, self.float_field("y")?, self.float_field("z")?];
+        let (needed, field) = fields
+            .iter()
+            .zip(["x", "y", "z"])
+            .map(|(&(o, size), name)| (u64::from(o) + u64::from(size), name))
+            .max()
+            .unwrap_or((0, "x"));
         if u64::from(self.point_step) < needed {
             return Err(PointCloudProblem::PointStepTooSmall {
                 point_step: self.point_step,
@@ -347,8 +354,12 @@ impl PointCloud2 {
         }
         // All sizes below are bounded by data.len(), so they fit in usize.
         let (point_step, row_step) = (self.point_step as usize, self.row_step as usize);
-        let offsets = offsets.map(|o| o as usize);
-        let read_f32 = |at: usize| -> Option<f32> {
+        let read_float = |at: usize, size: u8| -> Option<f32> {
+            if size == 8 {
+                let bytes: [u8; 8] = self.data.get(at..at + 8)?.try_into().ok()?;
+                let value = if self.is_bigendian { f64::from_be_bytes(bytes) } else { f64::from_le_bytes(bytes) };
+                return Some(value as f32);
+            }
             let bytes: [u8; 4] = self.data.get(at..at + 4)?.try_into().ok()?;
             Some(if self.is_bigendian { f32::from_be_bytes(bytes) } else { f32::from_le_bytes(bytes) })
         };
@@ -357,8 +368,8 @@ impl PointCloud2 {
             for col in 0..self.width as usize {
                 let base = row * row_step + col * point_step;
                 let mut p = [0f32; 3];
-                for (v, o) in p.iter_mut().zip(offsets) {
-                    *v = read_f32(base + o).ok_or_else(|| truncated.clone())?;
+                for (v, (offset, size)) in p.iter_mut().zip(fields) {
+                    *v = read_float(base + offset as usize, size).ok_or_else(|| truncated.clone())?;
                 }
                 if p.iter().all(|v| v.is_finite()) {
                     points.push(p);

@@ -337,18 +337,115 @@ fn read_xyz_rejects_broken_clouds_with_typed_errors() {
     );
 
     let mut c = cloud();
-    c.fields[0].datatype = PointField::FLOAT64;
+    c.fields[0].datatype = 4; // UINT16
     let err = c.read_xyz().unwrap_err();
     assert!(
         matches!(
             err,
             BagError::PointCloud {
-                problem: PointCloudProblem::FieldNotFloat32 { field: "x", datatype: 8, datatype_name: "FLOAT64" },
+                problem: PointCloudProblem::FieldNotFloat { field: "x", datatype: 4, datatype_name: "UINT16" },
                 ..
             }
         ),
         "{err}"
     );
+}
+
+/// A cloud as a driver lays it out: `fields` (name, datatype, offset) per point, each point's
+/// values written by `write(point index, field index, bytes)`.
+fn driver_cloud(
+    fields: &[(&str, u8, u32)],
+    point_step: u32,
+    height: u32,
+    width: u32,
+    big_endian: bool,
+    values: &[[f64; 3]],
+) -> PointCloud2 {
+    let mut data = vec![0u8; (point_step * height * width) as usize];
+    for (i, p) in values.iter().enumerate() {
+        for (axis, name) in ["x", "y", "z"].iter().enumerate() {
+            let &(_, datatype, offset) = fields.iter().find(|f| f.0 == *name).unwrap();
+            let at = i * point_step as usize + offset as usize;
+            let bytes: Vec<u8> = match (datatype, big_endian) {
+                (PointField::FLOAT64, false) => p[axis].to_le_bytes().to_vec(),
+                (PointField::FLOAT64, true) => p[axis].to_be_bytes().to_vec(),
+                (_, false) => (p[axis] as f32).to_le_bytes().to_vec(),
+                (_, true) => (p[axis] as f32).to_be_bytes().to_vec(),
+            };
+            data[at..at + bytes.len()].copy_from_slice(&bytes);
+        }
+    }
+    PointCloud2 {
+        header: Header::default(),
+        height,
+        width,
+        fields: fields
+            .iter()
+            .map(|&(name, datatype, offset)| PointField { name: name.into(), offset, datatype, count: 1 })
+            .collect(),
+        is_bigendian: big_endian,
+        point_step,
+        row_step: point_step * width,
+        data,
+        is_dense: false,
+    }
+}
+
+#[test]
+fn read_xyz_reads_the_layouts_of_common_lidar_drivers() {
+    let values = [[1.5, -2.25, 0.125], [10.0, 20.0, -3.0], [f64::NAN, 0.0, 0.0], [-0.5, 7.75, 1.0]];
+    let expected: Vec<[f32; 3]> = vec![[1.5, -2.25, 0.125], [10.0, 20.0, -3.0], [-0.5, 7.75, 1.0]];
+    const F32: u8 = PointField::FLOAT32;
+    const F64: u8 = PointField::FLOAT64;
+    // Ouster (ouster-ros): x y z, 4 bytes pad, intensity, t, reflectivity, ring, ambient, range;
+    // organised 2 x 2 with a beam without a return (NaN).
+    let ouster = [
+        ("x", F32, 0),
+        ("y", F32, 4),
+        ("z", F32, 8),
+        ("intensity", F32, 16),
+        ("t", 6, 20),
+        ("reflectivity", 4, 24),
+        ("ring", 4, 26),
+        ("ambient", 4, 28),
+        ("range", 6, 32),
+    ];
+    // Velodyne (velodyne_pointcloud): x y z intensity ring time.
+    let velodyne =
+        [("x", F32, 0), ("y", F32, 4), ("z", F32, 8), ("intensity", F32, 12), ("ring", 4, 16), ("time", F32, 18)];
+    // Hesai (HesaiLidar_ROS_2.0): x y z intensity ring timestamp(float64).
+    let hesai =
+        [("x", F32, 0), ("y", F32, 4), ("z", F32, 8), ("intensity", F32, 12), ("ring", 4, 16), ("timestamp", F64, 18)];
+    // Livox (livox_ros_driver2 PointCloud2): x y z intensity tag line timestamp.
+    let livox = [
+        ("x", F32, 0),
+        ("y", F32, 4),
+        ("z", F32, 8),
+        ("intensity", F32, 12),
+        ("tag", 2, 16),
+        ("line", 2, 17),
+        ("timestamp", F64, 18),
+    ];
+    // float64 coordinates without a ring field, fields out of order (PCL's PointXYZ as double).
+    let doubles = [("intensity", F32, 0), ("z", F64, 20), ("y", F64, 12), ("x", F64, 4)];
+    for (name, fields, step, big_endian) in [
+        ("ouster", &ouster[..], 48, false),
+        ("velodyne", &velodyne[..], 22, false),
+        ("hesai", &hesai[..], 26, false),
+        ("livox", &livox[..], 26, true),
+        ("float64", &doubles[..], 28, false),
+    ] {
+        let cloud = driver_cloud(fields, step, 2, 2, big_endian, &values);
+        assert_eq!(cloud.read_xyz().unwrap(), expected, "{name}");
+        // The same bytes survive CDR.
+        let back: PointCloud2 = decode(&encode(&cloud)).unwrap();
+        assert_eq!(back.read_xyz().unwrap(), expected, "{name} after CDR");
+    }
+    // A float64 field that runs past point_step is refused, naming it.
+    let mut cut = driver_cloud(&doubles, 28, 1, 1, false, &values[..1]);
+    cut.point_step = 24;
+    let err = cut.read_xyz().unwrap_err().to_string();
+    assert!(err.contains("field z ends at byte 28"), "{err}");
 }
 
 #[test]

@@ -23,8 +23,8 @@ pub use algorithms::{
 pub use defaults::{CLOUD_DEFAULTS_TOML, EDGE_DEFAULTS_TOML, ROUTER_DEFAULTS_TOML};
 pub use fleet::{FleetConfig, TlsConfig, ZenohConfig, ZenohMode};
 pub use nodes::{
-    CloudConfig, CloudNodeConfig, EdgeConfig, ModelGateConfig, OutboxConfig, RobotConfig, RoundConfig, RouterConfig,
-    SegmentationConfig, SensorTopics, StoreConfig,
+    BodyBox, CameraTopics, CloudConfig, CloudNodeConfig, EdgeConfig, LidarFilterConfig, ModelGateConfig, OutboxConfig,
+    RobotConfig, RoundConfig, RouterConfig, SegmentationConfig, SensorTopics, StoreConfig,
 };
 
 use serde::de::DeserializeOwned;

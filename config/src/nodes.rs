@@ -48,27 +48,134 @@ impl Default for RobotConfig {
     }
 }
 
-/// Topic names in the robot's recordings (defaults: those `planloc sim` writes).
+/// The robot's sensors as its recordings (and its live topics) carry them. Defaults: what
+/// `planloc sim` writes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SensorTopics {
+    /// The LiDAR's point clouds (sensor_msgs/PointCloud2: x, y, z as float32 or float64, any
+    /// other fields).
     pub lidar_points: String,
-    /// Camera names; each has `/<name>/image_raw` and `/<name>/camera_info`.
-    pub cameras: Vec<String>,
+    /// The cameras: a name (topics `/<name>/image_raw` and `/<name>/camera_info`), or a table
+    /// `{ name = "camera/color", image = "/camera/color/image_raw/compressed", camera_info =
+    /// "/camera/color/camera_info" }`. The image topic may carry raw images or compressed JPEG/PNG.
+    pub cameras: Vec<CameraTopics>,
+    /// The static transforms: where the LiDAR and the cameras sit on the robot.
     pub tf_static: String,
+    /// The moving transforms (odometry: `odom -> base_link`); absent from a bag is fine.
+    pub tf: String,
+    /// The robot's body frame: odometry moves it, and the pose planloc publishes is its pose.
+    /// `planloc sim` has no body apart from its LiDAR.
+    pub base_frame: String,
+    /// The odometry frame, the parent of `base_frame` in `/tf`.
+    pub odom_frame: String,
+    /// The floorplan's frame, as planloc names it in the poses and transforms it publishes.
+    pub map_frame: String,
     /// Images further than this from a scan's stamp are not matched to it, milliseconds.
     pub image_tolerance_ms: f64,
+    /// Which LiDAR returns are kept at all.
+    pub lidar: LidarFilterConfig,
 }
 
 impl Default for SensorTopics {
     fn default() -> Self {
         SensorTopics {
             lidar_points: "/lidar/points".into(),
-            cameras: vec!["cam0".into(), "cam1".into(), "cam2".into()],
+            cameras: ["cam0", "cam1", "cam2"].into_iter().map(CameraTopics::named).collect(),
             tf_static: "/tf_static".into(),
+            tf: "/tf".into(),
+            base_frame: "lidar".into(),
+            odom_frame: "odom".into(),
+            map_frame: "map".into(),
             image_tolerance_ms: 50.0,
+            lidar: LidarFilterConfig::default(),
         }
     }
+}
+
+/// One camera's name and topics.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CameraTopics {
+    /// 1 to 64 characters; may hold `/` (file names made from it are made safe).
+    pub name: String,
+    /// sensor_msgs/Image or sensor_msgs/CompressedImage.
+    pub image: String,
+    /// sensor_msgs/CameraInfo: intrinsics, distortion, and the camera's frame in tf.
+    pub camera_info: String,
+}
+
+impl CameraTopics {
+    /// The camera `name` on the topics `/<name>/image_raw` and `/<name>/camera_info`.
+    pub fn named(name: &str) -> CameraTopics {
+        let name = name.trim_matches('/');
+        CameraTopics {
+            name: name.to_owned(),
+            image: format!("/{name}/image_raw"),
+            camera_info: format!("/{name}/camera_info"),
+        }
+    }
+}
+
+/// A camera as the config file may give it: only the name, or a table whose topics default to
+/// those of the name.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CameraTable {
+    name: String,
+    image: Option<String>,
+    camera_info: Option<String>,
+}
+
+impl<'de> Deserialize<'de> for CameraTopics {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl<'de> serde::de::Visitor<'de> for Visitor {
+            type Value = CameraTopics;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("a camera name, or a table with name, image and camera_info")
+            }
+            fn visit_str<E: serde::de::Error>(self, name: &str) -> Result<CameraTopics, E> {
+                Ok(CameraTopics::named(name))
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(self, map: A) -> Result<CameraTopics, A::Error> {
+                let table = CameraTable::deserialize(serde::de::value::MapAccessDeserializer::new(map))?;
+                let named = CameraTopics::named(&table.name);
+                Ok(CameraTopics {
+                    image: table.image.unwrap_or(named.image),
+                    camera_info: table.camera_info.unwrap_or(named.camera_info),
+                    name: named.name,
+                })
+            }
+        }
+        deserializer.deserialize_any(Visitor)
+    }
+}
+
+/// Which LiDAR returns are kept: within a range, and outside the robot's own body (returns
+/// from the robot's frame, mast or cables would otherwise look like clutter right beside it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LidarFilterConfig {
+    /// Returns nearer than this are dropped, metres.
+    pub min_range_m: f64,
+    /// Returns further than this are dropped, metres.
+    pub max_range_m: f64,
+    /// Returns inside this box (in the LiDAR's frame, metres) are the robot itself: dropped.
+    pub body_box: Option<BodyBox>,
+}
+
+impl Default for LidarFilterConfig {
+    fn default() -> Self {
+        LidarFilterConfig { min_range_m: 0.0, max_range_m: 300.0, body_box: None }
+    }
+}
+
+/// An axis-aligned box in the LiDAR's frame, metres.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BodyBox {
+    pub min: [f64; 3],
+    pub max: [f64; 3],
 }
 
 /// Which points go into ICP.
@@ -124,6 +231,84 @@ impl Default for ModelGateConfig {
     }
 }
 
+impl Validate for SensorTopics {
+    fn validate(&self) -> Result<(), Problem> {
+        if self.cameras.is_empty() {
+            return Err(Problem::new("sensors.cameras", "is empty; name at least one camera"));
+        }
+        for (i, camera) in self.cameras.iter().enumerate() {
+            // The wire carries camera names of 1 to 64 characters (a longer one would be refused
+            // by the cloud, frame after frame).
+            let name = &camera.name;
+            if name.is_empty() || name.len() > 64 {
+                return Err(Problem::new(
+                    "sensors.cameras",
+                    format!("{name:?} has {} characters; a camera name has 1 to 64", name.len()),
+                ));
+            }
+            if self.cameras[..i].iter().any(|other| other.name == *name) {
+                return Err(Problem::new("sensors.cameras", format!("camera {name:?} is named twice")));
+            }
+            for (what, topic) in [("image", &camera.image), ("camera_info", &camera.camera_info)] {
+                require_topic(&format!("sensors.cameras ({name}: {what})"), topic)?;
+            }
+        }
+        for (key, topic) in [
+            ("sensors.lidar_points", &self.lidar_points),
+            ("sensors.tf_static", &self.tf_static),
+            ("sensors.tf", &self.tf),
+        ] {
+            require_topic(key, topic)?;
+        }
+        for (key, frame) in [
+            ("sensors.base_frame", &self.base_frame),
+            ("sensors.odom_frame", &self.odom_frame),
+            ("sensors.map_frame", &self.map_frame),
+        ] {
+            if frame.is_empty() || frame.starts_with('/') {
+                return Err(Problem::new(
+                    key,
+                    format!("is {frame:?}; a tf frame name is not empty and has no leading '/'"),
+                ));
+            }
+        }
+        require_range("sensors.image_tolerance_ms", self.image_tolerance_ms, 0.0..=10_000.0)?;
+        let lidar = &self.lidar;
+        require_range("sensors.lidar.min_range_m", lidar.min_range_m, 0.0..=1000.0)?;
+        require_range("sensors.lidar.max_range_m", lidar.max_range_m, 0.0..=1000.0)?;
+        if lidar.max_range_m <= lidar.min_range_m {
+            return Err(Problem::new(
+                "sensors.lidar.max_range_m",
+                format!("is {}, must be above min_range_m ({})", lidar.max_range_m, lidar.min_range_m),
+            ));
+        }
+        if let Some(body) = &lidar.body_box {
+            for axis in 0..3 {
+                require_range("sensors.lidar.body_box.min", body.min[axis], -100.0..=100.0)?;
+                require_range("sensors.lidar.body_box.max", body.max[axis], -100.0..=100.0)?;
+                if body.min[axis] >= body.max[axis] {
+                    return Err(Problem::new(
+                        "sensors.lidar.body_box",
+                        format!("min {:?} is not below max {:?} on every axis", body.min, body.max),
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A ROS topic name: starts with `/`, no spaces.
+fn require_topic(key: &str, topic: &str) -> Result<(), Problem> {
+    if topic.len() < 2 || !topic.starts_with('/') || topic.chars().any(char::is_whitespace) || topic.len() > 256 {
+        return Err(Problem::new(
+            key,
+            format!("is {topic:?}; a topic name starts with '/', has no spaces and at most 256 characters"),
+        ));
+    }
+    Ok(())
+}
+
 impl Validate for EdgeConfig {
     fn validate(&self) -> Result<(), Problem> {
         self.fleet.validate()?;
@@ -138,18 +323,7 @@ impl Validate for EdgeConfig {
         if let Some(key) = &self.robot.cloud_public_key {
             require_file("robot.cloud_public_key", key)?;
         }
-        if self.sensors.cameras.is_empty() {
-            return Err(Problem::new("sensors.cameras", "is empty; name at least one camera"));
-        }
-        // The wire carries camera names of 1 to 64 characters (a longer one would be refused by
-        // the cloud, frame after frame).
-        if let Some(name) = self.sensors.cameras.iter().find(|name| name.is_empty() || name.len() > 64) {
-            return Err(Problem::new(
-                "sensors.cameras",
-                format!("{name:?} has {} characters; a camera name has 1 to 64", name.len()),
-            ));
-        }
-        require_range("sensors.image_tolerance_ms", self.sensors.image_tolerance_ms, 0.0..=10_000.0)?;
+        self.sensors.validate()?;
         let s = &self.segmentation;
         for (key, size) in [("segmentation.input_height", s.input_height), ("segmentation.input_width", s.input_width)]
         {

@@ -92,6 +92,11 @@ fn invalid_values_say_what_is_wrong() {
             "[sensors]\ncameras = [\"cam0\", \"a-camera-name-of-sixty-five-characters-is-one-too-long-for-the-wire\"]\n",
             "sensors.cameras",
         ),
+        ("[sensors]\ncameras = [\"cam0\", { name = \"cam0\", image = \"/other\" }]\n", "sensors.cameras"),
+        ("[sensors]\ncameras = [{ name = \"c\", image = \"no-slash\" }]\n", "sensors.cameras (c: image)"),
+        ("[sensors]\nbase_frame = \"/base_link\"\n", "sensors.base_frame"),
+        ("[sensors.lidar]\nmin_range_m = 5.0\nmax_range_m = 2.0\n", "sensors.lidar.max_range_m"),
+        ("[sensors.lidar]\nbody_box = { min = [0, 0, 0], max = [1, -1, 1] }\n", "sensors.lidar.body_box"),
     ];
     for (text, key) in cases {
         match parse_edge(text) {
@@ -290,4 +295,35 @@ fn the_key_check_notices_a_key_or_an_optional_key_left_out() {
         uncomment("# Off: no TLS.\n# [fleet.zenoh.tls]\n# mutual = true"),
         "# Off: no TLS.\n[fleet.zenoh.tls]\nmutual = true"
     );
+}
+
+#[test]
+fn a_real_robots_sensors_are_described_by_name_or_by_table() {
+    let text = r#"
+[sensors]
+lidar_points = "/ouster/points"
+cameras = [
+    { name = "camera/color", image = "/camera/color/image_raw/compressed", camera_info = "/camera/color/camera_info" },
+    { name = "left/color" },
+    "right",
+]
+base_frame = "base_link"
+[sensors.lidar]
+min_range_m = 0.3
+body_box = { min = [-0.5, -0.3, -0.6], max = [0.2, 0.3, 0.1] }
+"#;
+    let config = parse_edge(text).unwrap();
+    let cameras = &config.sensors.cameras;
+    assert_eq!(cameras[0].name, "camera/color");
+    assert_eq!(cameras[0].image, "/camera/color/image_raw/compressed");
+    assert_eq!(cameras[0].camera_info, "/camera/color/camera_info");
+    // Topics left out follow the name.
+    assert_eq!(cameras[1], CameraTopics::named("left/color"));
+    assert_eq!(cameras[1].image, "/left/color/image_raw");
+    assert_eq!(cameras[2].camera_info, "/right/camera_info");
+    assert_eq!(config.sensors.base_frame, "base_link");
+    assert_eq!(config.sensors.lidar.body_box.unwrap().max, [0.2, 0.3, 0.1]);
+    // A misspelt key in a camera table is named.
+    let err = parse_edge("[sensors]\ncameras = [{ name = \"c\", imgae = \"/c\" }]\n").unwrap_err().to_string();
+    assert!(err.contains("unknown field `imgae`"), "{err}");
 }

@@ -1,6 +1,10 @@
 //! A robot's sensors read from a ROS 2 bag: LiDAR scans with the camera images nearest in time,
 //! the calibration (CameraInfo, and each camera's pose in the LiDAR's frame through the [`tf`]
-//! tree of `/tf_static`, any number of hops) and, where the bag has it, ground truth.
+//! tree of `/tf_static`, any number of hops), odometry from `/tf` interpolated at each scan
+//! where the bag has it, and ground truth where the bag has it (a sim's).
+//!
+//! Topics and frames come from the robot config's `[sensors]` ([`SensorTopics`]); the LiDAR's
+//! returns are cropped by range and the robot's body box as they are read.
 //!
 //! Frames stream in time order; images are matched to each scan by nearest stamp within a
 //! tolerance. A malformed message spoils one frame (an `Err` item, counted by the caller), never
@@ -9,7 +13,7 @@
 use nalgebra::{Isometry3, Point3};
 use planloc_bag::messages::{CameraInfo, CompressedImage, Image, PointCloud2, PoseStamped, TFMessage};
 use planloc_bag::{BagError, BagReader, Messages, RosMessage, decode};
-use planloc_config::SensorTopics;
+use planloc_config::{LidarFilterConfig, SensorTopics};
 use planloc_protocol::PinholeCamera;
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -45,6 +49,9 @@ pub struct SensorFrame {
     /// image lay within the tolerance.
     pub images: Vec<Option<CameraImage>>,
     pub gt_map_from_lidar: Option<Isometry3<f64>>,
+    /// The LiDAR's pose in the odometry frame at the scan's stamp (interpolated from `/tf`),
+    /// where the bag has odometry.
+    pub odom_from_lidar: Option<Isometry3<f64>>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -76,11 +83,11 @@ struct CameraTopics {
     gt_labels: String,
 }
 
-fn camera_topics(name: &str) -> CameraTopics {
+fn camera_topics(camera: &planloc_config::CameraTopics) -> CameraTopics {
     CameraTopics {
-        image: format!("/{name}/image_raw"),
-        info: format!("/{name}/camera_info"),
-        gt_labels: format!("/ground_truth/{name}/labels"),
+        image: camera.image.clone(),
+        info: camera.camera_info.clone(),
+        gt_labels: format!("/ground_truth/{}/labels", camera.name),
     }
 }
 
@@ -98,6 +105,21 @@ pub struct BagSensors {
     /// Cameras named in the config that the bag lacks, with the reason.
     pub missing_cameras: Vec<(String, String)>,
     pub has_ground_truth_pose: bool,
+    lidar_filter: LidarFilterConfig,
+    /// The frame the scans are stamped with (`None` if no scan among the first decodes).
+    pub lidar_frame: Option<String>,
+    /// How odometry is read from `/tf`, or why there is none.
+    pub odometry: Result<Odometry, String>,
+}
+
+/// Odometry in the bag: `odom_frame -> base_frame` on the dynamic tf topic, and where the
+/// LiDAR sits on the base.
+#[derive(Debug, Clone)]
+pub struct Odometry {
+    pub topic: String,
+    pub odom_frame: String,
+    pub base_frame: String,
+    pub base_from_lidar: Isometry3<f64>,
 }
 
 /// The LiDAR's frame is that of the first decodable scan among this many.
@@ -157,10 +179,29 @@ impl BagSensors {
         let mut cameras = Vec::new();
         let mut camera_topic_list = Vec::new();
         let mut missing_cameras = Vec::new();
-        for name in &topics.cameras {
-            let t = camera_topics(name);
-            if !has(&t.image) {
+        for camera in &topics.cameras {
+            let name = &camera.name;
+            let t = camera_topics(camera);
+            let Some(image_topic) = present.iter().find(|p| p.name == t.image) else {
                 missing_cameras.push((name.clone(), format!("no topic {}", t.image)));
+                continue;
+            };
+            // `pkg/msg/Type` and the older `pkg/Type` name one type.
+            let normalised = |t: &str| t.replacen("/msg/", "/", 1);
+            if ![Image::TYPE, CompressedImage::TYPE]
+                .iter()
+                .any(|t| normalised(t) == normalised(&image_topic.message_type))
+            {
+                missing_cameras.push((
+                    name.clone(),
+                    format!(
+                        "topic {} holds {}, not {} or {}",
+                        t.image,
+                        image_topic.message_type,
+                        Image::TYPE,
+                        CompressedImage::TYPE
+                    ),
+                ));
                 continue;
             }
             let Some(info) = first_message::<CameraInfo>(&reader, &t.info)? else {
@@ -190,6 +231,7 @@ impl BagSensors {
             cameras.push(CameraCalibration { name: name.clone(), camera, lidar_from_camera });
             camera_topic_list.push(t);
         }
+        let odometry = odometry(&present, topics, &tree, lidar_frame.as_deref());
         Ok(BagSensors {
             path: path.into(),
             has_ground_truth_pose: has(GROUND_TRUTH_POSE_TOPIC),
@@ -199,6 +241,9 @@ impl BagSensors {
             cameras,
             camera_topics: camera_topic_list,
             missing_cameras,
+            lidar_filter: topics.lidar.clone(),
+            lidar_frame,
+            odometry,
         })
     }
 
@@ -224,6 +269,7 @@ impl BagSensors {
             images: vec![VecDeque::new(); self.cameras.len()],
             labels: vec![VecDeque::new(); self.cameras.len()],
             poses: VecDeque::new(),
+            odometry: VecDeque::new(),
             next_index: 0,
             finished: false,
             errors: VecDeque::new(),
@@ -249,18 +295,69 @@ pub struct Frames<'a> {
     images: Vec<VecDeque<(u64, Result<Rgb, String>)>>,
     labels: Vec<VecDeque<(u64, Vec<u8>)>>,
     poses: VecDeque<(u64, Isometry3<f64>)>,
+    /// `odom_from_base` samples, by stamp.
+    odometry: VecDeque<(u64, Isometry3<f64>)>,
     next_index: usize,
     finished: bool,
     errors: VecDeque<SensorError>,
 }
 
-fn read_points(cloud: &PointCloud2) -> Result<Vec<Point3<f64>>, String> {
+fn read_points(cloud: &PointCloud2, filter: &LidarFilterConfig) -> Result<Vec<Point3<f64>>, String> {
     let xyz = cloud.read_xyz().map_err(|e| e.to_string())?;
-    Ok(xyz.into_iter().map(|[x, y, z]| Point3::new(x as f64, y as f64, z as f64)).collect())
+    let points = xyz.into_iter().map(|[x, y, z]| Point3::new(f64::from(x), f64::from(y), f64::from(z)));
+    Ok(points.filter(|p| keep_return(p, filter)).collect())
+}
+
+/// Whether a return is within range and outside the robot's body.
+fn keep_return(p: &Point3<f64>, filter: &LidarFilterConfig) -> bool {
+    let range = p.coords.norm();
+    let on_body =
+        filter.body_box.is_some_and(|body| (0..3).all(|axis| p[axis] >= body.min[axis] && p[axis] <= body.max[axis]));
+    range >= filter.min_range_m && range <= filter.max_range_m && !on_body
+}
+
+/// Where the bag's odometry is, or why it has none.
+fn odometry(
+    present: &[planloc_bag::TopicInfo],
+    topics: &SensorTopics,
+    tree: &tf::StaticTree,
+    lidar_frame: Option<&str>,
+) -> Result<Odometry, String> {
+    if !present.iter().any(|t| t.name == topics.tf) {
+        return Err(format!("no topic {}", topics.tf));
+    }
+    let lidar_frame = lidar_frame.ok_or("the LiDAR's frame is unknown")?;
+    let base_from_lidar = if topics.base_frame == lidar_frame {
+        Isometry3::identity()
+    } else {
+        tree.transform(&topics.base_frame, lidar_frame).map_err(|e| format!("{}: {e}", topics.tf_static))?
+    };
+    Ok(Odometry {
+        topic: topics.tf.clone(),
+        odom_frame: topics.odom_frame.clone(),
+        base_frame: topics.base_frame.clone(),
+        base_from_lidar,
+    })
+}
+
+/// `samples` (sorted by stamp) at `stamp_ns`: interpolated between the two around it (position
+/// linearly, rotation by slerp), `None` outside them.
+fn interpolate(samples: &VecDeque<(u64, Isometry3<f64>)>, stamp_ns: u64) -> Option<Isometry3<f64>> {
+    let after = samples.iter().position(|(t, _)| *t >= stamp_ns)?;
+    let (t1, p1) = samples[after];
+    if t1 == stamp_ns {
+        return Some(p1);
+    }
+    let (t0, p0) = samples[after.checked_sub(1)?];
+    let s = (stamp_ns - t0) as f64 / (t1 - t0) as f64;
+    let translation = p0.translation.vector.lerp(&p1.translation.vector, s);
+    // Opposite quaternions are one rotation: slerp the short way.
+    let rotation = p0.rotation.try_slerp(&p1.rotation, s, 1e-9).unwrap_or(p0.rotation);
+    Some(Isometry3::from_parts(translation.into(), rotation))
 }
 
 fn decode_image(message_type: &str, data: &[u8]) -> Result<(u64, Rgb), String> {
-    if message_type == CompressedImage::TYPE {
+    if message_type.replacen("/msg/", "/", 1) == CompressedImage::TYPE.replacen("/msg/", "/", 1) {
         let image: CompressedImage = decode(data).map_err(|e| e.to_string())?;
         // Bounded like wire PNGs: a few hundred bytes of JPEG can claim gigabytes of pixels.
         let rgb =
@@ -290,11 +387,28 @@ impl Frames<'_> {
         if topic == s.lidar_topic {
             let decoded: Result<PointCloud2, _> = decode(data);
             let (stamp_ns, points) = match decoded {
-                Ok(cloud) => (cloud.header.stamp.to_ns(), read_points(&cloud)),
+                Ok(cloud) => (cloud.header.stamp.to_ns(), read_points(&cloud, &s.lidar_filter)),
                 Err(e) => (log_time_ns, Err(e.to_string())),
             };
             self.pending.push_back(PendingScan { index: self.next_index, stamp_ns, points });
             self.next_index += 1;
+        } else if let Ok(odometry) = &s.odometry
+            && topic == odometry.topic
+        {
+            // Odometry arrives in time order but each message may be late by up to its
+            // transport's delay: insert by stamp.
+            if let Ok(message) = decode::<TFMessage>(data) {
+                for tf in message.transforms {
+                    if tf.header.frame_id == odometry.odom_frame
+                        && tf.child_frame_id == odometry.base_frame
+                        && let Some(odom_from_base) = tf.transform.to_isometry()
+                    {
+                        let stamp_ns = tf.header.stamp.to_ns();
+                        let at = self.odometry.partition_point(|(t, _)| *t <= stamp_ns);
+                        self.odometry.insert(at, (stamp_ns, odom_from_base));
+                    }
+                }
+            }
         } else if topic == GROUND_TRUTH_POSE_TOPIC {
             if let Ok(pose) = decode::<PoseStamped>(data)
                 && let Some(iso) = pose.pose.to_isometry()
@@ -330,6 +444,21 @@ impl Frames<'_> {
         for c in 0..s.cameras.len() {
             let image = match nearest(&self.images[c], scan.stamp_ns, s.tolerance_ns) {
                 Some(i) => match &self.images[c][i] {
+                    (stamp_ns, Ok((width, height, _)))
+                        if (*width, *height) != (s.cameras[c].camera.width, s.cameras[c].camera.height) =>
+                    {
+                        // Projected with another size's intrinsics, every label would land wrong.
+                        let camera = &s.cameras[c].camera;
+                        self.errors.push_back(SensorError::BadImage {
+                            topic: s.camera_topics[c].image.clone(),
+                            stamp_ns: *stamp_ns,
+                            reason: format!(
+                                "the image is {width}x{height} but its camera_info says {}x{}",
+                                camera.width, camera.height
+                            ),
+                        });
+                        None
+                    }
                     (stamp_ns, Ok((width, height, rgb))) => {
                         let gt_labels = nearest(&self.labels[c], *stamp_ns, 1_000_000)
                             .map(|j| self.labels[c][j].1.clone())
@@ -356,6 +485,11 @@ impl Frames<'_> {
             images.push(image);
         }
         let gt_map_from_lidar = nearest(&self.poses, scan.stamp_ns, 1_000_000).map(|i| self.poses[i].1);
+        let odom_from_lidar = match &s.odometry {
+            Ok(odometry) => interpolate(&self.odometry, scan.stamp_ns)
+                .map(|odom_from_base| odom_from_base * odometry.base_from_lidar),
+            Err(_) => None,
+        };
         // Forget what no later scan can match.
         let horizon = scan.stamp_ns.saturating_sub(s.tolerance_ns);
         for buffer in &mut self.images {
@@ -371,10 +505,19 @@ impl Frames<'_> {
         while self.poses.front().is_some_and(|(t, _)| *t < horizon) {
             self.poses.pop_front();
         }
+        // Keep the last sample before the horizon: the next scan interpolates from it.
+        while self.odometry.get(1).is_some_and(|(t, _)| *t < horizon) {
+            self.odometry.pop_front();
+        }
         Some(match scan.points {
-            Ok(points_lidar) => {
-                Ok(SensorFrame { index: scan.index, stamp_ns: scan.stamp_ns, points_lidar, images, gt_map_from_lidar })
-            }
+            Ok(points_lidar) => Ok(SensorFrame {
+                index: scan.index,
+                stamp_ns: scan.stamp_ns,
+                points_lidar,
+                images,
+                gt_map_from_lidar,
+                odom_from_lidar,
+            }),
             Err(reason) => Err(SensorError::BadFrame { index: scan.index, stamp_ns: scan.stamp_ns, reason }),
         })
     }
