@@ -72,6 +72,10 @@ pub struct LocaliseArgs {
     /// Write the poses as a ROS 2 bag (topic /planloc/pose) into this new folder.
     #[arg(long)]
     out_bag: Option<PathBuf>,
+    /// Write the poses as a TUM trajectory here (`stamp_s x y z qx qy qz qw` a line, what evo
+    /// and other trajectory evaluation tools read): the LiDAR's pose in the plan.
+    #[arg(long)]
+    tum: Option<PathBuf>,
 }
 
 /// The columns of `--poses`: the pose, the tracker's state and inlier share, the x-y error
@@ -148,6 +152,17 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
         }
         None => None,
     };
+    let mut tum = match &args.tum {
+        Some(path) => {
+            let mut file = std::io::BufWriter::new(
+                std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
+            );
+            writeln!(file, "# timestamp tx ty tz qx qy qz qw")?;
+            Some(file)
+        }
+        None => None,
+    };
+    let map_frame = config.sensors.map_frame.clone();
     let mut out_bag = match &args.out_bag {
         Some(dir) => Some(BagWriter::create(dir).with_context(|| format!("creating bag {}", dir.display()))?),
         None => None,
@@ -167,7 +182,7 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
         bar.set_message(format!("{failures} ICP failures, {lost} lost"));
         bar.inc(1);
         if write_error.is_none() {
-            let written = write_pose(poses_csv.as_mut(), out_bag.as_mut(), &pose);
+            let written = write_pose(poses_csv.as_mut(), tum.as_mut(), out_bag.as_mut(), &map_frame, &pose);
             write_error = written.err();
         }
     })?;
@@ -175,8 +190,8 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
     if let Some(e) = write_error {
         return Err(e.context("writing the poses"));
     }
-    if let Some(mut file) = poses_csv {
-        file.flush()?;
+    for file in [poses_csv, tum].into_iter().flatten() {
+        file.into_inner().map_err(|e| e.into_error()).context("writing the poses")?.sync_all()?;
     }
     if let Some(bag) = out_bag {
         bag.finish()?;
@@ -207,10 +222,13 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
     check_complete(report.frames, report.skipped_frames, report.ended_early.as_deref())
 }
 
-/// One pose as a row of the poses CSV and a message of the output bag (where asked for).
+/// One pose as a row of the poses CSV, a line of the TUM file and a message of the output bag
+/// (each where asked for).
 fn write_pose(
     csv: Option<&mut std::io::BufWriter<std::fs::File>>,
+    tum: Option<&mut std::io::BufWriter<std::fs::File>>,
     bag: Option<&mut BagWriter>,
+    map_frame: &str,
     p: &FramePose,
 ) -> Result<()> {
     if let Some(file) = csv {
@@ -233,8 +251,13 @@ fn write_pose(
             p.xy_error_mm().map_or(String::new(), |e| format!("{e:.1}"))
         )?;
     }
+    if let Some(file) = tum {
+        let (t, q) = (p.map_from_lidar.translation.vector, p.map_from_lidar.rotation);
+        let (seconds, nanoseconds) = (p.stamp_ns / 1_000_000_000, p.stamp_ns % 1_000_000_000);
+        writeln!(file, "{seconds}.{nanoseconds:09} {} {} {} {} {} {} {}", t.x, t.y, t.z, q.i, q.j, q.k, q.w)?;
+    }
     if let Some(bag) = bag {
-        bag.write("/planloc/pose", p.stamp_ns, &PoseStamped::new(p.stamp_ns, "map", &p.map_from_lidar))?;
+        bag.write("/planloc/pose", p.stamp_ns, &PoseStamped::new(p.stamp_ns, map_frame, &p.map_from_lidar))?;
     }
     Ok(())
 }

@@ -164,6 +164,7 @@ fn localise_with_a_model_writes_csv_bag_and_report_that_agree() {
     let config = planloc_model::FastScnnConfig::new().with_input_height(64).with_input_width(96);
     planloc_model::save(&config.init(&planloc_model::cpu_device()), &weights).unwrap();
     let (csv, out_bag, json) = (dir.path().join("poses.csv"), dir.path().join("poses-bag"), dir.path().join("r.json"));
+    let tum = dir.path().join("poses.tum");
     let segmentation = format!("model:{}", weights.display());
     let result = planloc(&[
         "localise",
@@ -179,6 +180,8 @@ fn localise_with_a_model_writes_csv_bag_and_report_that_agree() {
         out_bag.to_str().unwrap(),
         "--json",
         json.to_str().unwrap(),
+        "--tum",
+        tum.to_str().unwrap(),
     ]);
     assert!(result.status.success(), "{}", String::from_utf8_lossy(&result.stderr));
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
@@ -204,6 +207,19 @@ fn localise_with_a_model_writes_csv_bag_and_report_that_agree() {
         assert!(x.is_finite() && (x - pose.pose.position.x).abs() < 1e-9);
         assert!((qw - pose.pose.orientation.w).abs() < 1e-9);
         assert_eq!(pose.header.frame_id, "map");
+    }
+    // The TUM file: a comment, then `stamp_s x y z qx qy qz qw` a line, the CSV's poses.
+    let text = std::fs::read_to_string(&tum).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some("# timestamp tx ty tz qx qy qz qw"));
+    let tum_rows: Vec<Vec<f64>> = lines.map(|l| l.split(' ').map(|v| v.parse().unwrap()).collect()).collect();
+    assert_eq!(tum_rows.len(), rows.len());
+    for (tum_row, row) in tum_rows.iter().zip(&rows) {
+        assert_eq!(tum_row.len(), 8);
+        assert!((tum_row[0] - row[1].parse::<f64>().unwrap() / 1e9).abs() < 1e-6, "{tum_row:?} {row:?}");
+        for (column, csv_column) in (1..8).zip(2..9) {
+            assert_eq!(tum_row[column], row[csv_column].parse::<f64>().unwrap());
+        }
     }
 }
 

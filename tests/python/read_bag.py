@@ -4,7 +4,7 @@
 Usage: read_bag.py BAG_DIR
 
 1. Python `rosbags` (AnyReader, which parses the bag's own ros2msg schemas): per topic its
-   type and message count; whether each schema parses to the same types as the ROS 2 Humble
+   type, message count and the durability of its recorded QoS (what `ros2 bag play` offers); whether each schema parses to the same types as the ROS 2 Humble
    typestore; whether rosbags re-serialises every message to the exact bytes in the bag; the
    first PointCloud2's and the first Image's shape.
 2. Python `mcap` (make_reader): the profile, schema encodings and message encodings.
@@ -40,6 +40,8 @@ def read_with_rosbags(bag_dir: Path) -> dict:
                 == humble.hash_rihs01(conn.msgtype),
                 "messages_read": 0,
                 "reserialized_identical": True,
+                # Empty: no profile recorded, so a replay offers rosbag2's defaults (volatile).
+                "durability": [q.durability.name for q in conn.ext.offered_qos_profiles],
             }
         for conn, _timestamp, rawdata in reader.messages():
             topic = out["topics"][conn.topic]

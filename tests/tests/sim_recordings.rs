@@ -48,6 +48,10 @@ fn python_rosbags_opens_a_generated_bag_with_every_topic_and_count() {
         assert_eq!(seen["msgtype"], msgtype, "{topic}");
         assert_eq!(seen["message_count"], count, "{topic}");
         assert_eq!(seen["reserialized_identical"], true, "{topic}");
+        // /tf_static is latched: a replay must offer it transient-local, or tf2 misses it.
+        let durability =
+            if topic == "/tf_static" { serde_json::json!(["TRANSIENT_LOCAL"]) } else { serde_json::json!([]) };
+        assert_eq!(seen["durability"], durability, "{topic}");
     }
     let cloud = &out["rosbags"]["point_cloud2"];
     assert!(cloud["width"].as_u64().unwrap() > 1000, "{cloud}");
