@@ -87,8 +87,9 @@ pub enum BagError {
     Sqlite {
         path: PathBuf,
         doing: &'static str,
+        // Boxed: rusqlite's error is large, and every Result of the crate carries this enum.
         #[source]
-        source: rusqlite::Error,
+        source: Box<rusqlite::Error>,
     },
     /// The bag or its layout is wrong in a way the MCAP library does not see.
     #[error("{path}: {problem}")]

@@ -58,7 +58,7 @@ pub(crate) struct Db3File {
 impl Db3File {
     /// Opens a `.db3` read-only and indexes its messages by time.
     pub(crate) fn open(path: &Path) -> Result<Db3File, BagError> {
-        let sqlite_error = |doing, source| BagError::Sqlite { path: path.into(), doing, source };
+        let sqlite_error = |doing, source| BagError::Sqlite { path: path.into(), doing, source: Box::new(source) };
         let bag_error = |problem: String| BagError::Bag { path: path.into(), problem };
         let connection =
             Connection::open_with_flags(path, OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX)
@@ -149,14 +149,10 @@ impl Db3File {
     fn data(&self, id: i64) -> Result<Vec<u8>, BagError> {
         // A poisoned lock means a thread panicked mid-query; the connection itself is still sound.
         let connection = self.connection.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
-        let mut statement = connection
-            .prepare_cached("SELECT data FROM messages WHERE id = ?1")
-            .map_err(|source| BagError::Sqlite { path: self.path.clone(), doing: "reading a message", source })?;
-        statement.query_row([id], |row| row.get::<_, Vec<u8>>(0)).map_err(|source| BagError::Sqlite {
-            path: self.path.clone(),
-            doing: "reading a message",
-            source,
-        })
+        let error =
+            |source| BagError::Sqlite { path: self.path.clone(), doing: "reading a message", source: Box::new(source) };
+        let mut statement = connection.prepare_cached("SELECT data FROM messages WHERE id = ?1").map_err(error)?;
+        statement.query_row([id], |row| row.get::<_, Vec<u8>>(0)).map_err(error)
     }
 }
 
