@@ -42,7 +42,7 @@ pub struct LocaliseArgs {
     /// The floorplan mesh (PLY, OBJ, STL or OFF; metres, z up).
     #[arg(long)]
     floorplan: PathBuf,
-    /// The recording: a rosbag2 folder or an .mcap file.
+    /// The recording: a rosbag2 folder (MCAP or sqlite3, split or not), an .mcap or a .db3.
     #[arg(long)]
     bag: PathBuf,
     /// Which points go into ICP: none (all), gt (the bag's ground-truth labels: the oracle

@@ -23,7 +23,7 @@ pub struct EdgeArgs {
     /// Robot config (TOML; `planloc config defaults edge` prints one).
     #[arg(long)]
     config: PathBuf,
-    /// Missions to run, one bag (rosbag2 folder or .mcap) each, in order.
+    /// Missions to run, one bag (rosbag2 folder, .mcap or .db3) each, in order.
     #[arg(long = "bag", required = true)]
     bags: Vec<PathBuf>,
     #[arg(long, value_enum, default_value = "recorded")]

@@ -71,7 +71,7 @@ pub struct PseudolabelArgs {
     /// The floorplan mesh (PLY, OBJ, STL or OFF; metres, z up).
     #[arg(long)]
     floorplan: PathBuf,
-    /// The recording: a rosbag2 folder or an .mcap file.
+    /// The recording: a rosbag2 folder (MCAP or sqlite3, split or not), an .mcap or a .db3.
     #[arg(long)]
     bag: PathBuf,
     /// Output folder (created; files of an earlier run are overwritten).
