@@ -16,7 +16,7 @@
 //! - [`BagReader`] (`reader.rs`): `open`, `topics`, `messages`, `read_topic`; the storage
 //!   formats under it in `mcap_file.rs` and `sqlite_file.rs`.
 //! - [`messages`]: the message structs and their helpers ([`PointCloud2::read_xyz`],
-//!   [`Image::to_rgb8`]).
+//!   [`Image::to_rgb8`]); `visualization.rs`: [`Marker`] and coloured clouds for viewers.
 //! - [`cdr`]: the wire format and the [`RosMessage`] trait a new message type implements.
 //! - `geometry.rs`: `Pose`, `PoseStamped` and `Transform` to and from nalgebra isometries.
 //! - [`BagError`] (`error.rs`): every failure, naming the file, topic or field.
@@ -26,9 +26,11 @@ pub mod cdr;
 mod error;
 mod geometry;
 mod mcap_file;
+#[macro_use]
 pub mod messages;
 mod reader;
 mod sqlite_file;
+mod visualization;
 mod writer;
 
 #[cfg(test)]
@@ -41,4 +43,5 @@ pub use messages::{
     RegionOfInterest, TFMessage, Time, Transform, TransformStamped, Vector3,
 };
 pub use reader::{BagReader, Messages, RawMessage, Stamped, TopicInfo, TopicMessages};
+pub use visualization::{ColorRgba, Marker};
 pub use writer::{BagSummary, BagWriter};

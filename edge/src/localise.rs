@@ -462,6 +462,17 @@ pub fn localise_bag(
     options: &LocaliseOptions,
     mut on_frame: impl FnMut(FramePose),
 ) -> Result<LocaliseReport, LocaliseError> {
+    localise_bag_showing(plan, sensors, options, |pose, _, _| on_frame(pose))
+}
+
+/// [`localise_bag`], with each scan's frame and the points segmentation kept for ICP handed
+/// to `on_frame` beside the pose (for a viewer's output).
+pub fn localise_bag_showing(
+    plan: &Floorplan,
+    sensors: &BagSensors,
+    options: &LocaliseOptions,
+    mut on_frame: impl FnMut(FramePose, &SensorFrame, &[nalgebra::Point3<f64>]),
+) -> Result<LocaliseReport, LocaliseError> {
     if !matches!(options.segmentation, Segmentation::None) && sensors.cameras().is_empty() {
         return Err(LocaliseError::NoCameras(options.segmentation.name()));
     }
@@ -501,7 +512,7 @@ pub fn localise_bag(
         };
         let pose = localise_frame(localiser, plan, &frame, &points)?;
         tally.add(&pose);
-        on_frame(pose);
+        on_frame(pose, &frame, &points);
     }
     let tracking = tally.summary();
     if tracking.unnoticed_losses.is_some_and(|n| n > 0) {

@@ -1,14 +1,13 @@
 //! `planloc localise`: run the robot's localisation offline over a recording.
 
+use crate::viewer::ViewerBag;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use planloc_bag::BagWriter;
-use planloc_bag::messages::PoseStamped;
 use planloc_config::{Dof, EdgeConfig, SensorTopics};
 use planloc_edge::floorplan::Floorplan;
 use planloc_edge::localise::tracking::{TrackingState, pose_from_xyz_yaw};
-use planloc_edge::localise::{FramePose, InitialPose, LocaliseOptions, Segmentation, localise_bag};
+use planloc_edge::localise::{FramePose, InitialPose, LocaliseOptions, Segmentation, localise_bag_showing};
 use planloc_edge::segmenter::ModelSegmenter;
 use planloc_edge::sensors::BagSensors;
 use std::io::Write;
@@ -69,7 +68,10 @@ pub struct LocaliseArgs {
     /// Write the poses as CSV here.
     #[arg(long)]
     poses: Option<PathBuf>,
-    /// Write the poses as a ROS 2 bag (topic /planloc/pose) into this new folder.
+    /// Write a ROS 2 bag (MCAP) for a viewer into this new folder: the plan as a mesh
+    /// (/planloc/floorplan, a Marker), the pose as tf (map -> the LiDAR's frame) and as
+    /// /planloc/pose, and each scan with its points coloured by segmentation (/planloc/scan:
+    /// blue went into ICP, orange did not). Foxglove opens it as a 3D scene.
     #[arg(long)]
     out_bag: Option<PathBuf>,
     /// Write the poses as a TUM trajectory here (`stamp_s x y z qx qy qz qw` a line, what evo
@@ -164,7 +166,10 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
     };
     let map_frame = config.sensors.map_frame.clone();
     let mut out_bag = match &args.out_bag {
-        Some(dir) => Some(BagWriter::create(dir).with_context(|| format!("creating bag {}", dir.display()))?),
+        Some(dir) => {
+            let lidar_frame = sensors.lidar_frame.as_deref().unwrap_or(&config.sensors.base_frame);
+            Some(ViewerBag::create(dir, &plan, &map_frame, lidar_frame)?)
+        }
         None => None,
     };
     let mut write_error: Option<anyhow::Error> = None;
@@ -172,7 +177,7 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
     // The heap every HEAP_SAMPLE_SCANS scans, live and resident: a mission's memory must level
     // off, not climb.
     let mut heap_mb_by_scan: Vec<(usize, f64, f64)> = Vec::new();
-    let report = localise_bag(&plan, &sensors, &options, |pose| {
+    let report = localise_bag_showing(&plan, &sensors, &options, |pose, frame, kept| {
         if pose.index % HEAP_SAMPLE_SCANS == 0 {
             let resident_heap_mb = resident_memory_mb().map_or(f64::NAN, |m| m.1);
             heap_mb_by_scan.push((pose.index, crate::heap::live_heap_mb(), resident_heap_mb));
@@ -182,7 +187,8 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
         bar.set_message(format!("{failures} ICP failures, {lost} lost"));
         bar.inc(1);
         if write_error.is_none() {
-            let written = write_pose(poses_csv.as_mut(), tum.as_mut(), out_bag.as_mut(), &map_frame, &pose);
+            let written = write_pose(poses_csv.as_mut(), tum.as_mut(), &pose)
+                .and_then(|()| out_bag.as_mut().map_or(Ok(()), |bag| bag.write_scan(&pose, frame, kept)));
             write_error = written.err();
         }
     })?;
@@ -222,13 +228,10 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
     check_complete(report.frames, report.skipped_frames, report.ended_early.as_deref())
 }
 
-/// One pose as a row of the poses CSV, a line of the TUM file and a message of the output bag
-/// (each where asked for).
+/// One pose as a row of the poses CSV and a line of the TUM file (each where asked for).
 fn write_pose(
     csv: Option<&mut std::io::BufWriter<std::fs::File>>,
     tum: Option<&mut std::io::BufWriter<std::fs::File>>,
-    bag: Option<&mut BagWriter>,
-    map_frame: &str,
     p: &FramePose,
 ) -> Result<()> {
     if let Some(file) = csv {
@@ -255,9 +258,6 @@ fn write_pose(
         let (t, q) = (p.map_from_lidar.translation.vector, p.map_from_lidar.rotation);
         let (seconds, nanoseconds) = (p.stamp_ns / 1_000_000_000, p.stamp_ns % 1_000_000_000);
         writeln!(file, "{seconds}.{nanoseconds:09} {} {} {} {} {} {} {}", t.x, t.y, t.z, q.i, q.j, q.k, q.w)?;
-    }
-    if let Some(bag) = bag {
-        bag.write("/planloc/pose", p.stamp_ns, &PoseStamped::new(p.stamp_ns, map_frame, &p.map_from_lidar))?;
     }
     Ok(())
 }

@@ -10,6 +10,7 @@ mod pseudolabel_cmd;
 mod router_cmd;
 mod sim_cmd;
 mod train_cmd;
+mod viewer;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;

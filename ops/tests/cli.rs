@@ -208,6 +208,46 @@ fn localise_with_a_model_writes_csv_bag_and_report_that_agree() {
         assert!((qw - pose.pose.orientation.w).abs() < 1e-9);
         assert_eq!(pose.header.frame_id, "map");
     }
+    // The viewer's scene: the plan as one TRIANGLE_LIST marker, and per scan the pose as tf
+    // and the scan coloured by segmentation.
+    let markers: Vec<planloc_bag::Marker> =
+        reader.read_topic("/planloc/floorplan").unwrap().map(|m| m.unwrap().message).collect();
+    let plan = planloc_edge::floorplan::Floorplan::load(std::path::Path::new(&floorplan)).unwrap();
+    let plan_triangles = plan.index.mesh().triangles.len();
+    assert_eq!(markers.len(), 1);
+    assert_eq!(
+        (markers[0].marker_type, markers[0].points.len()),
+        (planloc_bag::Marker::TRIANGLE_LIST, 3 * plan_triangles)
+    );
+    let tfs: Vec<planloc_bag::TFMessage> = reader.read_topic("/tf").unwrap().map(|m| m.unwrap().message).collect();
+    assert_eq!(tfs.len(), rows.len());
+    for (tf, pose) in tfs.iter().zip(&poses) {
+        assert_eq!(
+            (tf.transforms[0].header.frame_id.as_str(), tf.transforms[0].child_frame_id.as_str()),
+            ("map", "lidar")
+        );
+        assert_eq!(tf.transforms[0].transform.translation.x, pose.pose.position.x);
+    }
+    let scans: Vec<planloc_bag::PointCloud2> =
+        reader.read_topic("/planloc/scan").unwrap().map(|m| m.unwrap().message).collect();
+    assert_eq!(scans.len(), rows.len());
+    let fields: Vec<&str> = scans[0].fields.iter().map(|f| f.name.as_str()).collect();
+    assert_eq!(fields, ["x", "y", "z", "rgb"]);
+    // rosbags reads every message with ROS 2 Humble's own definitions and writes back the same
+    // bytes; the marker holds the plan's triangles.
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/python/read_bag.py");
+    let python = std::process::Command::new("python3").arg(&script).arg(&out_bag).output().unwrap();
+    assert!(
+        python.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&python.stdout),
+        String::from_utf8_lossy(&python.stderr)
+    );
+    let seen: serde_json::Value = serde_json::from_slice(&python.stdout).unwrap();
+    assert_eq!(seen["rosbags"]["marker"]["points"], 3 * plan_triangles, "{seen}");
+    for (topic, _) in seen["rosbags"]["topics"].as_object().unwrap() {
+        assert_eq!(seen["rosbags"]["topics"][topic]["reserialized_identical"], true, "{topic}");
+    }
     // The TUM file: a comment, then `stamp_s x y z qx qy qz qw` a line, the CSV's poses.
     let text = std::fs::read_to_string(&tum).unwrap();
     let mut lines = text.lines();

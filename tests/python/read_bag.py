@@ -6,7 +6,7 @@ Usage: read_bag.py BAG_DIR
 1. Python `rosbags` (AnyReader, which parses the bag's own ros2msg schemas): per topic its
    type, message count and the durability of its recorded QoS (what `ros2 bag play` offers); whether each schema parses to the same types as the ROS 2 Humble
    typestore; whether rosbags re-serialises every message to the exact bytes in the bag; the
-   first PointCloud2's and the first Image's shape.
+   first PointCloud2's, Image's and Marker's shape.
 2. Python `mcap` (make_reader): the profile, schema encodings and message encodings.
 
 Exits non-zero (with the JSON still printed) if a schema or a re-serialisation disagrees.
@@ -23,7 +23,7 @@ from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 
 def read_with_rosbags(bag_dir: Path) -> dict:
     humble = get_typestore(Stores.ROS2_HUMBLE)
-    out: dict = {"topics": {}, "point_cloud2": None, "image": None}
+    out: dict = {"topics": {}, "point_cloud2": None, "image": None, "marker": None}
     with AnyReader([bag_dir], default_typestore=humble) as reader:
         for conn in reader.connections:
             # The bag's schema, parsed by rosbags, against ROS 2 Humble's own definitions.
@@ -58,6 +58,9 @@ def read_with_rosbags(bag_dir: Path) -> dict:
                     "len_data": len(msg.data),
                     "fields": [f.name for f in msg.fields],
                 }
+            if conn.msgtype == "visualization_msgs/msg/Marker" and out["marker"] is None:
+                out["marker"] = {"topic": conn.topic, "type": msg.type, "points": len(msg.points),
+                                 "frame_id": msg.header.frame_id}
             if conn.msgtype == "sensor_msgs/msg/Image" and out["image"] is None:
                 out["image"] = {
                     "topic": conn.topic,
