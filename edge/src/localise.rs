@@ -382,21 +382,31 @@ pub struct LocaliseOptions {
     pub initial: InitialPose,
 }
 
-/// The points ICP uses for one frame. A network that fails on the frame's images (they do not
-/// fit its input) is an error for the whole run: every frame would fail the same way.
+/// What segmentation made of one frame: the points ICP uses, and each camera's label mask (at
+/// the image's size, 0 background and 1 foreground; `None` where the camera had no image, and
+/// for `Segmentation::None`).
+pub struct Segmented {
+    pub points: Vec<nalgebra::Point3<f64>>,
+    pub masks: Vec<Option<Vec<u8>>>,
+}
+
+/// Segments one frame. A network that fails on the frame's images (they do not fit its input)
+/// is an error for the whole run: every frame would fail the same way.
 pub fn segment_points(
     frame: &SensorFrame,
     sensors: &BagSensors,
     segmentation: &Segmentation,
-) -> Result<Vec<nalgebra::Point3<f64>>, planloc_model::ModelError> {
+) -> Result<Segmented, planloc_model::ModelError> {
     let masks: Vec<Option<Vec<u8>>> = match segmentation {
-        Segmentation::None => return Ok(frame.points_lidar.clone()),
+        Segmentation::None => {
+            return Ok(Segmented { points: frame.points_lidar.clone(), masks: vec![None; frame.images.len()] });
+        }
         Segmentation::GroundTruth => {
             frame.images.iter().map(|image| image.as_ref().and_then(|image| image.gt_labels.clone())).collect()
         }
         Segmentation::Model(segmenter) => segmenter.segment(&frame.images)?,
     };
-    Ok(keep_background_by_masks(frame, sensors.cameras(), &masks))
+    Ok(Segmented { points: keep_background_by_masks(frame, sensors.cameras(), &masks), masks })
 }
 
 /// The points of `frame` that one of its cameras' masks (at the image's size) calls background.
@@ -465,13 +475,13 @@ pub fn localise_bag(
     localise_bag_showing(plan, sensors, options, |pose, _, _| on_frame(pose))
 }
 
-/// [`localise_bag`], with each scan's frame and the points segmentation kept for ICP handed
-/// to `on_frame` beside the pose (for a viewer's output).
+/// [`localise_bag`], with each scan's frame and what segmentation made of it handed to
+/// `on_frame` beside the pose (for a viewer's output).
 pub fn localise_bag_showing(
     plan: &Floorplan,
     sensors: &BagSensors,
     options: &LocaliseOptions,
-    mut on_frame: impl FnMut(FramePose, &SensorFrame, &[nalgebra::Point3<f64>]),
+    mut on_frame: impl FnMut(FramePose, &SensorFrame, &Segmented),
 ) -> Result<LocaliseReport, LocaliseError> {
     if !matches!(options.segmentation, Segmentation::None) && sensors.cameras().is_empty() {
         return Err(LocaliseError::NoCameras(options.segmentation.name()));
@@ -495,7 +505,7 @@ pub fn localise_bag_showing(
             }
         };
         let segment_started = Instant::now();
-        let points = segment_points(&frame, sensors, &options.segmentation)?;
+        let segmented = segment_points(&frame, sensors, &options.segmentation)?;
         if matches!(options.segmentation, Segmentation::Model(_)) {
             segment_ms.push(segment_started.elapsed().as_secs_f64() * 1e3);
         }
@@ -510,9 +520,9 @@ pub fn localise_bag_showing(
                 localiser.insert(Localiser::new(options.icp.clone(), options.tracking.clone(), initial))
             }
         };
-        let pose = localise_frame(localiser, plan, &frame, &points)?;
+        let pose = localise_frame(localiser, plan, &frame, &segmented.points)?;
         tally.add(&pose);
-        on_frame(pose, &frame, &points);
+        on_frame(pose, &frame, &segmented);
     }
     let tracking = tally.summary();
     if tracking.unnoticed_losses.is_some_and(|n| n > 0) {

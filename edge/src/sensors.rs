@@ -125,6 +125,9 @@ pub struct Odometry {
 /// The LiDAR's frame is that of the first decodable scan among this many.
 const MAX_SCANS_FOR_FRAME: usize = 100;
 
+/// Odometry samples held between scans (a minute of 100 Hz odometry).
+const MAX_ODOMETRY_SAMPLES: usize = 6_000;
+
 /// A bag's `/tf_static` holds at most this many messages (one per static broadcaster).
 const MAX_TF_STATIC_MESSAGES: usize = 10_000;
 
@@ -406,6 +409,11 @@ impl Frames<'_> {
                         let stamp_ns = tf.header.stamp.to_ns();
                         let at = self.odometry.partition_point(|(t, _)| *t <= stamp_ns);
                         self.odometry.insert(at, (stamp_ns, odom_from_base));
+                        // Scans prune the buffer; a stretch of odometry without scans is cut
+                        // to its newest samples.
+                        if self.odometry.len() > MAX_ODOMETRY_SAMPLES {
+                            self.odometry.pop_front();
+                        }
                     }
                 }
             }

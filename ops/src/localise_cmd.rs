@@ -144,26 +144,8 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
         ProgressStyle::with_template("localise [{bar:30}] {pos}/{len} scans {msg}").expect("invariant: valid template"),
     );
     // Poses go to the files as they are made: nothing keeps them, so memory stays flat.
-    let mut poses_csv = match &args.poses {
-        Some(path) => {
-            let mut file = std::io::BufWriter::new(
-                std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
-            );
-            writeln!(file, "{POSES_CSV_HEADER}")?;
-            Some(file)
-        }
-        None => None,
-    };
-    let mut tum = match &args.tum {
-        Some(path) => {
-            let mut file = std::io::BufWriter::new(
-                std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
-            );
-            writeln!(file, "# timestamp tx ty tz qx qy qz qw")?;
-            Some(file)
-        }
-        None => None,
-    };
+    let mut poses_csv = args.poses.as_deref().map(|path| text_file(path, POSES_CSV_HEADER)).transpose()?;
+    let mut tum = args.tum.as_deref().map(|path| text_file(path, TUM_HEADER)).transpose()?;
     let map_frame = config.sensors.map_frame.clone();
     let mut out_bag = match &args.out_bag {
         Some(dir) => {
@@ -177,7 +159,8 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
     // The heap every HEAP_SAMPLE_SCANS scans, live and resident: a mission's memory must level
     // off, not climb.
     let mut heap_mb_by_scan: Vec<(usize, f64, f64)> = Vec::new();
-    let report = localise_bag_showing(&plan, &sensors, &options, |pose, frame, kept| {
+    let camera_names: Vec<String> = sensors.cameras().iter().map(|c| c.name.clone()).collect();
+    let report = localise_bag_showing(&plan, &sensors, &options, |pose, frame, segmented| {
         if pose.index % HEAP_SAMPLE_SCANS == 0 {
             let resident_heap_mb = resident_memory_mb().map_or(f64::NAN, |m| m.1);
             heap_mb_by_scan.push((pose.index, crate::heap::live_heap_mb(), resident_heap_mb));
@@ -187,8 +170,9 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
         bar.set_message(format!("{failures} ICP failures, {lost} lost"));
         bar.inc(1);
         if write_error.is_none() {
-            let written = write_pose(poses_csv.as_mut(), tum.as_mut(), &pose)
-                .and_then(|()| out_bag.as_mut().map_or(Ok(()), |bag| bag.write_scan(&pose, frame, kept)));
+            let written = write_pose(poses_csv.as_mut(), tum.as_mut(), &pose).and_then(|()| {
+                out_bag.as_mut().map_or(Ok(()), |bag| bag.write_scan(&pose, frame, segmented, &camera_names))
+            });
             write_error = written.err();
         }
     })?;
@@ -226,6 +210,17 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
         report.icp_ms.map_or(0.0, |t| t.p95)
     );
     check_complete(report.frames, report.skipped_frames, report.ended_early.as_deref())
+}
+
+/// The first line of a `--tum` file (evo and TUM's own tools skip `#` lines).
+const TUM_HEADER: &str = "# timestamp tx ty tz qx qy qz qw";
+
+/// A new text file for streamed output, its first line written.
+fn text_file(path: &std::path::Path, first_line: &str) -> Result<std::io::BufWriter<std::fs::File>> {
+    let mut file =
+        std::io::BufWriter::new(std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?);
+    writeln!(file, "{first_line}")?;
+    Ok(file)
 }
 
 /// One pose as a row of the poses CSV and a line of the TUM file (each where asked for).

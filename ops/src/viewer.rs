@@ -5,14 +5,18 @@
 //! - `/tf`: map -> the LiDAR's frame at every scan (the localised pose);
 //! - `/planloc/pose`: the same pose as `geometry_msgs/PoseStamped`;
 //! - `/planloc/scan`: the scan in the LiDAR's frame, each point coloured by what segmentation
-//!   made of it: blue went into ICP (background, what the plan has), orange did not.
+//!   made of it: blue went into ICP (background, what the plan has), orange did not;
+//! - `/planloc/<camera>/labels`: with a segmentation that labels images (a model, or the
+//!   ground truth), each camera image with its labels laid over it (foreground tinted orange).
 
 use anyhow::{Context, Result};
 use nalgebra::Point3;
-use planloc_bag::messages::{Header, Point, PointCloud2, PoseStamped, TFMessage, Time, Transform, TransformStamped};
+use planloc_bag::messages::{
+    Header, Image, Point, PointCloud2, PoseStamped, TFMessage, Time, Transform, TransformStamped,
+};
 use planloc_bag::{BagWriter, ColorRgba, Marker};
 use planloc_edge::floorplan::Floorplan;
-use planloc_edge::localise::FramePose;
+use planloc_edge::localise::{FramePose, Segmented};
 use planloc_edge::sensors::SensorFrame;
 use std::path::Path;
 
@@ -39,8 +43,15 @@ impl ViewerBag {
         })
     }
 
-    /// One scan: its pose (as tf and PoseStamped) and its points coloured by segmentation.
-    pub fn write_scan(&mut self, pose: &FramePose, frame: &SensorFrame, kept: &[Point3<f64>]) -> Result<()> {
+    /// One scan: its pose (as tf and PoseStamped), its points coloured by segmentation, and
+    /// each camera's label overlay where segmentation labelled the image.
+    pub fn write_scan(
+        &mut self,
+        pose: &FramePose,
+        frame: &SensorFrame,
+        segmented: &Segmented,
+        camera_names: &[String],
+    ) -> Result<()> {
         let t = pose.stamp_ns;
         if let Some(mut marker) = self.floorplan.take() {
             marker.header.stamp = Time::from_ns(t);
@@ -53,9 +64,17 @@ impl ViewerBag {
         };
         self.bag.write("/tf", t, &TFMessage { transforms: vec![tf] })?;
         self.bag.write("/planloc/pose", t, &PoseStamped::new(t, &self.map_frame, &pose.map_from_lidar))?;
-        let (points, colors) = coloured_scan(&frame.points_lidar, kept);
+        let (points, colors) = coloured_scan(&frame.points_lidar, &segmented.points);
         let header = Header { stamp: Time::from_ns(t), frame_id: self.lidar_frame.clone() };
         self.bag.write("/planloc/scan", t, &PointCloud2::from_xyz_rgb(header, &points, &colors))?;
+        for ((image, mask), name) in frame.images.iter().zip(&segmented.masks).zip(camera_names) {
+            if let (Some(image), Some(mask)) = (image, mask) {
+                let rgb = overlay(&image.rgb, mask);
+                let header = Header { stamp: Time::from_ns(image.stamp_ns), frame_id: name.clone() };
+                let topic = format!("/planloc/{}/labels", name.trim_matches('/'));
+                self.bag.write(&topic, t, &Image::rgb8(header, image.width, image.height, rgb)?)?;
+            }
+        }
         Ok(())
     }
 
@@ -90,6 +109,22 @@ fn floorplan_marker(plan: &Floorplan, map_frame: &str) -> Marker {
     }
 }
 
+/// The image with its labels laid over it: foreground (1) pixels tinted orange, the rest as
+/// they are. `mask` holds one label a pixel.
+fn overlay(rgb: &[u8], mask: &[u8]) -> Vec<u8> {
+    rgb.chunks_exact(3)
+        .zip(mask)
+        .flat_map(|(pixel, &label)| {
+            if label == 1 {
+                let tint = |c: u8, t: u8| ((u16::from(c) + u16::from(t)) / 2) as u8;
+                [tint(pixel[0], DROPPED_RGB[0]), tint(pixel[1], DROPPED_RGB[1]), tint(pixel[2], DROPPED_RGB[2])]
+            } else {
+                [pixel[0], pixel[1], pixel[2]]
+            }
+        })
+        .collect()
+}
+
 /// Every point of the scan, coloured by whether segmentation kept it. `kept` is an
 /// order-keeping subset of `all` (the semantic filter drops points, never reorders them).
 fn coloured_scan(all: &[Point3<f64>], kept: &[Point3<f64>]) -> (Vec<[f32; 3]>, Vec<[u8; 3]>) {
@@ -113,5 +148,13 @@ mod tests {
         let (points, colors) = coloured_scan(&all, &kept);
         assert_eq!(points.len(), 5);
         assert_eq!(colors, [KEPT_RGB, DROPPED_RGB, KEPT_RGB, KEPT_RGB, DROPPED_RGB]);
+    }
+
+    #[test]
+    fn foreground_pixels_are_tinted_and_the_rest_kept() {
+        let rgb = [10, 20, 30, 200, 100, 0];
+        let out = overlay(&rgb, &[0, 1]);
+        assert_eq!(&out[..3], &rgb[..3]);
+        assert_eq!(&out[3..], &[227, 110, 15]);
     }
 }

@@ -233,6 +233,13 @@ fn localise_with_a_model_writes_csv_bag_and_report_that_agree() {
     assert_eq!(scans.len(), rows.len());
     let fields: Vec<&str> = scans[0].fields.iter().map(|f| f.name.as_str()).collect();
     assert_eq!(fields, ["x", "y", "z", "rgb"]);
+    // The network's labels over each camera's image, every scan.
+    for camera in ["cam0", "cam1", "cam2"] {
+        let overlays: Vec<planloc_bag::Image> =
+            reader.read_topic(&format!("/planloc/{camera}/labels")).unwrap().map(|m| m.unwrap().message).collect();
+        assert_eq!(overlays.len(), rows.len(), "{camera}");
+        assert_eq!(overlays[0].encoding, "rgb8");
+    }
     // rosbags reads every message with ROS 2 Humble's own definitions and writes back the same
     // bytes; the marker holds the plan's triangles.
     let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/python/read_bag.py");
