@@ -252,6 +252,15 @@ fn localise_with_a_model_writes_csv_bag_and_report_that_agree() {
     );
     let seen: serde_json::Value = serde_json::from_slice(&python.stdout).unwrap();
     assert_eq!(seen["rosbags"]["marker"]["points"], 3 * plan_triangles, "{seen}");
+    // Python `mcap` finds every schema in ros2msg and every message in CDR.
+    let files = seen["mcap"]["files"].as_array().unwrap();
+    assert_eq!(files.len(), 1, "{seen}");
+    let file = &seen["mcap"][files[0].as_str().unwrap()];
+    assert_eq!(
+        (file["schema_encodings"].clone(), file["message_encodings"].clone()),
+        (serde_json::json!(["ros2msg"]), serde_json::json!(["cdr"])),
+        "{seen}"
+    );
     for (topic, _) in seen["rosbags"]["topics"].as_object().unwrap() {
         assert_eq!(seen["rosbags"]["topics"][topic]["reserialized_identical"], true, "{topic}");
     }
