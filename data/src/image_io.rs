@@ -2,16 +2,25 @@
 
 use std::path::Path;
 
-use image::{DynamicImage, ImageReader};
+use image::DynamicImage;
 
 use crate::DataError;
 
+/// An image file holds at most this many bytes (a 8192 x 8192 16-bit PNG stored raw is 128 MiB).
+const MAX_IMAGE_FILE_BYTES: u64 = 256 << 20;
+
+/// Decodes a PNG or JPEG file with the bounds robots' images have (at most 8192 pixels a side
+/// and 256 MiB decoded, checked from the header before the pixels are allocated).
 fn decode(path: &Path) -> Result<DynamicImage, DataError> {
     let problem = |problem: String| DataError::Image { path: path.to_path_buf(), problem };
-    let reader =
-        ImageReader::open(path).map_err(|source| DataError::Io { path: path.to_path_buf(), action: "open", source })?;
-    let reader = reader.with_guessed_format().map_err(|e| problem(format!("reading the header: {e}")))?;
-    reader.decode().map_err(|e| problem(format!("does not decode ({e}); the file is broken or not an image")))
+    let io = |action, source| DataError::Io { path: path.to_path_buf(), action, source };
+    let size = std::fs::metadata(path).map_err(|source| io("open", source))?.len();
+    if size > MAX_IMAGE_FILE_BYTES {
+        return Err(problem(format!("is {size} bytes; an image file holds at most {MAX_IMAGE_FILE_BYTES}")));
+    }
+    let bytes = std::fs::read(path).map_err(|source| io("read", source))?;
+    planloc_protocol::load_image(&bytes)
+        .map_err(|e| problem(format!("does not decode ({e}); the file is broken, not a PNG or JPEG, or too large")))
 }
 
 /// `(height, width, interleaved RGB8)`; grey and RGBA images are converted.

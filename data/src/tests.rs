@@ -175,6 +175,17 @@ fn a_broken_image_or_index_line_is_an_error_naming_the_file() {
     let err = read_dataset(dir.path(), &ReadOptions::default()).unwrap_err().to_string();
     assert!(err.contains("000001_cam0.png") && err.contains("8-bit grey"), "{err}");
 
+    // A PNG whose header claims 100,000 x 100,000 pixels is refused before they are allocated.
+    let mut bytes = std::fs::read(&broken).unwrap();
+    bytes[16..20].copy_from_slice(&100_000u32.to_be_bytes());
+    bytes[20..24].copy_from_slice(&100_000u32.to_be_bytes());
+    let crc = crc32fast::hash(&bytes[12..29]);
+    bytes[29..33].copy_from_slice(&crc.to_be_bytes());
+    std::fs::write(&broken, &bytes).unwrap();
+    let err = read_dataset(dir.path(), &ReadOptions::default()).unwrap_err().to_string();
+    assert!(err.contains("000001_cam0.png") && err.contains("too large"), "{err}");
+    RgbImage::new(W as u32, H as u32).save(&broken).unwrap();
+
     let index = dir.path().join("pseudolabels.jsonl");
     let mut text = std::fs::read_to_string(&index).unwrap();
     text.push_str("{\"frame\": 3}\n");
