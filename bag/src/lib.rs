@@ -42,6 +42,6 @@ pub use messages::{
     CameraInfo, CompressedImage, Header, Image, Point, PointCloud2, PointField, Pose, PoseStamped, Quaternion,
     RegionOfInterest, TFMessage, Time, Transform, TransformStamped, Vector3,
 };
-pub use reader::{BagReader, Messages, RawMessage, Stamped, TopicInfo, TopicMessages};
+pub use reader::{BagReader, Messages, RawMessage, Stamped, TopicInfo, TopicMessages, same_type};
 pub use visualization::{ColorRgba, Marker};
 pub use writer::{BagSummary, BagWriter};

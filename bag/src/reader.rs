@@ -159,7 +159,7 @@ impl BagReader {
 }
 
 /// `pkg/msg/Type` and the older `pkg/Type` name the same type.
-fn same_type(a: &str, b: &str) -> bool {
+pub fn same_type(a: &str, b: &str) -> bool {
     a.replacen("/msg/", "/", 1) == b.replacen("/msg/", "/", 1)
 }
 

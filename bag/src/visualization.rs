@@ -3,7 +3,7 @@
 
 use crate::cdr::{CdrReader, CdrWriter, RosMessage};
 use crate::error::BagError;
-use crate::messages::{Header, Point, PointCloud2, PointField, Pose, Vector3};
+use crate::messages::{CompressedImage, Header, Point, PointCloud2, PointField, Pose, Vector3};
 
 /// `std_msgs/msg/ColorRGBA`, each channel 0 to 1.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -107,9 +107,7 @@ impl RosMessage for Marker {
             c.write_cdr(w);
         }
         w.write_string(""); // texture_resource
-        Header::default().write_cdr(w); // texture: header, format, data
-        w.write_string("");
-        w.write_bytes(&[]);
+        CompressedImage::default().write_cdr(w); // texture
         w.write_seq_len(0); // uv_coordinates
         w.write_string(&self.text);
         w.write_string(""); // mesh_resource
@@ -135,9 +133,7 @@ impl RosMessage for Marker {
         let count = r.read_seq_len("colors", 16)?;
         let colors = (0..count).map(|_| ColorRgba::read_cdr(r)).collect::<Result<_, _>>()?;
         r.read_string("texture_resource")?;
-        Header::read_cdr(r)?;
-        r.read_string("texture.format")?;
-        r.read_bytes("texture.data")?;
+        CompressedImage::read_cdr(r)?;
         let count = r.read_seq_len("uv_coordinates", 8)?;
         for _ in 0..count {
             r.read_f32("u")?;

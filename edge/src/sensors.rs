@@ -12,7 +12,7 @@
 
 use nalgebra::{Isometry3, Point3};
 use planloc_bag::messages::{CameraInfo, CompressedImage, Image, PointCloud2, PoseStamped, TFMessage};
-use planloc_bag::{BagError, BagReader, Messages, RosMessage, decode};
+use planloc_bag::{BagError, BagReader, Messages, RosMessage, decode, same_type};
 use planloc_config::{LidarFilterConfig, SensorTopics};
 use planloc_protocol::PinholeCamera;
 use std::collections::VecDeque;
@@ -189,12 +189,7 @@ impl BagSensors {
                 missing_cameras.push((name.clone(), format!("no topic {}", t.image)));
                 continue;
             };
-            // `pkg/msg/Type` and the older `pkg/Type` name one type.
-            let normalised = |t: &str| t.replacen("/msg/", "/", 1);
-            if ![Image::TYPE, CompressedImage::TYPE]
-                .iter()
-                .any(|t| normalised(t) == normalised(&image_topic.message_type))
-            {
+            if ![Image::TYPE, CompressedImage::TYPE].iter().any(|t| same_type(t, &image_topic.message_type)) {
                 missing_cameras.push((
                     name.clone(),
                     format!(
@@ -360,7 +355,7 @@ fn interpolate(samples: &VecDeque<(u64, Isometry3<f64>)>, stamp_ns: u64) -> Opti
 }
 
 fn decode_image(message_type: &str, data: &[u8]) -> Result<(u64, Rgb), String> {
-    if message_type.replacen("/msg/", "/", 1) == CompressedImage::TYPE.replacen("/msg/", "/", 1) {
+    if same_type(message_type, CompressedImage::TYPE) {
         let image: CompressedImage = decode(data).map_err(|e| e.to_string())?;
         // Bounded like wire PNGs: a few hundred bytes of JPEG can claim gigabytes of pixels.
         let rgb =
