@@ -16,7 +16,8 @@
 //! - [`BagReader`] (`reader.rs`): `open`, `topics`, `messages`, `read_topic`; the storage
 //!   formats under it in `mcap_file.rs` and `sqlite_file.rs`.
 //! - [`messages`]: the message structs and their helpers ([`PointCloud2::read_xyz`],
-//!   [`Image::to_rgb8`]); `visualization.rs`: [`Marker`] and coloured clouds for viewers.
+//!   [`Image::to_rgb8`]); `visualization.rs`: [`Marker`] and coloured clouds for viewers; `localisation.rs`:
+//!   [`PoseWithCovarianceStamped`] and [`DiagnosticArray`], what a localiser publishes.
 //! - [`cdr`]: the wire format and the [`RosMessage`] trait a new message type implements.
 //! - `geometry.rs`: `Pose`, `PoseStamped` and `Transform` to and from nalgebra isometries.
 //! - [`BagError`] (`error.rs`): every failure, naming the file, topic or field.
@@ -28,6 +29,7 @@ mod geometry;
 mod mcap_file;
 #[macro_use]
 pub mod messages;
+mod localisation;
 mod reader;
 mod sqlite_file;
 mod visualization;
@@ -38,6 +40,7 @@ mod tests;
 
 pub use cdr::{CdrReader, CdrWriter, RosMessage, decode, encode};
 pub use error::{BagError, ImageProblem, MessageAt, PointCloudProblem};
+pub use localisation::{DiagnosticArray, DiagnosticStatus, KeyValue, PoseWithCovariance, PoseWithCovarianceStamped};
 pub use messages::{
     CameraInfo, CompressedImage, Header, Image, Point, PointCloud2, PointField, Pose, PoseStamped, Quaternion,
     RegionOfInterest, TFMessage, Time, Transform, TransformStamped, Vector3,

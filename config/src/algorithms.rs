@@ -136,6 +136,11 @@ pub struct TrackingConfig {
     /// The first scan's pose in the plan, `[x_m, y_m, z_m, yaw_deg]`; without it the robot
     /// localises globally (as after a loss). A wrong one is detected and searched around.
     pub initial_pose: Option<[f64; 4]>,
+    /// Search the whole plan when the windows around the last pose find nothing, and when no
+    /// initial pose is given. Off (as AMCL runs by default), a lost robot only searches near
+    /// where it was, and one that never knew waits for an operator's pose (`/initialpose`):
+    /// for plans too big to search in a scan period.
+    pub global_search: bool,
 }
 
 impl Default for TrackingConfig {
@@ -153,6 +158,7 @@ impl Default for TrackingConfig {
             max_turn_rate_deg_s: 180.0,
             search_candidates: 32,
             initial_pose: None,
+            global_search: true,
         }
     }
 }

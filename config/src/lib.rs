@@ -24,7 +24,7 @@ pub use defaults::{CLOUD_DEFAULTS_TOML, EDGE_DEFAULTS_TOML, ROUTER_DEFAULTS_TOML
 pub use fleet::{FleetConfig, TlsConfig, ZenohConfig, ZenohMode};
 pub use nodes::{
     BodyBox, CameraTopics, CloudConfig, CloudNodeConfig, EdgeConfig, LidarFilterConfig, ModelGateConfig, OutboxConfig,
-    RobotConfig, RoundConfig, RouterConfig, SegmentationConfig, SensorTopics, StoreConfig,
+    RobotConfig, Ros2Config, RosDistro, RoundConfig, RouterConfig, SegmentationConfig, SensorTopics, StoreConfig,
 };
 
 use serde::de::DeserializeOwned;

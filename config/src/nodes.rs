@@ -20,6 +20,7 @@ pub struct EdgeConfig {
     pub pseudolabel: PseudolabelConfig,
     pub outbox: OutboxConfig,
     pub model_gate: ModelGateConfig,
+    pub ros2: Ros2Config,
 }
 
 /// Who the robot is and where it keeps its things.
@@ -231,6 +232,76 @@ impl Default for ModelGateConfig {
     }
 }
 
+/// Live input from a robot running ROS 2 with rmw_zenoh (`planloc edge --live`): where its
+/// Zenoh router is and how its topics are keyed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Ros2Config {
+    /// Zenoh endpoints of the robot's router (rmw_zenohd listens on tcp/localhost:7447).
+    pub connect: Vec<String>,
+    /// The robot's ROS_DOMAIN_ID, the first chunk of every topic key.
+    pub domain_id: u32,
+    /// Which type hashes go into the keys planloc publishes on.
+    pub distro: RosDistro,
+    /// How long to wait at start for each camera's camera_info, the static transforms and a first
+    /// scan, seconds.
+    pub calibration_timeout_s: f64,
+    /// End the mission when no scan has come for this long, seconds (0: run until stopped).
+    pub idle_timeout_s: f64,
+    /// Publish each camera's segmentation as `/planloc/<camera>/labels` (mono8, 255 where the
+    /// network sees clutter the plan lacks).
+    pub publish_labels: bool,
+}
+
+/// A ROS 2 distribution, as far as its keys differ.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RosDistro {
+    /// Type hashes `RIHS01_<sha256>` (Jazzy and later).
+    Jazzy,
+    /// `TypeHashNotSupported` in every key (rmw_zenoh on Humble).
+    Humble,
+}
+
+impl Default for Ros2Config {
+    fn default() -> Self {
+        Ros2Config {
+            connect: vec!["tcp/127.0.0.1:7447".into()],
+            domain_id: 0,
+            distro: RosDistro::Jazzy,
+            calibration_timeout_s: 10.0,
+            idle_timeout_s: 0.0,
+            publish_labels: true,
+        }
+    }
+}
+
+impl Validate for Ros2Config {
+    fn validate(&self) -> Result<(), Problem> {
+        if self.connect.is_empty() {
+            return Err(Problem::new(
+                "ros2.connect",
+                "is empty; name the robot's Zenoh router, e.g. \"tcp/127.0.0.1:7447\"",
+            ));
+        }
+        for endpoint in &self.connect {
+            if !endpoint.contains('/') || endpoint.len() > 256 {
+                return Err(Problem::new(
+                    "ros2.connect",
+                    format!("{endpoint:?} is not a Zenoh endpoint like tcp/HOST:PORT"),
+                ));
+            }
+        }
+        // DDS's limit, kept by ROS 2 tools for every middleware.
+        if self.domain_id > 232 {
+            return Err(Problem::new("ros2.domain_id", format!("is {}, a ROS domain id is 0 to 232", self.domain_id)));
+        }
+        require_range("ros2.calibration_timeout_s", self.calibration_timeout_s, 0.1..=3600.0)?;
+        require_range("ros2.idle_timeout_s", self.idle_timeout_s, 0.0..=86_400.0)?;
+        Ok(())
+    }
+}
+
 impl Validate for SensorTopics {
     fn validate(&self) -> Result<(), Problem> {
         if self.cameras.is_empty() {
@@ -324,6 +395,7 @@ impl Validate for EdgeConfig {
             require_file("robot.cloud_public_key", key)?;
         }
         self.sensors.validate()?;
+        self.ros2.validate()?;
         let s = &self.segmentation;
         for (key, size) in [("segmentation.input_height", s.input_height), ("segmentation.input_width", s.input_width)]
         {

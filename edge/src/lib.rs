@@ -24,5 +24,6 @@ pub mod slic;
 pub mod mission;
 pub mod node;
 pub mod outbox;
+pub mod ros_out;
 pub mod sensors;
 pub mod update;

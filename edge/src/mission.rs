@@ -10,7 +10,7 @@ use crate::localise::{
     localise_frame,
 };
 use crate::pseudolabel::{CameraPseudolabel, RgbImage, pseudolabel_frame, resolution::LidarResolution};
-use crate::sensors::{BagSensors, CameraCalibration, CameraImage, SensorFrame};
+use crate::sensors::{BagSensors, CameraCalibration, CameraImage, SensorError, SensorFrame};
 use crate::update::Installed;
 use nalgebra::Isometry3;
 use planloc_config::EdgeConfig;
@@ -43,8 +43,23 @@ pub trait MissionHooks {
     fn model(&self) -> Option<Installed>;
     /// A labelled image; true if it was kept (queued), false if dropped.
     fn labelled(&mut self, camera: LabelledCamera<'_>) -> bool;
-    /// After every scan (status, resends).
-    fn after_scan(&mut self, _pose: &FramePose, _health: &LocalisationHealth) {}
+    /// A pose an operator gave since the last scan (rviz's `/initialpose`), the LiDAR's in the
+    /// map: the localiser starts again around it.
+    fn operator_pose(&mut self) -> Option<Isometry3<f64>> {
+        None
+    }
+    /// After every scan (status, resends, what a live robot publishes): the scan, its pose, the
+    /// mission's health so far and each camera's segmentation mask (1 = foreground) if a
+    /// model ran.
+    fn after_scan(&mut self, _scan: &ScanDone<'_>) {}
+}
+
+/// One scan as the pipeline finished it.
+pub struct ScanDone<'a> {
+    pub frame: &'a SensorFrame,
+    pub pose: &'a FramePose,
+    pub health: &'a LocalisationHealth,
+    pub masks: Option<&'a [Option<Vec<u8>>]>,
 }
 
 /// A mission logs a line of progress this often, in scans (a minute at 5 Hz is 300).
@@ -73,13 +88,27 @@ pub struct MissionReport {
     pub pseudolabel_miou: Option<f64>,
     pub frames_queued: u64,
     pub frames_dropped: u64,
+    /// Poses an operator gave (`/initialpose`) that the localiser started again from.
+    pub operator_poses: usize,
     pub duration_secs: f64,
 }
 
-/// Runs the pipeline over every scan of `sensors`.
+/// Runs the pipeline over every scan of a recording.
 pub fn run_mission(
     plan: &Floorplan,
     sensors: &BagSensors,
+    config: &EdgeConfig,
+    pace: Pace,
+    hooks: &mut dyn MissionHooks,
+) -> Result<MissionReport, LocaliseError> {
+    run_mission_on(plan, sensors.cameras(), sensors.frames(), config, pace, hooks)
+}
+
+/// Runs the pipeline over `frames` (a recording's or a live robot's) from `cameras`.
+pub fn run_mission_on(
+    plan: &Floorplan,
+    cameras: &[CameraCalibration],
+    frames: impl Iterator<Item = Result<SensorFrame, SensorError>>,
     config: &EdgeConfig,
     pace: Pace,
     hooks: &mut dyn MissionHooks,
@@ -102,13 +131,14 @@ pub fn run_mission(
         pseudolabel_miou: None,
         frames_queued: 0,
         frames_dropped: 0,
+        operator_poses: 0,
         duration_secs: 0.0,
     };
     let (mut network_iou, mut label_iou) = (IouAccumulator::new(2), IouAccumulator::new(2));
     let mut resolution: Option<LidarResolution> = None;
     let mut health = LocalisationHealth::default();
     let mut first_stamp_ns = None;
-    for frame in sensors.frames() {
+    for frame in frames {
         let frame = match frame {
             Ok(frame) => frame,
             Err(e) => {
@@ -137,9 +167,15 @@ pub fn run_mission(
             None => None,
         };
         let points = match &masks {
-            Some(masks) => keep_background_by_masks(&frame, sensors.cameras(), masks),
+            Some(masks) => keep_background_by_masks(&frame, cameras, masks),
             None => frame.points_lidar.clone(),
         };
+        if let Some(pose) = hooks.operator_pose() {
+            let t = pose.translation;
+            tracing::info!("an operator's pose ({:.2}, {:.2}, {:.2}): localising around it", t.x, t.y, t.z);
+            localiser.start_again_around(pose);
+            report.operator_poses += 1;
+        }
         let pose = localise_frame(&mut localiser, plan, &frame, &points)?;
         health.frames += 1;
         if let Some(failure) = &pose.failure {
@@ -159,7 +195,7 @@ pub fn run_mission(
             let scores = (&mut network_iou, &mut label_iou);
             let (queued, dropped) = pseudolabel_scan(
                 plan,
-                sensors,
+                cameras,
                 config,
                 &frame,
                 &pose,
@@ -175,7 +211,7 @@ pub fn run_mission(
         if report.model_versions.last() != Some(&version) {
             report.model_versions.push(version);
         }
-        hooks.after_scan(&pose, &health);
+        hooks.after_scan(&ScanDone { frame: &frame, pose: &pose, health: &health, masks: masks.as_deref() });
         tally.add(&pose);
         if health.frames.is_multiple_of(PROGRESS_EVERY_SCANS) {
             tracing::info!(
@@ -203,7 +239,7 @@ pub fn run_mission(
 #[allow(clippy::too_many_arguments)]
 fn pseudolabel_scan(
     plan: &Floorplan,
-    sensors: &BagSensors,
+    cameras: &[CameraCalibration],
     config: &EdgeConfig,
     frame: &SensorFrame,
     pose: &FramePose,
@@ -220,7 +256,7 @@ fn pseudolabel_scan(
         .collect();
     let labelled = match pseudolabel_frame(
         &plan.index,
-        sensors.cameras(),
+        cameras,
         &images,
         &frame.points_lidar,
         &pose.map_from_lidar,
@@ -234,7 +270,7 @@ fn pseudolabel_scan(
         }
     };
     let (mut queued, mut dropped) = (0, 0);
-    for (c, (calibration, label)) in sensors.cameras().iter().zip(labelled).enumerate() {
+    for (c, (calibration, label)) in cameras.iter().zip(labelled).enumerate() {
         let (Some(label), Some(image)) = (label, frame.images[c].as_ref()) else { continue };
         if let Some(gt) = image.gt_labels.as_ref().filter(|gt| gt.len() == label.fov_mask.len()) {
             // Quality where it can be checked (sim data): the network inside the LiDAR's

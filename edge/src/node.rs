@@ -8,11 +8,13 @@
 
 use crate::floorplan::Floorplan;
 use crate::localise::FramePose;
-use crate::mission::{LabelledCamera, MissionHooks, MissionReport, Pace, run_mission};
+use crate::mission::{LabelledCamera, MissionHooks, MissionReport, Pace, ScanDone, run_mission, run_mission_on};
 use crate::outbox::{Outbox, OutboxError, Pushed};
 use crate::pseudolabel::{gray_png, rgb_png};
+use crate::ros_out::{OperatorPoses, RosOutputs};
 use crate::segmenter::ModelSegmenter;
 use crate::sensors::BagSensors;
+use crate::sensors::live::LiveSensors;
 use crate::update::{
     GateFrame, HighestVersion, Installed, ModelSlot, Refused, check_manifest, choose_manifest, gate, load_bundle,
     read_public_key,
@@ -58,6 +60,8 @@ pub enum EdgeError {
     Sensors(#[from] crate::sensors::SensorError),
     #[error(transparent)]
     Localise(#[from] crate::localise::LocaliseError),
+    #[error(transparent)]
+    Ros2(#[from] planloc_ros2::LinkError),
 }
 
 fn zenoh_error(e: impl std::fmt::Display) -> EdgeError {
@@ -411,6 +415,36 @@ impl EdgeNode {
         Ok(run_mission(&self.plan, &sensors, &config, pace, &mut hooks)?)
     }
 
+    /// Runs one mission on a live robot (`planloc edge --live`): its sensors from its ROS 2
+    /// graph over Zenoh (`[ros2]`), results published back to it, until `stop` is set, no scan
+    /// has come for `ros2.idle_timeout_s`, or `max_scans` scans are done.
+    pub fn run_live(&self, stop: Arc<AtomicBool>, max_scans: Option<usize>) -> Result<MissionReport, EdgeError> {
+        let link = planloc_ros2::RosLink::open(&self.config.ros2, &ros_node_name(&self.shared.robot))?;
+        let mut sensors = LiveSensors::connect(&link, &self.config.sensors, &self.config.ros2, stop)?;
+        for (camera, reason) in &sensors.layout.missing_cameras {
+            tracing::warn!("camera {camera} left out: {reason}");
+        }
+        tracing::info!(
+            "{}: live from {}: LiDAR frame {}, {} camera(s)",
+            self.shared.robot,
+            sensors.input(),
+            sensors.layout.lidar_frame.as_deref().unwrap_or("?"),
+            sensors.cameras().len()
+        );
+        let outputs = RosOutputs::new(&link, &self.config, &sensors.layout)?;
+        let operator = OperatorPoses::subscribe(&link, &self.config, &sensors.layout)?;
+        let cameras = sensors.cameras().to_vec();
+        let dropped = Arc::clone(&sensors.dropped);
+        let mut hooks = LiveHooks { node: NodeHooks { node: self }, outputs, operator };
+        let frames = sensors.frames().take(max_scans.unwrap_or(usize::MAX));
+        let report = run_mission_on(&self.plan, &cameras, frames, &self.config, Pace::Fastest, &mut hooks)?;
+        let dropped = dropped.load(Ordering::Relaxed);
+        if dropped > 0 {
+            tracing::warn!("{dropped} messages were dropped: the pipeline fell behind the robot's topics");
+        }
+        Ok(report)
+    }
+
     /// Queues one labelled image in the outbox and sends it; false if it was dropped.
     fn send_labelled(&self, camera: LabelledCamera<'_>) -> bool {
         let (image, label) = (camera.image, camera.label);
@@ -543,10 +577,42 @@ impl MissionHooks for NodeHooks<'_> {
         self.node.send_labelled(camera)
     }
 
-    fn after_scan(&mut self, pose: &FramePose, health: &LocalisationHealth) {
-        self.node.publish_status(Some(pose), health);
+    fn after_scan(&mut self, scan: &ScanDone<'_>) {
+        self.node.publish_status(Some(scan.pose), scan.health);
         self.node.resend_if_due();
     }
+}
+
+/// A live mission's hooks: the node's, plus what goes back to the robot's ROS 2 graph.
+struct LiveHooks<'a> {
+    node: NodeHooks<'a>,
+    outputs: RosOutputs,
+    operator: OperatorPoses,
+}
+
+impl MissionHooks for LiveHooks<'_> {
+    fn model(&self) -> Option<Installed> {
+        self.node.model()
+    }
+
+    fn labelled(&mut self, camera: LabelledCamera<'_>) -> bool {
+        self.node.labelled(camera)
+    }
+
+    fn operator_pose(&mut self) -> Option<nalgebra::Isometry3<f64>> {
+        self.operator.latest()
+    }
+
+    fn after_scan(&mut self, scan: &ScanDone<'_>) {
+        self.outputs.publish(scan);
+        self.node.after_scan(scan);
+    }
+}
+
+/// A ROS node name for a robot id: letters, digits and `_` only.
+fn ros_node_name(robot: &str) -> String {
+    let name: String = robot.chars().map(|c| if c.is_ascii_alphanumeric() { c } else { '_' }).collect();
+    format!("planloc_{name}")
 }
 
 impl Drop for EdgeNode {

@@ -18,6 +18,7 @@ use planloc_protocol::PinholeCamera;
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 
+pub mod live;
 pub mod tf;
 
 /// One camera's model and mounting.
@@ -58,13 +59,13 @@ pub struct SensorFrame {
 pub enum SensorError {
     #[error(transparent)]
     Bag(#[from] BagError),
-    #[error("bag {path} has no LiDAR topic {topic} (topics present: {present})")]
-    NoLidar { path: PathBuf, topic: String, present: String },
-    #[error("bag {path}: camera {camera}: {reason}")]
-    BadCalibration { path: PathBuf, camera: String, reason: String },
-    #[error("bag {path}: {topic}: {source}")]
+    #[error("{input} has no LiDAR topic {topic} (topics present: {present})")]
+    NoLidar { input: String, topic: String, present: String },
+    #[error("{input}: camera {camera}: {reason}")]
+    BadCalibration { input: String, camera: String, reason: String },
+    #[error("{input}: {topic}: {source}")]
     BadTf {
-        path: PathBuf,
+        input: String,
         topic: String,
         #[source]
         source: Box<tf::TfError>,
@@ -73,6 +74,8 @@ pub enum SensorError {
     BadFrame { index: usize, stamp_ns: u64, reason: String },
     #[error("image on {topic} at {stamp_ns} ns: {reason}")]
     BadImage { topic: String, stamp_ns: u64, reason: String },
+    #[error(transparent)]
+    Live(#[from] planloc_ros2::LinkError),
 }
 
 /// Topic names of one camera.
@@ -94,25 +97,35 @@ fn camera_topics(camera: &planloc_config::CameraTopics) -> CameraTopics {
 /// Ground-truth pose topic written by `planloc sim`.
 pub const GROUND_TRUTH_POSE_TOPIC: &str = "/ground_truth/pose";
 
-/// A bag opened as a sensor source.
-pub struct BagSensors {
-    path: PathBuf,
-    reader: BagReader,
+/// How frames are put together from a robot's topics: the topics, the calibration found, the
+/// LiDAR filter. The same for a bag and for live input.
+#[derive(Debug, Clone)]
+pub struct SensorLayout {
     lidar_topic: String,
     tolerance_ns: u64,
     cameras: Vec<CameraCalibration>,
     camera_topics: Vec<CameraTopics>,
-    /// Cameras named in the config that the bag lacks, with the reason.
+    /// Cameras named in the config that the input lacks, with the reason.
     pub missing_cameras: Vec<(String, String)>,
-    pub has_ground_truth_pose: bool,
     lidar_filter: LidarFilterConfig,
     /// The frame the scans are stamped with (`None` if no scan among the first decodes).
     pub lidar_frame: Option<String>,
     /// How odometry is read from `/tf`, or why there is none.
     pub odometry: Result<Odometry, String>,
+    /// The LiDAR's pose on the robot's base (`sensors.base_frame`), through the static tree;
+    /// identity where the base is the LiDAR or the tree does not reach it.
+    pub base_from_lidar: Isometry3<f64>,
 }
 
-/// Odometry in the bag: `odom_frame -> base_frame` on the dynamic tf topic, and where the
+/// A bag opened as a sensor source.
+pub struct BagSensors {
+    path: PathBuf,
+    reader: BagReader,
+    pub layout: SensorLayout,
+    pub has_ground_truth_pose: bool,
+}
+
+/// Odometry: `odom_frame -> base_frame` on the dynamic tf topic, and where the
 /// LiDAR sits on the base.
 #[derive(Debug, Clone)]
 pub struct Odometry {
@@ -160,56 +173,99 @@ impl BagSensors {
     /// [`BagSensors::missing_cameras`].
     pub fn open(path: &Path, topics: &SensorTopics) -> Result<BagSensors, SensorError> {
         let reader = BagReader::open(path)?;
-        let present = reader.topics();
-        let has = |topic: &str| present.iter().any(|t| t.name == topic);
-        if !has(&topics.lidar_points) {
-            let names: Vec<&str> = present.iter().map(|t| t.name.as_str()).collect();
-            return Err(SensorError::NoLidar {
-                path: path.into(),
-                topic: topics.lidar_points.clone(),
-                present: names.join(", "),
-            });
+        let present: Vec<(String, String)> =
+            reader.topics().iter().map(|t| (t.name.clone(), t.message_type.clone())).collect();
+        let input = format!("bag {}", path.display());
+        if !present.iter().any(|(name, _)| *name == topics.lidar_points) {
+            return Err(no_lidar(&input, topics, &present));
         }
-        let tree = tf::StaticTree::new(&all_transforms(&reader, &topics.tf_static)?).map_err(|source| {
-            SensorError::BadTf { path: path.into(), topic: topics.tf_static.clone(), source: Box::new(source) }
-        })?;
+        let static_transforms = all_transforms(&reader, &topics.tf_static)?;
         // Cameras are placed in the frame the scans are stamped with (that of the first scan that
         // decodes: a malformed scan spoils only itself).
         let lidar_frame = reader
             .read_topic::<PointCloud2>(&topics.lidar_points)?
             .take(MAX_SCANS_FOR_FRAME)
             .find_map(|scan| scan.ok().map(|scan| scan.message.header.frame_id));
+        let mut infos = Vec::new();
+        for camera in &topics.cameras {
+            infos.push(first_message::<CameraInfo>(&reader, &camera.camera_info)?);
+        }
+        let layout = SensorLayout::new(&input, topics, &present, &static_transforms, &infos, lidar_frame)?;
+        Ok(BagSensors {
+            path: path.into(),
+            has_ground_truth_pose: present.iter().any(|(name, _)| name == GROUND_TRUTH_POSE_TOPIC),
+            reader,
+            layout,
+        })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    pub fn cameras(&self) -> &[CameraCalibration] {
+        &self.layout.cameras
+    }
+
+    /// Number of scans in the bag.
+    pub fn scan_count(&self) -> u64 {
+        self.reader.topics().iter().find(|t| t.name == self.layout.lidar_topic).map_or(0, |t| t.message_count)
+    }
+
+    /// The frames, in time order.
+    pub fn frames(&self) -> Frames<'_> {
+        Frames { matcher: Matcher::new(&self.layout), messages: self.reader.messages(), finished: false }
+    }
+}
+
+fn no_lidar(input: &str, topics: &SensorTopics, present: &[(String, String)]) -> SensorError {
+    let names: Vec<&str> = present.iter().map(|(name, _)| name.as_str()).collect();
+    SensorError::NoLidar { input: input.into(), topic: topics.lidar_points.clone(), present: names.join(", ") }
+}
+
+impl SensorLayout {
+    /// The layout of an input holding the topics `present` (name, type), the static
+    /// transforms, each configured camera's first camera_info (or `None`) and the LiDAR's frame.
+    /// Cameras the input lacks (no image or camera_info topic, no transform) are left out and
+    /// listed in [`SensorLayout::missing_cameras`].
+    pub fn new(
+        input: &str,
+        topics: &SensorTopics,
+        present: &[(String, String)],
+        static_transforms: &[planloc_bag::messages::TransformStamped],
+        camera_infos: &[Option<CameraInfo>],
+        lidar_frame: Option<String>,
+    ) -> Result<SensorLayout, SensorError> {
+        let tree = tf::StaticTree::new(static_transforms).map_err(|source| SensorError::BadTf {
+            input: input.into(),
+            topic: topics.tf_static.clone(),
+            source: Box::new(source),
+        })?;
         let mut cameras = Vec::new();
         let mut camera_topic_list = Vec::new();
         let mut missing_cameras = Vec::new();
-        for camera in &topics.cameras {
+        for (camera, info) in topics.cameras.iter().zip(camera_infos) {
             let name = &camera.name;
             let t = camera_topics(camera);
-            let Some(image_topic) = present.iter().find(|p| p.name == t.image) else {
+            let Some((_, image_type)) = present.iter().find(|(topic, _)| *topic == t.image) else {
                 missing_cameras.push((name.clone(), format!("no topic {}", t.image)));
                 continue;
             };
-            if ![Image::TYPE, CompressedImage::TYPE].iter().any(|t| same_type(t, &image_topic.message_type)) {
+            if ![Image::TYPE, CompressedImage::TYPE].iter().any(|t| same_type(t, image_type)) {
                 missing_cameras.push((
                     name.clone(),
-                    format!(
-                        "topic {} holds {}, not {} or {}",
-                        t.image,
-                        image_topic.message_type,
-                        Image::TYPE,
-                        CompressedImage::TYPE
-                    ),
+                    format!("topic {} holds {image_type}, not {} or {}", t.image, Image::TYPE, CompressedImage::TYPE),
                 ));
                 continue;
             }
-            let Some(info) = first_message::<CameraInfo>(&reader, &t.info)? else {
+            let Some(info) = info else {
                 missing_cameras.push((name.clone(), format!("no topic {} (calibration)", t.info)));
                 continue;
             };
             let camera =
                 PinholeCamera::from_camera_info(info.width, info.height, &info.k, &info.distortion_model, &info.d)
                     .map_err(|e| SensorError::BadCalibration {
-                        path: path.into(),
+                        input: input.into(),
                         camera: name.clone(),
                         reason: e.to_string(),
                     })?;
@@ -229,11 +285,14 @@ impl BagSensors {
             cameras.push(CameraCalibration { name: name.clone(), camera, lidar_from_camera });
             camera_topic_list.push(t);
         }
-        let odometry = odometry(&present, topics, &tree, lidar_frame.as_deref());
-        Ok(BagSensors {
-            path: path.into(),
-            has_ground_truth_pose: has(GROUND_TRUTH_POSE_TOPIC),
-            reader,
+        let base_from_lidar = match &lidar_frame {
+            Some(lidar_frame) if *lidar_frame != topics.base_frame => {
+                tree.transform(&topics.base_frame, lidar_frame).unwrap_or_else(|_| Isometry3::identity())
+            }
+            _ => Isometry3::identity(),
+        };
+        let odometry = odometry(present, topics, &tree, lidar_frame.as_deref());
+        Ok(SensorLayout {
             lidar_topic: topics.lidar_points.clone(),
             tolerance_ns: (topics.image_tolerance_ms * 1e6) as u64,
             cameras,
@@ -242,36 +301,17 @@ impl BagSensors {
             lidar_filter: topics.lidar.clone(),
             lidar_frame,
             odometry,
+            base_from_lidar,
         })
-    }
-
-    pub fn path(&self) -> &Path {
-        &self.path
     }
 
     pub fn cameras(&self) -> &[CameraCalibration] {
         &self.cameras
     }
 
-    /// Number of scans in the bag.
-    pub fn scan_count(&self) -> u64 {
-        self.reader.topics().iter().find(|t| t.name == self.lidar_topic).map_or(0, |t| t.message_count)
-    }
-
-    /// The frames, in time order.
-    pub fn frames(&self) -> Frames<'_> {
-        Frames {
-            sensors: self,
-            messages: self.reader.messages(),
-            pending: VecDeque::new(),
-            images: vec![VecDeque::new(); self.cameras.len()],
-            labels: vec![VecDeque::new(); self.cameras.len()],
-            poses: VecDeque::new(),
-            odometry: VecDeque::new(),
-            next_index: 0,
-            finished: false,
-            errors: VecDeque::new(),
-        }
+    /// Each camera's image topic, in the order of [`SensorLayout::cameras`].
+    pub fn image_topics(&self) -> impl Iterator<Item = &str> {
+        self.camera_topics.iter().map(|t| t.image.as_str())
     }
 }
 
@@ -282,13 +322,22 @@ type Rgb = (u32, u32, Vec<u8>);
 struct PendingScan {
     index: usize,
     stamp_ns: u64,
+    /// When it was taken in (live input waits for late images only so long).
+    arrived: std::time::Instant,
     points: Result<Vec<Point3<f64>>, String>,
 }
 
-/// Streaming iterator over [`SensorFrame`]s.
+/// Streaming iterator over a bag's [`SensorFrame`]s.
 pub struct Frames<'a> {
-    sensors: &'a BagSensors,
+    matcher: Matcher<'a>,
     messages: Messages<'a>,
+    finished: bool,
+}
+
+/// Matches scans with the images, ground truth and odometry nearest in time, whatever order
+/// they come in, holding only what a later scan may still need.
+struct Matcher<'a> {
+    layout: &'a SensorLayout,
     pending: VecDeque<PendingScan>,
     images: Vec<VecDeque<(u64, Result<Rgb, String>)>>,
     labels: Vec<VecDeque<(u64, Vec<u8>)>>,
@@ -296,8 +345,51 @@ pub struct Frames<'a> {
     /// `odom_from_base` samples, by stamp.
     odometry: VecDeque<(u64, Isometry3<f64>)>,
     next_index: usize,
-    finished: bool,
     errors: VecDeque<SensorError>,
+    /// The latest stamp of any scan or image taken in: the input's clock.
+    latest_stamp_ns: u64,
+    /// Whether the input has ever carried ground-truth poses, and each camera ground-truth labels.
+    has_poses: bool,
+    has_labels: Vec<bool>,
+}
+
+impl Matcher<'_> {
+    fn new(layout: &SensorLayout) -> Matcher<'_> {
+        Matcher {
+            layout,
+            pending: VecDeque::new(),
+            images: vec![VecDeque::new(); layout.cameras.len()],
+            labels: vec![VecDeque::new(); layout.cameras.len()],
+            poses: VecDeque::new(),
+            odometry: VecDeque::new(),
+            next_index: 0,
+            errors: VecDeque::new(),
+            latest_stamp_ns: 0,
+            has_poses: false,
+            has_labels: vec![false; layout.cameras.len()],
+        }
+    }
+
+    fn tolerance(&self) -> std::time::Duration {
+        std::time::Duration::from_nanos(self.layout.tolerance_ns)
+    }
+
+    /// Whether nothing still to come can change the oldest scan's frame: every camera, the
+    /// ground truth (where the input has it) and the odometry have a message stamped at or
+    /// after it, and later ones would only be further away. Live input hands a scan on at once
+    /// then, instead of waiting for the next scan's stamp.
+    fn front_is_complete(&self) -> bool {
+        let Some(scan) = self.pending.front() else { return false };
+        let t = scan.stamp_ns;
+        let images_in = (0..self.layout.cameras.len()).all(|c| {
+            let image = self.images[c].iter().filter(|(s, _)| *s >= t).map(|(s, _)| *s).min();
+            // Ground-truth labels come with their image's stamp, after it.
+            image.is_some_and(|stamp| !self.has_labels[c] || self.labels[c].iter().any(|(s, _)| *s >= stamp))
+        });
+        let poses_in = !self.has_poses || self.poses.iter().any(|(s, _)| *s >= t);
+        let odometry_in = self.layout.odometry.is_err() || self.odometry.iter().any(|(s, _)| *s >= t);
+        images_in && poses_in && odometry_in
+    }
 }
 
 fn read_points(cloud: &PointCloud2, filter: &LidarFilterConfig) -> Result<Vec<Point3<f64>>, String> {
@@ -316,12 +408,12 @@ fn keep_return(p: &Point3<f64>, filter: &LidarFilterConfig) -> bool {
 
 /// Where the bag's odometry is, or why it has none.
 fn odometry(
-    present: &[planloc_bag::TopicInfo],
+    present: &[(String, String)],
     topics: &SensorTopics,
     tree: &tf::StaticTree,
     lidar_frame: Option<&str>,
 ) -> Result<Odometry, String> {
-    if !present.iter().any(|t| t.name == topics.tf) {
+    if !present.iter().any(|(name, _)| *name == topics.tf) {
         return Err(format!("no topic {}", topics.tf));
     }
     let lidar_frame = lidar_frame.ok_or("the LiDAR's frame is unknown")?;
@@ -378,17 +470,19 @@ fn nearest<T>(buffer: &VecDeque<(u64, T)>, stamp_ns: u64, tolerance_ns: u64) -> 
         .map(|(i, _)| i)
 }
 
-impl Frames<'_> {
-    /// Handles one bag message; malformed ones become errors of the frame they belong to.
+impl Matcher<'_> {
+    /// Handles one message; malformed ones become errors of the frame they belong to.
     fn take(&mut self, topic: &str, message_type: &str, log_time_ns: u64, data: &[u8]) {
-        let s = self.sensors;
+        let s = self.layout;
         if topic == s.lidar_topic {
             let decoded: Result<PointCloud2, _> = decode(data);
             let (stamp_ns, points) = match decoded {
                 Ok(cloud) => (cloud.header.stamp.to_ns(), read_points(&cloud, &s.lidar_filter)),
                 Err(e) => (log_time_ns, Err(e.to_string())),
             };
-            self.pending.push_back(PendingScan { index: self.next_index, stamp_ns, points });
+            self.latest_stamp_ns = self.latest_stamp_ns.max(stamp_ns);
+            let arrived = std::time::Instant::now();
+            self.pending.push_back(PendingScan { index: self.next_index, stamp_ns, arrived, points });
             self.next_index += 1;
         } else if let Ok(odometry) = &s.odometry
             && topic == odometry.topic
@@ -416,11 +510,15 @@ impl Frames<'_> {
             if let Ok(pose) = decode::<PoseStamped>(data)
                 && let Some(iso) = pose.pose.to_isometry()
             {
+                self.has_poses = true;
                 self.poses.push_back((pose.header.stamp.to_ns(), iso));
             }
         } else if let Some(c) = s.camera_topics.iter().position(|t| t.image == topic) {
             match decode_image(message_type, data) {
-                Ok((stamp_ns, rgb)) => self.images[c].push_back((stamp_ns, Ok(rgb))),
+                Ok((stamp_ns, rgb)) => {
+                    self.latest_stamp_ns = self.latest_stamp_ns.max(stamp_ns);
+                    self.images[c].push_back((stamp_ns, Ok(rgb)));
+                }
                 Err(reason) => self.images[c].push_back((log_time_ns, Err(reason))),
             }
         } else if let Some(c) = s.camera_topics.iter().position(|t| t.gt_labels == topic)
@@ -429,13 +527,14 @@ impl Frames<'_> {
             && image.step == image.width
             && image.data.len() == (image.width * image.height) as usize
         {
+            self.has_labels[c] = true;
             self.labels[c].push_back((image.header.stamp.to_ns(), image.data));
         }
     }
 
     /// Builds the oldest pending scan's frame if no later image can still match it.
     fn ready(&mut self, now_ns: Option<u64>) -> Option<Result<SensorFrame, SensorError>> {
-        let s = self.sensors;
+        let s = self.layout;
         let scan = self.pending.front()?;
         if let Some(now) = now_ns
             && now <= scan.stamp_ns.saturating_add(s.tolerance_ns)
@@ -531,24 +630,24 @@ impl Iterator for Frames<'_> {
 
     fn next(&mut self) -> Option<Self::Item> {
         loop {
-            if let Some(error) = self.errors.pop_front() {
+            if let Some(error) = self.matcher.errors.pop_front() {
                 return Some(Err(error));
             }
             if self.finished {
-                return self.ready(None);
+                return self.matcher.ready(None);
             }
             match self.messages.next() {
                 None => self.finished = true,
                 Some(Err(e)) => {
                     // A broken file ends the stream: what came before is still delivered.
                     self.finished = true;
-                    self.errors.push_back(SensorError::Bag(e));
+                    self.matcher.errors.push_back(SensorError::Bag(e));
                 }
                 Some(Ok(message)) => {
                     let now = message.log_time_ns;
                     let (topic, message_type) = (message.topic.to_owned(), message.message_type.to_owned());
-                    self.take(&topic, &message_type, now, &message.data);
-                    if let Some(frame) = self.ready(Some(now)) {
+                    self.matcher.take(&topic, &message_type, now, &message.data);
+                    if let Some(frame) = self.matcher.ready(Some(now)) {
                         return Some(frame);
                     }
                 }

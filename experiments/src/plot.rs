@@ -287,6 +287,7 @@ mod tests {
             pseudolabel_miou: None,
             frames_queued: 0,
             frames_dropped: 0,
+            operator_poses: 0,
             duration_secs: 0.0,
         }
     }

@@ -90,7 +90,7 @@ fn check_sensors_against_bag(sensors: &planloc_config::SensorTopics, bag: &std::
         "lidar: {} ({} scans, frame {})",
         sensors.lidar_points,
         opened.scan_count(),
-        opened.lidar_frame.as_deref().unwrap_or("unknown: no scan decodes")
+        opened.layout.lidar_frame.as_deref().unwrap_or("unknown: no scan decodes")
     );
     for calibration in opened.cameras() {
         let t = calibration.lidar_from_camera.translation.vector;
@@ -100,15 +100,15 @@ fn check_sensors_against_bag(sensors: &planloc_config::SensorTopics, bag: &std::
             calibration.name, c.width, c.height, c.distortion, t.x, t.y, t.z
         );
     }
-    for (name, reason) in &opened.missing_cameras {
+    for (name, reason) in &opened.layout.missing_cameras {
         println!("camera {name}: UNUSABLE: {reason}");
     }
-    match &opened.odometry {
+    match &opened.layout.odometry {
         Ok(odometry) => println!("odometry: {} -> {} on {}", odometry.odom_frame, odometry.base_frame, odometry.topic),
         Err(reason) => println!("odometry: none ({reason}); scans are tracked without it"),
     }
     let mut problems: Vec<String> =
-        opened.missing_cameras.iter().map(|(name, _)| format!("camera {name} unusable")).collect();
+        opened.layout.missing_cameras.iter().map(|(name, _)| format!("camera {name} unusable")).collect();
     let mut matched = vec![0usize; opened.cameras().len()];
     let mut scans = 0;
     for frame in opened.frames().take(SCANS_CHECKED) {

@@ -118,7 +118,7 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
         Floorplan::load(&args.floorplan).with_context(|| format!("loading floorplan {}", args.floorplan.display()))?;
     let sensors =
         BagSensors::open(&args.bag, &topics).with_context(|| format!("opening bag {}", args.bag.display()))?;
-    for (camera, reason) in &sensors.missing_cameras {
+    for (camera, reason) in &sensors.layout.missing_cameras {
         tracing::warn!("camera {camera} left out: {reason}");
     }
     let segmentation = match &args.segmentation {
@@ -149,7 +149,7 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
     let map_frame = config.sensors.map_frame.clone();
     let mut out_bag = match &args.out_bag {
         Some(dir) => {
-            let lidar_frame = sensors.lidar_frame.as_deref().unwrap_or(&config.sensors.base_frame);
+            let lidar_frame = sensors.layout.lidar_frame.as_deref().unwrap_or(&config.sensors.base_frame);
             Some(ViewerBag::create(dir, &plan, &map_frame, lidar_frame)?)
         }
         None => None,

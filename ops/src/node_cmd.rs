@@ -16,16 +16,38 @@ enum PaceArg {
     Fastest,
 }
 
-/// Run a robot: segment, localise and pseudolabel recorded missions, stream the labels to the
-/// cloud over Zenoh (kept in a durable outbox until acked), and take the cloud's model updates.
+/// Run a robot: segment, localise and pseudolabel recorded missions (`--bag`) or a live robot's
+/// sensors (`--live`), stream the labels to the cloud over Zenoh (kept in a durable outbox until
+/// acked), and take the cloud's model updates.
+///
+/// Live, the robot runs ROS 2 with rmw_zenoh: planloc joins its Zenoh router (`[ros2]` in the
+/// config, or --ros-connect), reads the `[sensors]` topics, and publishes /planloc/pose, /tf,
+/// /diagnostics and /planloc/<camera>/labels back; rviz's "2D Pose Estimate" (/initialpose)
+/// moves it. It runs until Ctrl-C, SIGTERM, --scans or ros2.idle_timeout_s.
 #[derive(Debug, Args)]
 pub struct EdgeArgs {
     /// Robot config (TOML; `planloc config defaults edge` prints one).
     #[arg(long)]
     config: PathBuf,
     /// Missions to run, one bag (rosbag2 folder, .mcap or .db3) each, in order.
-    #[arg(long = "bag", required = true)]
+    #[arg(long = "bag", required_unless_present = "live", conflicts_with = "live")]
     bags: Vec<PathBuf>,
+    /// Take the sensors live from the robot's ROS 2 graph over Zenoh instead of from bags.
+    #[arg(long)]
+    live: bool,
+    /// Live: the robot's Zenoh router, e.g. tcp/192.168.1.10:7447 (overrides ros2.connect).
+    #[arg(long, requires = "live")]
+    ros_connect: Option<String>,
+    /// Live: the robot's ROS_DOMAIN_ID (overrides ros2.domain_id).
+    #[arg(long, requires = "live")]
+    ros_domain: Option<u32>,
+    /// Live: end the mission after this many scans.
+    #[arg(long, requires = "live")]
+    scans: Option<usize>,
+    /// Live: end the mission when no scan has come for this long, seconds (overrides
+    /// ros2.idle_timeout_s; 0 runs until stopped).
+    #[arg(long, requires = "live")]
+    idle_secs: Option<f64>,
     #[arg(long, value_enum, default_value = "recorded")]
     pace: PaceArg,
     /// After the last mission, wait this long for the cloud to ack the outbox, seconds.
@@ -67,6 +89,17 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
     if let Some(path) = args.initial_model {
         config.segmentation.initial_model = Some(path);
     }
+    if let Some(endpoint) = &args.ros_connect {
+        config.ros2.connect = vec![endpoint.clone()];
+    }
+    if let Some(domain) = args.ros_domain {
+        config.ros2.domain_id = domain;
+    }
+    if let Some(idle) = args.idle_secs {
+        config.ros2.idle_timeout_s = idle;
+    }
+    // What the flags changed is checked as the file was.
+    planloc_config::Validate::validate(&config).map_err(|p| anyhow::anyhow!("{} {}", p.key, p.reason))?;
     let robot = EdgeNode::start(config).context("starting the robot node")?;
     let pace = match args.pace {
         PaceArg::Recorded => Pace::Recorded,
@@ -84,8 +117,34 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
     let mut missions = Vec::new();
     let started = std::time::Instant::now();
     let live_heap_mb_start = crate::heap::live_heap_mb();
+    if args.live {
+        let stop = stop_on_signal()?;
+        let report = robot.run_live(stop, args.scans).context("live mission")?;
+        tracing::info!(
+            "live: {} scans, {} ICP failures; {}; {} labelled images queued ({} dropped), {} operator poses",
+            report.scans,
+            report.failures,
+            report.tracking.describe(),
+            report.frames_queued,
+            report.frames_dropped,
+            report.operator_poses
+        );
+        missions.push(serde_json::json!({
+            "live": true,
+            "scans": report.scans,
+            "failures": report.failures,
+            "skipped": report.skipped,
+            "tracking": report.tracking,
+            "frames_queued": report.frames_queued,
+            "frames_dropped": report.frames_dropped,
+            "operator_poses": report.operator_poses,
+            "model_versions": report.model_versions,
+            "duration_secs": report.duration_secs,
+            "live_heap_mb_after": crate::heap::live_heap_mb(),
+        }));
+    }
     // Each bag once, or round and round until `--until-secs`.
-    let missions_to_run = if args.until_secs.is_some() { usize::MAX } else { args.bags.len() };
+    let missions_to_run = if args.until_secs.is_some() && !args.live { usize::MAX } else { args.bags.len() };
     for bag in args.bags.iter().cycle().take(missions_to_run) {
         if args.until_secs.is_some_and(|s| started.elapsed().as_secs_f64() >= s) {
             break;
@@ -249,6 +308,22 @@ pub fn run_cloud(args: CloudArgs) -> Result<()> {
         crate::heap::live_heap_mb()
     );
     Ok(())
+}
+
+/// A flag set at Ctrl-C or SIGTERM, for a pipeline running on this thread: a second thread
+/// waits for the signal.
+fn stop_on_signal() -> Result<std::sync::Arc<std::sync::atomic::AtomicBool>> {
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = std::sync::Arc::clone(&stop);
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    std::thread::Builder::new().name("signals".into()).spawn(move || {
+        if let Err(e) = runtime.block_on(until_stopped()) {
+            tracing::warn!("{e}");
+        }
+        tracing::info!("stopping: the mission ends after this scan");
+        flag.store(true, std::sync::atomic::Ordering::Relaxed);
+    })?;
+    Ok(stop)
 }
 
 /// Returns at Ctrl-C (SIGINT) or SIGTERM (what `kill` and service managers send).

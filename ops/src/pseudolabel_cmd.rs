@@ -250,7 +250,7 @@ pub fn run(args: PseudolabelArgs) -> Result<()> {
         Floorplan::load(&args.floorplan).with_context(|| format!("loading floorplan {}", args.floorplan.display()))?;
     let sensors =
         BagSensors::open(&args.bag, &config.sensors).with_context(|| format!("opening bag {}", args.bag.display()))?;
-    for (camera, reason) in &sensors.missing_cameras {
+    for (camera, reason) in &sensors.layout.missing_cameras {
         tracing::warn!("camera {camera} left out: {reason}");
     }
     if sensors.cameras().is_empty() {

@@ -138,8 +138,13 @@ fn malformed_and_empty_scans_are_counted_not_fatal_and_missing_cameras_are_named
 
     let plan = Floorplan::load(&dir.path().join("floorplan.ply")).unwrap();
     let sensors = BagSensors::open(&broken, &SensorTopics::default()).unwrap();
-    assert_eq!(sensors.missing_cameras.len(), 3, "the bag has no camera topics: {:?}", sensors.missing_cameras);
-    assert!(sensors.missing_cameras[0].1.contains("/cam0/image_raw"));
+    assert_eq!(
+        sensors.layout.missing_cameras.len(),
+        3,
+        "the bag has no camera topics: {:?}",
+        sensors.layout.missing_cameras
+    );
+    assert!(sensors.layout.missing_cameras[0].1.contains("/cam0/image_raw"));
     let options = LocaliseOptions {
         icp: IcpConfig::default(),
         tracking: TrackingConfig::default(),
@@ -206,7 +211,7 @@ fn cameras_are_placed_through_a_tf_tree_of_several_hops_and_a_broken_tree_is_nam
     let tree_bag = dir.path().join("tree");
     write(&tree_bag, usize::MAX);
     let sensors = BagSensors::open(&tree_bag, &SensorTopics::default()).unwrap();
-    assert!(sensors.missing_cameras.is_empty(), "{:?}", sensors.missing_cameras);
+    assert!(sensors.layout.missing_cameras.is_empty(), "{:?}", sensors.layout.missing_cameras);
     for (got, want) in sensors.cameras().iter().zip(expected.cameras()) {
         let difference = (got.lidar_from_camera.to_homogeneous() - want.lidar_from_camera.to_homogeneous()).norm();
         assert!(difference < 1e-9, "{}: {} off", got.name, difference);
@@ -217,7 +222,7 @@ fn cameras_are_placed_through_a_tf_tree_of_several_hops_and_a_broken_tree_is_nam
     write(&broken_bag, 1);
     let sensors = BagSensors::open(&broken_bag, &SensorTopics::default()).unwrap();
     assert_eq!(sensors.cameras().len(), 2);
-    let (camera, reason) = &sensors.missing_cameras[0];
+    let (camera, reason) = &sensors.layout.missing_cameras[0];
     assert_eq!(camera, "cam1");
     assert!(reason.contains("\"lidar\"") && reason.contains("cam1_optical"), "{reason}");
 }

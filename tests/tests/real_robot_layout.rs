@@ -39,7 +39,7 @@ fn real_robot_sensors() -> SensorTopics {
 /// Every scan's pose, by scan index.
 fn localise(plan: &Floorplan, bag: &Path, sensors: &SensorTopics) -> BTreeMap<usize, Isometry3<f64>> {
     let opened = BagSensors::open(bag, sensors).unwrap();
-    assert!(opened.missing_cameras.is_empty(), "{}: {:?}", bag.display(), opened.missing_cameras);
+    assert!(opened.layout.missing_cameras.is_empty(), "{}: {:?}", bag.display(), opened.layout.missing_cameras);
     let options = LocaliseOptions {
         icp: IcpConfig::default(),
         tracking: TrackingConfig::default(),
@@ -133,7 +133,7 @@ fn a_real_robots_bag_layout_localises_and_labels_as_the_sims_own_bag() {
         run_python("check_real_layout_bag.py", &[real_arg, sim_arg]);
 
         let opened = BagSensors::open(&real_bag, &sensors).unwrap();
-        assert_eq!(opened.lidar_frame.as_deref(), Some("os_lidar"));
+        assert_eq!(opened.layout.lidar_frame.as_deref(), Some("os_lidar"));
         let sim_cameras = BagSensors::open(&sim_bag, &SensorTopics::default()).unwrap().cameras().to_vec();
         for (real, sim) in opened.cameras().iter().zip(&sim_cameras) {
             // Three hops of tf compose to the sim's one; rational_polynomial with k4..k6 = 0 is
@@ -259,7 +259,10 @@ fn a_real_bags_bad_parts_are_clear_errors() {
     tiny_bag(&no_info, None, (32, 24), good_tf.clone());
     let opened = BagSensors::open(&no_info, &sensors).unwrap();
     assert!(opened.cameras().is_empty());
-    assert_eq!(opened.missing_cameras, [("cam".to_string(), "no topic /cam/camera_info (calibration)".to_string())]);
+    assert_eq!(
+        opened.layout.missing_cameras,
+        [("cam".to_string(), "no topic /cam/camera_info (calibration)".to_string())]
+    );
 
     // A tf cycle.
     let cycle = tmp.path().join("cycle");
@@ -276,7 +279,7 @@ fn a_real_bags_bad_parts_are_clear_errors() {
     let apart = tmp.path().join("apart");
     tiny_bag(&apart, Some(plumb_bob()), (32, 24), vec![hop("base_link", "lidar"), hop("mast", "cam_optical")]);
     let opened = BagSensors::open(&apart, &sensors).unwrap();
-    let reason = &opened.missing_cameras[0].1;
+    let reason = &opened.layout.missing_cameras[0].1;
     assert!(reason.contains("no tf path from frame \"lidar\" to frame \"cam_optical\""), "{reason}");
 
     // An unknown distortion model.

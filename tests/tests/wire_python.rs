@@ -60,3 +60,15 @@ fn python_cbor2_decodes_a_pseudolabel_frame_field_by_field() {
         ]
     );
 }
+
+/// The type hashes planloc puts in the keys it publishes on are those of ROS 2 Jazzy, as Python's
+/// rosbags computes them from the type descriptions: a wrong one and no ROS 2 subscriber hears.
+#[test]
+fn type_hashes_match_rosbags() {
+    let types: Vec<&str> = planloc_ros2::JAZZY_TYPE_HASHES.iter().map(|(name, _)| *name).collect();
+    let out: serde_json::Value = serde_json::from_str(&run_python("type_hashes.py", &types)).unwrap();
+    for (name, hash) in planloc_ros2::JAZZY_TYPE_HASHES {
+        assert_eq!(out[name], *hash, "{name}");
+        assert_eq!(planloc_ros2::type_hash(planloc_ros2::RosDistro::Jazzy, name), Some(*hash));
+    }
+}

@@ -242,6 +242,12 @@ impl Localiser {
         }
     }
 
+    /// Forgets where the robot was and starts again from `map_from_lidar` (an operator's pose):
+    /// the next scan is fitted there, or searched for around it as an initial pose is.
+    pub fn start_again_around(&mut self, map_from_lidar: Isometry3<f64>) {
+        *self = Localiser::new(self.icp.clone(), self.tracking.clone(), Some(map_from_lidar));
+    }
+
     /// Where the robot may be, best first: one pose while tracking, several while ambiguous,
     /// none while lost.
     pub fn hypotheses(&self) -> Vec<Isometry3<f64>> {
@@ -416,6 +422,9 @@ impl Localiser {
     /// a place that looks alike (a garage's bays). Search the whole plan once; a place that fits
     /// confidently replaces the suspect one, else tracking goes on as it was.
     fn search_while_suspect(&mut self, plan: &Floorplan, scan: &PreparedScan, result: StepResult) -> StepResult {
+        if !self.tracking.global_search {
+            return result;
+        }
         let before = self.clone();
         let started = Instant::now();
         tracing::info!("{} suspect scans in a row: searching the plan", self.suspect_in_row);
@@ -625,7 +634,9 @@ impl Localiser {
                 .collect();
             levels.push((local_kind, windows));
         }
-        levels.push((SearchKind::Global, vec![SearchWindow::GLOBAL]));
+        if self.tracking.global_search {
+            levels.push((SearchKind::Global, vec![SearchWindow::GLOBAL]));
+        }
         let checked = match self.search_levels(plan, scan, &search_scan, &levels, started) {
             Ok(found) => return Ok(found),
             Err(checked) => checked,

@@ -1,0 +1,343 @@
+//! Live input from a robot that runs ROS 2 with rmw_zenoh, played by a foreign peer:
+//! tests/python/ros2_zenoh_peer.py (eclipse-zenoh as the robot's router, CDR serialised by
+//! Python's rosbags) publishes a sim drive under rmw_zenoh's keys at the recorded 5 Hz, with
+//! /tf_static only in a publication cache (transient local, fetched late), and decodes with
+//! rosbags what `planloc edge --live` publishes back on the Jazzy type hashes a real ROS 2
+//! subscriber would use.
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const PLANLOC: &str = env!("CARGO_BIN_EXE_planloc");
+
+fn run(args: &[&str]) -> std::process::Output {
+    let out = Command::new(PLANLOC).args(args).output().expect("run planloc");
+    assert!(out.status.success(), "planloc {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    out
+}
+
+/// An office drive of `frames` scans (48x64 images, a 16x360 LiDAR): (floorplan, bag).
+fn sim_office(dir: &Path, frames: usize) -> (PathBuf, PathBuf) {
+    let out = dir.join("office");
+    let frames = frames.to_string();
+    run(&[
+        "sim",
+        "--style",
+        "office",
+        "--seed",
+        "5",
+        "--frames",
+        &frames,
+        "--image-size",
+        "48x64",
+        "--lidar",
+        "16x360",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    (out.join("floorplan.ply"), out.join("drive-0"))
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// Kills the process if the test ends early (a panic), so no peer outlives it.
+struct Killed(Child);
+
+impl Drop for Killed {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn wait_with_deadline(child: &mut Child, limit: Duration, what: &str) -> std::process::ExitStatus {
+    let deadline = Instant::now() + limit;
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            return status;
+        }
+        assert!(Instant::now() < deadline, "{what} did not end within {limit:?}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn peer_lines(path: &Path) -> Vec<Value> {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    text.lines().filter(|l| !l.trim().is_empty()).map(|l| serde_json::from_str(l).unwrap()).collect()
+}
+
+/// Plays `bag` through the peer to `planloc edge --live` with the robot config `extra` adds
+/// to; returns the peer's lines and planloc's report.
+fn play_live(dir: &Path, floorplan: &Path, bag: &Path, extra_config: &str, peer_args: &[&str]) -> (Vec<Value>, Value) {
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let config = dir.join("robot.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[robot]\nid = \"rover-1\"\ndata_dir = {:?}\nfloorplan = {:?}\n{extra_config}",
+            dir.join("data"),
+            floorplan
+        ),
+    )
+    .unwrap();
+    let out = dir.join("peer.jsonl");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/python/ros2_zenoh_peer.py");
+    let mut args = vec![
+        script.to_str().unwrap().to_string(),
+        "--bag".into(),
+        bag.to_str().unwrap().into(),
+        "--listen".into(),
+        endpoint.clone(),
+        "--wait-subscriber".into(),
+        "/lidar/points".into(),
+        "--wait-timeout".into(),
+        "120".into(),
+        "--linger".into(),
+        "6".into(),
+        // Every message delivered, however far planloc falls behind (a search takes seconds):
+        // the comparisons are scan by scan. (rmw_zenoh drops for keep-last topics instead.)
+        "--congestion".into(),
+        "block".into(),
+        "--out".into(),
+        out.to_str().unwrap().into(),
+    ];
+    args.extend(peer_args.iter().map(|a| a.to_string()));
+    let mut peer = Killed(
+        Command::new("python3")
+            .args(&args)
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("python3 (with the packages of ops/test.sh) runs the peer"),
+    );
+    // The robot's router must listen before planloc connects.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !peer_lines(&out).iter().any(|l| l["kind"] == "ready") {
+        assert!(Instant::now() < deadline, "the peer did not start");
+        assert!(peer.0.try_wait().unwrap().is_none(), "the peer exited early");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let report = dir.join("report.json");
+    let mut planloc = Killed(
+        Command::new(PLANLOC)
+            .args(["edge", "--config", config.to_str().unwrap(), "--live", "--ros-connect", &endpoint])
+            .args(["--idle-secs", "4", "--flush-secs", "0", "--report", report.to_str().unwrap()])
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let status = wait_with_deadline(&mut planloc.0, Duration::from_secs(300), "planloc edge --live");
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(planloc.0.stderr.as_mut().unwrap(), &mut stderr).unwrap();
+    assert!(status.success(), "planloc edge --live: {status}\n{stderr}");
+    let peer_status = wait_with_deadline(&mut peer.0, Duration::from_secs(60), "the peer");
+    let mut peer_err = String::new();
+    std::io::Read::read_to_string(peer.0.stderr.as_mut().unwrap(), &mut peer_err).unwrap();
+    assert!(peer_status.success(), "peer: {peer_status}\n{peer_err}");
+    let report: Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    (peer_lines(&out), report)
+}
+
+fn of_kind<'a>(lines: &'a [Value], kind: &str) -> Vec<&'a Value> {
+    lines.iter().filter(|l| l["kind"] == kind).collect()
+}
+
+fn floats(value: &Value) -> Vec<f64> {
+    value.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect()
+}
+
+/// `planloc localise` on the bag: stamp -> (x, y, z, qx, qy, qz, qw, state).
+fn bag_poses(dir: &Path, floorplan: &Path, bag: &Path) -> std::collections::BTreeMap<u64, (Vec<f64>, String)> {
+    let csv = dir.join("bag-poses.csv");
+    run(&[
+        "localise",
+        "--floorplan",
+        floorplan.to_str().unwrap(),
+        "--bag",
+        bag.to_str().unwrap(),
+        "--segmentation",
+        "none",
+        "--poses",
+        csv.to_str().unwrap(),
+    ]);
+    let text = std::fs::read_to_string(&csv).unwrap();
+    text.lines()
+        .skip(1)
+        .map(|line| {
+            let cells: Vec<&str> = line.split(',').collect();
+            let values = cells[2..9].iter().map(|c| c.parse::<f64>().unwrap()).collect();
+            (cells[1].parse().unwrap(), (values, cells[9].to_string()))
+        })
+        .collect()
+}
+
+#[test]
+fn a_live_robot_is_localised_as_its_bag_is_and_ros_tools_read_the_results() {
+    let dir = tempfile::tempdir().unwrap();
+    let scans = 100;
+    let (floorplan, bag) = sim_office(dir.path(), scans);
+    let expected = bag_poses(dir.path(), &floorplan, &bag);
+    let (lines, report) = play_live(dir.path(), &floorplan, &bag, "", &[]);
+
+    let published = of_kind(&lines, "scan_published");
+    assert_eq!(published.len(), scans);
+    let poses = of_kind(&lines, "pose");
+    assert_eq!(poses.len(), scans, "one /planloc/pose per scan");
+    assert!(of_kind(&lines, "error").is_empty(), "undecodable messages: {:?}", of_kind(&lines, "error"));
+    let mission = &report["missions"][0];
+    assert_eq!(mission["live"], true);
+    assert_eq!(mission["scans"], scans);
+
+    // The same poses as the bag gives, scan by scan (frames are matched alike, live or not).
+    let mut worst_mm: f64 = 0.0;
+    for pose in &poses {
+        assert_eq!(pose["attachment_ok"], true, "rmw_zenoh's 33-byte attachment on every message");
+        assert_eq!(pose["frame_id"], "map");
+        let stamp = pose["stamp_ns"].as_u64().unwrap();
+        let (want, _) = &expected[&stamp];
+        let position = floats(&pose["position"]);
+        let off = ((position[0] - want[0]).powi(2) + (position[1] - want[1]).powi(2) + (position[2] - want[2]).powi(2))
+            .sqrt();
+        worst_mm = worst_mm.max(off * 1e3);
+        let q = floats(&pose["orientation"]);
+        let dot: f64 = q.iter().zip(&want[3..7]).map(|(a, b)| a * b).sum();
+        assert!(dot.abs() > 1.0 - 1e-9, "orientation at {stamp}: {q:?} vs {:?}", &want[3..7]);
+        // A covariance ROS tools accept: symmetric, positive on the diagonal.
+        let c = floats(&pose["covariance"]);
+        for i in 0..6 {
+            assert!(c[i * 6 + i] > 0.0, "covariance diagonal {i}: {c:?}");
+            for j in 0..6 {
+                assert_eq!(c[i * 6 + j], c[j * 6 + i]);
+            }
+        }
+    }
+    assert!(worst_mm < 1.0, "live poses differ from the bag's by up to {worst_mm:.3} mm");
+
+    // tf: map -> lidar (sim has no odometry), the pose itself, once a scan.
+    let tf = of_kind(&lines, "tf");
+    assert_eq!(tf.len(), scans);
+    for t in &tf {
+        assert_eq!((t["parent"].as_str(), t["child"].as_str()), (Some("map"), Some("lidar")));
+        let (want, _) = &expected[&t["stamp_ns"].as_u64().unwrap()];
+        let translation = floats(&t["translation"]);
+        assert!((0..3).all(|i| (translation[i] - want[i]).abs() < 1e-6), "{translation:?} vs {want:?}");
+    }
+
+    // Diagnostics: OK exactly where the tracker says `tracking`, the state named.
+    let diagnostics = of_kind(&lines, "diagnostics");
+    assert_eq!(diagnostics.len(), scans);
+    for d in &diagnostics {
+        let status = &d["status"][0];
+        assert_eq!(status["name"], "planloc: localisation");
+        assert_eq!(status["hardware_id"], "rover-1");
+        let (_, state) = &expected[&d["stamp_ns"].as_u64().unwrap()];
+        assert_eq!(status["values"]["state"], state.as_str());
+        assert_eq!(status["level"] == 0, state == "tracking", "{status}");
+    }
+
+    // Latency from a scan's publication to its pose (reported, not asserted: no timing tests).
+    let sent: std::collections::HashMap<u64, i64> =
+        published.iter().map(|p| (p["stamp_ns"].as_u64().unwrap(), p["wall_ns"].as_i64().unwrap())).collect();
+    let mut latency_ms: Vec<f64> = poses
+        .iter()
+        .map(|p| (p["recv_wall_ns"].as_i64().unwrap() - sent[&p["stamp_ns"].as_u64().unwrap()]) as f64 / 1e6)
+        .collect();
+    latency_ms.sort_by(f64::total_cmp);
+    eprintln!(
+        "scan to /planloc/pose: p50 {:.1} ms, p95 {:.1} ms, max {:.1} ms",
+        latency_ms[scans / 2],
+        latency_ms[scans * 95 / 100],
+        latency_ms[scans - 1]
+    );
+}
+
+#[test]
+fn an_operators_pose_finds_a_robot_that_may_not_search_the_plan() {
+    let dir = tempfile::tempdir().unwrap();
+    let scans = 50;
+    let (floorplan, bag) = sim_office(dir.path(), scans);
+    let truth: Vec<nalgebra::Isometry3<f64>> =
+        planloc_edge::sensors::BagSensors::open(&bag, &planloc_config::SensorTopics::default())
+            .unwrap()
+            .frames()
+            .map(|f| f.unwrap().gt_map_from_lidar.unwrap())
+            .collect();
+    // Started 8 m from where it is, not allowed to search the whole plan, with windows that do
+    // not grow: the robot cannot find itself (it takes a lookalike place 2 to 7 m off). The
+    // operator's pose at scan 30 (the truth, as a click in rviz gives it, a few centimetres and
+    // degrees off) must. It is taken when it comes, at the scan then being localised, which may
+    // be many scans behind the robot after a search of seconds.
+    let start = truth[0].translation.vector;
+    let (_, _, yaw) = truth[0].rotation.euler_angles();
+    let config = format!(
+        "[tracking]\nglobal_search = false\nrecovery_growth_m_per_scan = 0.0\ninitial_pose = [{}, {}, {}, {}]\n",
+        start.x + 8.0,
+        start.y,
+        start.z,
+        yaw.to_degrees()
+    );
+    let (lines, report) = play_live(
+        dir.path(),
+        &floorplan,
+        &bag,
+        &config,
+        &["--initialpose-at", "30", "--initialpose-offset", "0.05,0.03,2"],
+    );
+    eprintln!("report: {}", report["missions"][0]);
+    assert_eq!(report["missions"][0]["operator_poses"], 1);
+    let index_of: std::collections::HashMap<u64, usize> = of_kind(&lines, "scan_published")
+        .iter()
+        .map(|p| (p["stamp_ns"].as_u64().unwrap(), p["index"].as_u64().unwrap() as usize))
+        .collect();
+    let mut errors_m = vec![f64::NAN; scans];
+    // The first scan whose pose came after the operator's: it, or the scan before it, took it.
+    let given_ns = of_kind(&lines, "initialpose_published")[0]["wall_ns"].as_i64().unwrap();
+    let mut taken_at = scans;
+    for pose in of_kind(&lines, "pose") {
+        let i = index_of[&pose["stamp_ns"].as_u64().unwrap()];
+        let p = floats(&pose["position"]);
+        errors_m[i] = ((p[0] - truth[i].translation.x).powi(2) + (p[1] - truth[i].translation.y).powi(2)).sqrt();
+        if pose["recv_wall_ns"].as_i64().unwrap() > given_ns {
+            taken_at = taken_at.min(i);
+        }
+    }
+    eprintln!("operator's pose taken at scan {taken_at} (or the one before); x-y error by scan, m: {errors_m:.2?}");
+    assert!((3..scans - 5).contains(&taken_at), "taken at scan {taken_at}");
+    let before = &errors_m[..taken_at - 1];
+    assert!(before.iter().all(|e| *e > 1.0), "lost until the operator's pose: {before:?}");
+    let after = &errors_m[taken_at + 1..];
+    assert!(after.iter().all(|e| *e < 0.05), "found from it on: {after:?}");
+}
+
+#[test]
+fn a_model_on_a_live_robot_publishes_each_cameras_labels() {
+    let dir = tempfile::tempdir().unwrap();
+    let scans = 6;
+    let (floorplan, bag) = sim_office(dir.path(), scans);
+    // An untrained network stands in for a trained one: the topics, not its accuracy.
+    let weights = dir.path().join("w.plnw");
+    let config = planloc_model::FastScnnConfig::new().with_input_height(64).with_input_width(96);
+    planloc_model::save(&config.init(&planloc_model::cpu_device()), &weights).unwrap();
+    let extra = format!("[segmentation]\ninput_height = 64\ninput_width = 96\ninitial_model = {weights:?}\n");
+    let (lines, _) = play_live(dir.path(), &floorplan, &bag, &extra, &[]);
+    let labels = of_kind(&lines, "labels");
+    assert_eq!(labels.len(), scans * 3, "three cameras a scan");
+    for camera in ["cam0", "cam1", "cam2"] {
+        let topic = format!("/planloc/{camera}/labels");
+        let of_camera: Vec<_> = labels.iter().filter(|l| l["topic"] == topic.as_str()).collect();
+        assert_eq!(of_camera.len(), scans, "{topic}");
+        for l in of_camera {
+            assert_eq!((l["width"].as_u64(), l["height"].as_u64()), (Some(64), Some(48)));
+            assert_eq!(l["encoding"], "mono8");
+            assert_eq!(l["frame_id"], camera);
+            assert_eq!(l["attachment_ok"], true);
+            let values = l["values"].as_object().unwrap();
+            assert!(values.keys().all(|v| v == "0" || v == "255"), "0/255 only: {values:?}");
+            assert_eq!(values.values().map(|n| n.as_u64().unwrap()).sum::<u64>(), 64 * 48);
+        }
+    }
+}
