@@ -57,6 +57,8 @@ pub trait MissionHooks {
 /// One scan as the pipeline finished it.
 pub struct ScanDone<'a> {
     pub frame: &'a SensorFrame,
+    /// The points that went into ICP (all of them without a model).
+    pub points_kept: &'a [nalgebra::Point3<f64>],
     pub pose: &'a FramePose,
     pub health: &'a LocalisationHealth,
     pub masks: Option<&'a [Option<Vec<u8>>]>,
@@ -211,7 +213,13 @@ pub fn run_mission_on(
         if report.model_versions.last() != Some(&version) {
             report.model_versions.push(version);
         }
-        hooks.after_scan(&ScanDone { frame: &frame, pose: &pose, health: &health, masks: masks.as_deref() });
+        hooks.after_scan(&ScanDone {
+            frame: &frame,
+            points_kept: &points,
+            pose: &pose,
+            health: &health,
+            masks: masks.as_deref(),
+        });
         tally.add(&pose);
         if health.frames.is_multiple_of(PROGRESS_EVERY_SCANS) {
             tracing::info!(

@@ -297,6 +297,10 @@ impl EdgeNode {
         &self.shared.robot
     }
 
+    pub fn floorplan(&self) -> &Floorplan {
+        &self.plan
+    }
+
     pub fn floorplan_id(&self) -> &planloc_protocol::FloorplanId {
         &self.plan.id
     }
@@ -411,14 +415,34 @@ impl EdgeNode {
         let sensors = BagSensors::open(bag, &self.config.sensors)?;
         let mut config = self.config.clone();
         config.tracking.initial_pose = initial_pose;
-        let mut hooks = NodeHooks { node: self };
+        let mut hooks = NodeHooks { node: self, observer: None };
         Ok(run_mission(&self.plan, &sensors, &config, pace, &mut hooks)?)
+    }
+
+    /// A mission over a recording that shows every scan to `observer` as it is done (a viewer's
+    /// bag, a display).
+    pub fn run_mission_showing(
+        &self,
+        bag: &Path,
+        pace: Pace,
+        observer: &mut dyn FnMut(&ScanDone<'_>, &crate::sensors::SensorLayout),
+    ) -> Result<MissionReport, EdgeError> {
+        let sensors = BagSensors::open(bag, &self.config.sensors)?;
+        let mut show = |scan: &ScanDone<'_>| observer(scan, &sensors.layout);
+        let mut hooks = NodeHooks { node: self, observer: Some(&mut show) };
+        Ok(run_mission(&self.plan, &sensors, &self.config, pace, &mut hooks)?)
     }
 
     /// Runs one mission on a live robot (`planloc edge --live`): its sensors from its ROS 2
     /// graph over Zenoh (`[ros2]`), results published back to it, until `stop` is set, no scan
     /// has come for `ros2.idle_timeout_s`, or `max_scans` scans are done.
-    pub fn run_live(&self, stop: Arc<AtomicBool>, max_scans: Option<usize>) -> Result<MissionReport, EdgeError> {
+    /// Every scan is shown to `observer` as it is done.
+    pub fn run_live(
+        &self,
+        stop: Arc<AtomicBool>,
+        max_scans: Option<usize>,
+        observer: &mut dyn FnMut(&ScanDone<'_>, &crate::sensors::SensorLayout),
+    ) -> Result<MissionReport, EdgeError> {
         let link = planloc_ros2::RosLink::open(&self.config.ros2, &ros_node_name(&self.shared.robot))?;
         let mut sensors = LiveSensors::connect(&link, &self.config.sensors, &self.config.ros2, stop)?;
         for (camera, reason) in &sensors.layout.missing_cameras {
@@ -433,11 +457,12 @@ impl EdgeNode {
         );
         let outputs = RosOutputs::new(&link, &self.config, &sensors.layout)?;
         let operator = OperatorPoses::subscribe(&link, &self.config, &sensors.layout)?;
-        let cameras = sensors.cameras().to_vec();
+        let layout = sensors.layout.clone();
         let dropped = Arc::clone(&sensors.dropped);
-        let mut hooks = LiveHooks { node: NodeHooks { node: self }, outputs, operator };
+        let mut show = |scan: &ScanDone<'_>| observer(scan, &layout);
+        let mut hooks = LiveHooks { node: NodeHooks { node: self, observer: Some(&mut show) }, outputs, operator };
         let frames = sensors.frames().take(max_scans.unwrap_or(usize::MAX));
-        let report = run_mission_on(&self.plan, &cameras, frames, &self.config, Pace::Fastest, &mut hooks)?;
+        let report = run_mission_on(&self.plan, layout.cameras(), frames, &self.config, Pace::Fastest, &mut hooks)?;
         let dropped = dropped.load(Ordering::Relaxed);
         if dropped > 0 {
             tracing::warn!("{dropped} messages were dropped: the pipeline fell behind the robot's topics");
@@ -566,6 +591,7 @@ impl EdgeNode {
 
 struct NodeHooks<'a> {
     node: &'a EdgeNode,
+    observer: Option<&'a mut dyn FnMut(&ScanDone<'_>)>,
 }
 
 impl MissionHooks for NodeHooks<'_> {
@@ -580,6 +606,9 @@ impl MissionHooks for NodeHooks<'_> {
     fn after_scan(&mut self, scan: &ScanDone<'_>) {
         self.node.publish_status(Some(scan.pose), scan.health);
         self.node.resend_if_due();
+        if let Some(observer) = self.observer.as_mut() {
+            observer(scan);
+        }
     }
 }
 

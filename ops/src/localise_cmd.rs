@@ -171,7 +171,9 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
         bar.inc(1);
         if write_error.is_none() {
             let written = write_pose(poses_csv.as_mut(), tum.as_mut(), &pose).and_then(|()| {
-                out_bag.as_mut().map_or(Ok(()), |bag| bag.write_scan(&pose, frame, segmented, &camera_names))
+                out_bag.as_mut().map_or(Ok(()), |bag| {
+                    bag.write_scan(&pose, frame, &segmented.points, &segmented.masks, &camera_names)
+                })
             });
             write_error = written.err();
         }

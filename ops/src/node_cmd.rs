@@ -72,6 +72,11 @@ pub struct EdgeArgs {
     /// (0: start at once, and take it when it comes).
     #[arg(long, default_value_t = 0.0)]
     wait_for_model_secs: f64,
+    /// Write what each mission did as an MCAP for a viewer (Foxglove) into this new folder: the
+    /// plan as a mesh, tf map -> the LiDAR, the pose, each scan coloured by segmentation and the
+    /// label overlays (as `planloc localise --out-bag`). One sub-folder per mission.
+    #[arg(long)]
+    out_bag: Option<PathBuf>,
     /// Run the bags again and again, in order, until this many seconds have passed (the
     /// mission in progress then ends); without it each bag runs once. For soak tests.
     #[arg(long)]
@@ -100,6 +105,7 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
     }
     // What the flags changed is checked as the file was.
     planloc_config::Validate::validate(&config).map_err(|p| anyhow::anyhow!("{} {}", p.key, p.reason))?;
+    let map_frame = config.sensors.map_frame.clone();
     let robot = EdgeNode::start(config).context("starting the robot node")?;
     let pace = match args.pace {
         PaceArg::Recorded => Pace::Recorded,
@@ -119,7 +125,10 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
     let live_heap_mb_start = crate::heap::live_heap_mb();
     if args.live {
         let stop = stop_on_signal()?;
-        let report = robot.run_live(stop, args.scans).context("live mission")?;
+        let mut viewer = Viewer::new(args.out_bag.as_ref().map(|dir| dir.join("live")), robot.floorplan(), &map_frame);
+        let report =
+            robot.run_live(stop, args.scans, &mut |scan, layout| viewer.show(scan, layout)).context("live mission")?;
+        viewer.finish()?;
         tracing::info!(
             "live: {} scans, {} ICP failures; {}; {} labelled images queued ({} dropped), {} operator poses",
             report.scans,
@@ -149,7 +158,12 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
         if args.until_secs.is_some_and(|s| started.elapsed().as_secs_f64() >= s) {
             break;
         }
-        let report = robot.run_mission(bag, pace).with_context(|| format!("mission {}", bag.display()))?;
+        let name = format!("{}-{}", missions.len(), bag.file_stem().map_or("bag".into(), |s| s.to_string_lossy()));
+        let mut viewer = Viewer::new(args.out_bag.as_ref().map(|dir| dir.join(name)), robot.floorplan(), &map_frame);
+        let report = robot
+            .run_mission_showing(bag, pace, &mut |scan, layout| viewer.show(scan, layout))
+            .with_context(|| format!("mission {}", bag.display()))?;
+        viewer.finish()?;
         tracing::info!(
             "{}: {} scans, {} ICP failures; {}; {} labelled images queued ({} dropped), model {:?}",
             bag.display(),
@@ -308,6 +322,54 @@ pub fn run_cloud(args: CloudArgs) -> Result<()> {
         crate::heap::live_heap_mb()
     );
     Ok(())
+}
+
+/// A mission's viewer bag, where one was asked for: created at the first scan (when the LiDAR's
+/// frame is known), written scan by scan; a write that fails stops the writing, not the robot.
+struct Viewer<'a> {
+    dir: Option<PathBuf>,
+    plan: &'a planloc_edge::floorplan::Floorplan,
+    map_frame: String,
+    bag: Option<crate::viewer::ViewerBag>,
+    error: Option<anyhow::Error>,
+}
+
+impl<'a> Viewer<'a> {
+    fn new(dir: Option<PathBuf>, plan: &'a planloc_edge::floorplan::Floorplan, map_frame: &str) -> Viewer<'a> {
+        Viewer { dir, plan, map_frame: map_frame.into(), bag: None, error: None }
+    }
+
+    fn show(&mut self, scan: &planloc_edge::mission::ScanDone<'_>, layout: &planloc_edge::sensors::SensorLayout) {
+        let Some(dir) = &self.dir else { return };
+        if self.error.is_some() {
+            return;
+        }
+        let written = (|| {
+            if self.bag.is_none() {
+                // `--out-bag` names a folder for the missions' bags.
+                if let Some(parent) = dir.parent() {
+                    std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+                }
+                let lidar_frame = layout.lidar_frame.as_deref().unwrap_or("lidar");
+                self.bag = Some(crate::viewer::ViewerBag::create(dir, self.plan, &self.map_frame, lidar_frame)?);
+            }
+            let names: Vec<String> = layout.cameras().iter().map(|c| c.name.clone()).collect();
+            let bag = self.bag.as_mut().expect("created above");
+            bag.write_scan(scan.pose, scan.frame, scan.points_kept, scan.masks.unwrap_or(&[]), &names)
+        })();
+        if let Err(e) = written {
+            tracing::warn!("the viewer bag {} is left unfinished: {e:#}", dir.display());
+            self.error = Some(e);
+        }
+    }
+
+    fn finish(self) -> Result<()> {
+        match (self.bag, self.error) {
+            (_, Some(e)) => Err(e.context("writing the viewer bag")),
+            (Some(bag), None) => bag.finish(),
+            (None, None) => Ok(()),
+        }
+    }
 }
 
 /// A flag set at Ctrl-C or SIGTERM, for a pipeline running on this thread: a second thread

@@ -16,7 +16,7 @@ use planloc_bag::messages::{
 };
 use planloc_bag::{BagWriter, ColorRgba, Marker};
 use planloc_edge::floorplan::Floorplan;
-use planloc_edge::localise::{FramePose, Segmented};
+use planloc_edge::localise::FramePose;
 use planloc_edge::sensors::SensorFrame;
 use std::path::Path;
 
@@ -49,7 +49,8 @@ impl ViewerBag {
         &mut self,
         pose: &FramePose,
         frame: &SensorFrame,
-        segmented: &Segmented,
+        points_kept: &[Point3<f64>],
+        masks: &[Option<Vec<u8>>],
         camera_names: &[String],
     ) -> Result<()> {
         let t = pose.stamp_ns;
@@ -64,10 +65,10 @@ impl ViewerBag {
         };
         self.bag.write("/tf", t, &TFMessage { transforms: vec![tf] })?;
         self.bag.write("/planloc/pose", t, &PoseStamped::new(t, &self.map_frame, &pose.map_from_lidar))?;
-        let (points, colors) = coloured_scan(&frame.points_lidar, &segmented.points);
+        let (points, colors) = coloured_scan(&frame.points_lidar, points_kept);
         let header = Header { stamp: Time::from_ns(t), frame_id: self.lidar_frame.clone() };
         self.bag.write("/planloc/scan", t, &PointCloud2::from_xyz_rgb(header, &points, &colors))?;
-        for ((image, mask), name) in frame.images.iter().zip(&segmented.masks).zip(camera_names) {
+        for ((image, mask), name) in frame.images.iter().zip(masks).zip(camera_names) {
             if let (Some(image), Some(mask)) = (image, mask) {
                 let rgb = overlay(&image.rgb, mask);
                 let header = Header { stamp: Time::from_ns(image.stamp_ns), frame_id: name.clone() };

@@ -72,7 +72,14 @@ fn peer_lines(path: &Path) -> Vec<Value> {
 
 /// Plays `bag` through the peer to `planloc edge --live` with the robot config `extra` adds
 /// to; returns the peer's lines and planloc's report.
-fn play_live(dir: &Path, floorplan: &Path, bag: &Path, extra_config: &str, peer_args: &[&str]) -> (Vec<Value>, Value) {
+fn play_live(
+    dir: &Path,
+    floorplan: &Path,
+    bag: &Path,
+    extra_config: &str,
+    peer_args: &[&str],
+    planloc_args: &[&str],
+) -> (Vec<Value>, Value) {
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let config = dir.join("robot.toml");
@@ -126,6 +133,7 @@ fn play_live(dir: &Path, floorplan: &Path, bag: &Path, extra_config: &str, peer_
         Command::new(PLANLOC)
             .args(["edge", "--config", config.to_str().unwrap(), "--live", "--ros-connect", &endpoint])
             .args(["--idle-secs", "4", "--flush-secs", "0", "--report", report.to_str().unwrap()])
+            .args(planloc_args)
             .stderr(Stdio::piped())
             .spawn()
             .unwrap(),
@@ -181,7 +189,7 @@ fn a_live_robot_is_localised_as_its_bag_is_and_ros_tools_read_the_results() {
     let scans = 100;
     let (floorplan, bag) = sim_office(dir.path(), scans);
     let expected = bag_poses(dir.path(), &floorplan, &bag);
-    let (lines, report) = play_live(dir.path(), &floorplan, &bag, "", &[]);
+    let (lines, report) = play_live(dir.path(), &floorplan, &bag, "", &[], &[]);
 
     let published = of_kind(&lines, "scan_published");
     assert_eq!(published.len(), scans);
@@ -286,8 +294,8 @@ fn an_operators_pose_finds_a_robot_that_may_not_search_the_plan() {
         &bag,
         &config,
         &["--initialpose-at", "30", "--initialpose-offset", "0.05,0.03,2"],
+        &[],
     );
-    eprintln!("report: {}", report["missions"][0]);
     assert_eq!(report["missions"][0]["operator_poses"], 1);
     let index_of: std::collections::HashMap<u64, usize> = of_kind(&lines, "scan_published")
         .iter()
@@ -314,7 +322,7 @@ fn an_operators_pose_finds_a_robot_that_may_not_search_the_plan() {
 }
 
 #[test]
-fn a_model_on_a_live_robot_publishes_each_cameras_labels() {
+fn a_model_on_a_live_robot_publishes_each_cameras_labels_and_the_viewer_bag_shows_them() {
     let dir = tempfile::tempdir().unwrap();
     let scans = 6;
     let (floorplan, bag) = sim_office(dir.path(), scans);
@@ -323,7 +331,8 @@ fn a_model_on_a_live_robot_publishes_each_cameras_labels() {
     let config = planloc_model::FastScnnConfig::new().with_input_height(64).with_input_width(96);
     planloc_model::save(&config.init(&planloc_model::cpu_device()), &weights).unwrap();
     let extra = format!("[segmentation]\ninput_height = 64\ninput_width = 96\ninitial_model = {weights:?}\n");
-    let (lines, _) = play_live(dir.path(), &floorplan, &bag, &extra, &[]);
+    let viewer = dir.path().join("viewer");
+    let (lines, _) = play_live(dir.path(), &floorplan, &bag, &extra, &[], &["--out-bag", viewer.to_str().unwrap()]);
     let labels = of_kind(&lines, "labels");
     assert_eq!(labels.len(), scans * 3, "three cameras a scan");
     for camera in ["cam0", "cam1", "cam2"] {
@@ -339,5 +348,12 @@ fn a_model_on_a_live_robot_publishes_each_cameras_labels() {
             assert!(values.keys().all(|v| v == "0" || v == "255"), "0/255 only: {values:?}");
             assert_eq!(values.values().map(|n| n.as_u64().unwrap()).sum::<u64>(), 64 * 48);
         }
+    }
+    // The edge node's viewer bag: what `planloc localise --out-bag` writes, scan by scan.
+    let reader = planloc_bag::BagReader::open(&viewer.join("live")).unwrap();
+    let count = |topic: &str| reader.topics().iter().find(|t| t.name == topic).map_or(0, |t| t.message_count);
+    assert_eq!(count("/planloc/floorplan"), 1);
+    for topic in ["/tf", "/planloc/pose", "/planloc/scan", "/planloc/cam0/labels", "/planloc/cam2/labels"] {
+        assert_eq!(count(topic), scans as u64, "{topic}");
     }
 }
