@@ -79,7 +79,7 @@ fn play_live(
     extra_config: &str,
     peer_args: &[&str],
     planloc_args: &[&str],
-) -> (Vec<Value>, Value) {
+) -> (Vec<Value>, Value, String) {
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let config = dir.join("robot.toml");
@@ -147,7 +147,7 @@ fn play_live(
     std::io::Read::read_to_string(peer.0.stderr.as_mut().unwrap(), &mut peer_err).unwrap();
     assert!(peer_status.success(), "peer: {peer_status}\n{peer_err}");
     let report: Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
-    (peer_lines(&out), report)
+    (peer_lines(&out), report, stderr)
 }
 
 fn of_kind<'a>(lines: &'a [Value], kind: &str) -> Vec<&'a Value> {
@@ -189,7 +189,7 @@ fn a_live_robot_is_localised_as_its_bag_is_and_ros_tools_read_the_results() {
     let scans = 100;
     let (floorplan, bag) = sim_office(dir.path(), scans);
     let expected = bag_poses(dir.path(), &floorplan, &bag);
-    let (lines, report) = play_live(dir.path(), &floorplan, &bag, "", &[], &[]);
+    let (lines, report, _) = play_live(dir.path(), &floorplan, &bag, "", &[], &[]);
 
     let published = of_kind(&lines, "scan_published");
     assert_eq!(published.len(), scans);
@@ -288,7 +288,7 @@ fn an_operators_pose_finds_a_robot_that_may_not_search_the_plan() {
         start.z,
         yaw.to_degrees()
     );
-    let (lines, report) = play_live(
+    let (lines, report, _) = play_live(
         dir.path(),
         &floorplan,
         &bag,
@@ -332,7 +332,7 @@ fn a_model_on_a_live_robot_publishes_each_cameras_labels_and_the_viewer_bag_show
     planloc_model::save(&config.init(&planloc_model::cpu_device()), &weights).unwrap();
     let extra = format!("[segmentation]\ninput_height = 64\ninput_width = 96\ninitial_model = {weights:?}\n");
     let viewer = dir.path().join("viewer");
-    let (lines, _) = play_live(dir.path(), &floorplan, &bag, &extra, &[], &["--out-bag", viewer.to_str().unwrap()]);
+    let (lines, _, _) = play_live(dir.path(), &floorplan, &bag, &extra, &[], &["--out-bag", viewer.to_str().unwrap()]);
     let labels = of_kind(&lines, "labels");
     assert_eq!(labels.len(), scans * 3, "three cameras a scan");
     for camera in ["cam0", "cam1", "cam2"] {
@@ -356,4 +356,48 @@ fn a_model_on_a_live_robot_publishes_each_cameras_labels_and_the_viewer_bag_show
     for topic in ["/tf", "/planloc/pose", "/planloc/scan", "/planloc/cam0/labels", "/planloc/cam2/labels"] {
         assert_eq!(count(topic), scans as u64, "{topic}");
     }
+}
+
+#[test]
+fn a_camera_whose_calibration_never_comes_is_left_out_and_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let scans = 10;
+    let (floorplan, bag) = sim_office(dir.path(), scans);
+    let config = "[ros2]\ncalibration_timeout_s = 2.0\n";
+    let (lines, report, stderr) =
+        play_live(dir.path(), &floorplan, &bag, config, &["--topics-exclude", "/cam1/camera_info"], &[]);
+    assert!(
+        stderr.contains("camera cam1 left out: no topic /cam1/camera_info (calibration)"),
+        "the camera is named with the reason:\n{stderr}"
+    );
+    assert!(stderr.contains("2 camera(s)"), "{stderr}");
+    // The scans that came while planloc waited for it are not lost.
+    assert_eq!(report["missions"][0]["scans"], scans);
+    assert_eq!(of_kind(&lines, "pose").len(), scans);
+}
+
+#[test]
+fn no_router_at_the_endpoint_is_one_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let (floorplan, _) = sim_office(dir.path(), 2);
+    let config = dir.path().join("robot.toml");
+    let text = format!("[robot]\ndata_dir = {:?}\nfloorplan = {floorplan:?}\n", dir.path().join("data"));
+    std::fs::write(&config, text).unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let out = Command::new(PLANLOC)
+        .args(["edge", "--config", config.to_str().unwrap(), "--live", "--ros-connect", &endpoint])
+        .args(["--flush-secs", "0"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let last = stderr.lines().last().unwrap_or_default();
+    assert!(last.starts_with("error: live mission: cannot reach the robot's Zenoh router at"), "{stderr}");
+    assert!(last.contains(&endpoint), "{last}");
+    // A live run needs no bag, and a bag run no router: the flags say which.
+    let both = Command::new(PLANLOC)
+        .args(["edge", "--config", config.to_str().unwrap(), "--live", "--bag", "x"])
+        .output()
+        .unwrap();
+    assert_eq!(both.status.code(), Some(2));
 }
