@@ -477,6 +477,14 @@ pub fn localise_bag(
 
 /// [`localise_bag`], with each scan's frame and what segmentation made of it handed to
 /// `on_frame` beside the pose (for a viewer's output).
+/// After a search, its working memory (a few MiB in each worker thread) goes back to the
+/// system: otherwise the process keeps every search's peak to the end of the mission.
+pub fn release_after_search(pose: &FramePose) {
+    if pose.health.relocalisation.is_some() {
+        planloc_model::release_freed_memory();
+    }
+}
+
 pub fn localise_bag_showing(
     plan: &Floorplan,
     sensors: &BagSensors,
@@ -521,6 +529,7 @@ pub fn localise_bag_showing(
             }
         };
         let pose = localise_frame(localiser, plan, &frame, &segmented.points)?;
+        release_after_search(&pose);
         tally.add(&pose);
         on_frame(pose, &frame, &segmented);
     }

@@ -179,6 +179,7 @@ pub fn run_mission_on(
             report.operator_poses += 1;
         }
         let pose = localise_frame(&mut localiser, plan, &frame, &points)?;
+        crate::localise::release_after_search(&pose);
         health.frames += 1;
         if let Some(failure) = &pose.failure {
             health.failures += 1;

@@ -150,7 +150,7 @@ impl RosOutputs {
                 is_bigendian: 0,
                 step: image.width,
                 // 255 where the network sees clutter: white on black in any image viewer.
-                data: mask.iter().map(|&m| if m != 0 { 255 } else { 0 }).collect(),
+                data: mask.iter().map(|&m| if m == 1 { 255 } else { 0 }).collect(),
             };
             if let Err(e) = publisher.publish(&message) {
                 tracing::warn!("publishing to ROS 2: {e}");

@@ -7,8 +7,9 @@
 //! returns are cropped by range and the robot's body box as they are read.
 //!
 //! Frames stream in time order; images are matched to each scan by nearest stamp within a
-//! tolerance. A malformed message spoils one frame (an `Err` item, counted by the caller), never
-//! the run.
+//! tolerance. A live robot's topics ([`live`], over Zenoh) go through the same matching, from
+//! the same [`SensorLayout`]. A malformed message spoils one frame (an `Err` item, counted by the
+//! caller), never the run.
 
 use nalgebra::{Isometry3, Point3};
 use planloc_bag::messages::{CameraInfo, CompressedImage, Image, PointCloud2, PoseStamped, TFMessage};
@@ -46,7 +47,7 @@ pub struct SensorFrame {
     pub index: usize,
     pub stamp_ns: u64,
     pub points_lidar: Vec<Point3<f64>>,
-    /// One entry per calibrated camera (same order as [`BagSensors::cameras`]); `None` when no
+    /// One entry per calibrated camera (same order as [`SensorLayout::cameras`]); `None` when no
     /// image lay within the tolerance.
     pub images: Vec<Option<CameraImage>>,
     pub gt_map_from_lidar: Option<Isometry3<f64>>,
@@ -170,7 +171,7 @@ fn first_message<M: RosMessage>(reader: &BagReader, topic: &str) -> Result<Optio
 impl BagSensors {
     /// Opens a bag (folder or .mcap) and reads its calibration. Cameras the bag lacks (no image
     /// or camera_info topic, no tf_static transform) are left out and listed in
-    /// [`BagSensors::missing_cameras`].
+    /// [`SensorLayout::missing_cameras`].
     pub fn open(path: &Path, topics: &SensorTopics) -> Result<BagSensors, SensorError> {
         let reader = BagReader::open(path)?;
         let present: Vec<(String, String)> =

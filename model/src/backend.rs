@@ -39,6 +39,19 @@ pub fn retain_freed_memory() {
     }
 }
 
+/// Hands the memory freed so far back to the system (glibc's `malloc_trim`), against
+/// [`retain_freed_memory`]'s keeping it: for after rare work with a large working set (a search
+/// for the robot), so the process does not keep that peak for the rest of a mission. The next
+/// network run faults its activations' pages in again, once. A no-op where the C library is not
+/// glibc.
+pub fn release_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only returns free pages of the allocator's arenas to the system.
+    unsafe {
+        libc::malloc_trim(0);
+    }
+}
+
 /// The GPU device (wgpu: Vulkan, Metal, DirectX or WebGPU, whichever the machine offers; the
 /// best adapter it finds, or the one `CUBECL_WGPU_DEFAULT_DEVICE` names).
 #[cfg(feature = "wgpu")]

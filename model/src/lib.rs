@@ -36,7 +36,7 @@ mod rng;
 pub mod train;
 pub mod weights;
 
-pub use backend::{CPU_BACKEND, cpu_autodiff_device, cpu_device, retain_freed_memory};
+pub use backend::{CPU_BACKEND, cpu_autodiff_device, cpu_device, release_freed_memory, retain_freed_memory};
 #[cfg(feature = "wgpu")]
 pub use backend::{gpu_autodiff_device, gpu_device};
 /// burn itself, so dependants need no burn dependency of their own (and cannot pick another version).
