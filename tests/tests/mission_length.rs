@@ -171,9 +171,11 @@ fn splice_drives(first: &Path, second: &Path, splice: usize, out: &Path) {
 /// places: the tracker then keeps them all as hypotheses, flags the pose ambiguous and lets
 /// the drive tell them apart. Asserted: no pose more than 0.3 m off goes unflagged in the first
 /// 25 scans of any run, and the truth (within 0.1 m in x-y and 2 degrees of yaw) is among the
-/// hypotheses within the first 10 scans (2 s) in at least 7 of the 9 runs (32 candidates checked;
-/// with 16, 6 of 9). The goal is all 9: garage seeds 121 and 122 miss it;
-/// the misses are in BENCHMARKS.md ("Localisation over a whole mission").
+/// hypotheses within the first 10 scans (2 s) in at least 8 of the 9 runs (32 candidates checked,
+/// hypotheses kept within 0.15 of the best inlier share; with 0.1, 7 of 9; with 16 candidates, 6).
+/// The goal is all 9: garage seed 122 misses it (the candidate nearest the truth, 0.8 m off along
+/// a row of bays, slides to a neighbouring bay under ICP); see BENCHMARKS.md ("Localisation over a
+/// whole mission").
 #[test]
 fn with_no_initial_pose_global_localisation_finds_the_first_scans() {
     let mut found = Vec::new();
@@ -215,7 +217,7 @@ fn with_no_initial_pose_global_localisation_finds_the_first_scans() {
     }
     eprintln!("global search times (ms): {times_ms:.0?}");
     let kept = found.iter().filter(|f| f.2).count();
-    assert!(kept >= 7, "the truth was among the hypotheses within 10 scans in only {kept} of 9: {found:?}");
+    assert!(kept >= 8, "the truth was among the hypotheses within 10 scans in only {kept} of 9: {found:?}");
 }
 
 /// A 100 m corridor, 2.4 m wide, seen by a LiDAR of 30 m range: in its middle nothing faces

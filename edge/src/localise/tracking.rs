@@ -135,8 +135,11 @@ enum Grade {
 /// Good scans whose inlier shares set the relative threshold.
 const RECENT_SCANS: usize = 30;
 
-/// A search keeps every candidate whose fit is within this inlier share of the best one.
-const HYPOTHESIS_MARGIN: f64 = 0.1;
+/// A search keeps every candidate whose fit is within this inlier share of the best one. Without
+/// segmentation, parked cars make a garage's true place fit worse than a mirrored corner (0.57
+/// against 0.69 in garage seed 121): 0.1 lost the truth there, 0.15 keeps it, and the drive
+/// tells them apart.
+const HYPOTHESIS_MARGIN: f64 = 0.15;
 
 /// A hypothesis is dropped once its inlier shares, summed over scans, trail the best one's by
 /// this much.
