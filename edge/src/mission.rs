@@ -43,9 +43,10 @@ pub trait MissionHooks {
     fn model(&self) -> Option<Installed>;
     /// A labelled image; true if it was kept (queued), false if dropped.
     fn labelled(&mut self, camera: LabelledCamera<'_>) -> bool;
-    /// A pose an operator gave since the last scan (rviz's `/initialpose`), the LiDAR's in the
-    /// map: the localiser starts again around it.
-    fn operator_pose(&mut self) -> Option<Isometry3<f64>> {
+    /// A pose an operator gave (rviz's `/initialpose`), the LiDAR's in the map, for the scan
+    /// stamped `scan_stamp_ns` (a pose stamped later waits for its scan: planloc may be working
+    /// off scans that queued during a search): the localiser starts again around it.
+    fn operator_pose(&mut self, _scan_stamp_ns: u64) -> Option<Isometry3<f64>> {
         None
     }
     /// After every scan (status, resends, what a live robot publishes): the scan, its pose, the
@@ -172,7 +173,7 @@ pub fn run_mission_on(
             Some(masks) => keep_background_by_masks(&frame, cameras, masks),
             None => frame.points_lidar.clone(),
         };
-        if let Some(pose) = hooks.operator_pose() {
+        if let Some(pose) = hooks.operator_pose(frame.stamp_ns) {
             let t = pose.translation;
             tracing::info!("an operator's pose ({:.2}, {:.2}, {:.2}): localising around it", t.x, t.y, t.z);
             localiser.start_again_around(pose);

@@ -628,8 +628,8 @@ impl MissionHooks for LiveHooks<'_> {
         self.node.labelled(camera)
     }
 
-    fn operator_pose(&mut self) -> Option<nalgebra::Isometry3<f64>> {
-        self.operator.latest()
+    fn operator_pose(&mut self, scan_stamp_ns: u64) -> Option<nalgebra::Isometry3<f64>> {
+        self.operator.for_scan(scan_stamp_ns)
     }
 
     fn after_scan(&mut self, scan: &ScanDone<'_>) {

@@ -201,7 +201,12 @@ pub struct OperatorPoses {
     receiver: Receiver<TopicMessage>,
     base_from_lidar: Isometry3<f64>,
     map_frame: String,
+    /// The newest pose not taken yet: (its stamp, map_from_lidar).
+    waiting: Option<(u64, Isometry3<f64>)>,
 }
+
+/// A pose stamped up to this much after a scan is that scan's (half a 5 Hz scan period).
+const OPERATOR_POSE_EARLY_NS: u64 = 100_000_000;
 
 impl OperatorPoses {
     pub fn subscribe(link: &RosLink, config: &EdgeConfig, layout: &SensorLayout) -> Result<OperatorPoses, LinkError> {
@@ -212,11 +217,25 @@ impl OperatorPoses {
             receiver,
             base_from_lidar: layout.base_from_lidar,
             map_frame: config.sensors.map_frame.clone(),
+            waiting: None,
         })
     }
 
-    /// The newest operator pose since the last call, as `map_from_lidar`.
-    pub fn latest(&self) -> Option<Isometry3<f64>> {
+    /// The operator's newest pose, as `map_from_lidar`, if it is for the scan stamped
+    /// `scan_stamp_ns` or an earlier one; one stamped later waits for its scan, one without a
+    /// stamp is taken at once.
+    pub fn for_scan(&mut self, scan_stamp_ns: u64) -> Option<Isometry3<f64>> {
+        if let Some(newest) = self.receive() {
+            self.waiting = Some(newest);
+        }
+        match self.waiting {
+            Some((stamp_ns, _)) if stamp_ns > scan_stamp_ns.saturating_add(OPERATOR_POSE_EARLY_NS) => None,
+            _ => self.waiting.take().map(|(_, pose)| pose),
+        }
+    }
+
+    /// The newest operator pose received since the last call: (stamp, map_from_lidar).
+    fn receive(&self) -> Option<(u64, Isometry3<f64>)> {
         let mut latest = None;
         while let Ok(message) = self.receiver.try_recv() {
             match decode::<PoseWithCovarianceStamped>(&message.payload) {
@@ -228,7 +247,9 @@ impl OperatorPoses {
                     );
                 }
                 Ok(pose) => match pose.pose.pose.to_isometry() {
-                    Some(map_from_base) => latest = Some(map_from_base * self.base_from_lidar),
+                    Some(map_from_base) => {
+                        latest = Some((pose.header.stamp.to_ns(), map_from_base * self.base_from_lidar))
+                    }
                     None => tracing::warn!("{INITIAL_POSE_TOPIC} with a non-finite pose ignored"),
                 },
                 Err(e) => tracing::warn!("undecodable {INITIAL_POSE_TOPIC} ignored: {e}"),

@@ -279,10 +279,10 @@ fn an_operators_pose_finds_a_robot_that_may_not_search_the_plan() {
             .map(|f| f.unwrap().gt_map_from_lidar.unwrap())
             .collect();
     // Started 8 m from where it is, not allowed to search the whole plan, with windows that do
-    // not grow: the robot cannot find itself (it takes a lookalike place 4 to 8 m off). The
-    // operator's pose at scan 40 (the truth, as a click in rviz gives it, a few centimetres and
-    // degrees off) must. It is taken when it comes, at the scan then being localised, which may
-    // be many scans behind the robot after a search of seconds.
+    // not grow: the robot cannot find itself for 26 scans (it takes a lookalike place 4 to 8 m
+    // off, until a loss and a search near it at scan 26 happen on the truth). The
+    // operator's pose at scan 15 (the truth, as a click in rviz gives it, a few centimetres and
+    // degrees off) must.
     let start = truth[0].translation.vector;
     let (_, _, yaw) = truth[0].rotation.euler_angles();
     let config = format!(
@@ -297,7 +297,7 @@ fn an_operators_pose_finds_a_robot_that_may_not_search_the_plan() {
         &floorplan,
         &bag,
         &config,
-        &["--initialpose-at", "40", "--initialpose-offset", "0.05,0.03,2"],
+        &["--initialpose-at", "15", "--initialpose-offset", "0.05,0.03,2"],
         &[],
     );
     assert_eq!(report["missions"][0]["operator_poses"], 1);
@@ -306,25 +306,23 @@ fn an_operators_pose_finds_a_robot_that_may_not_search_the_plan() {
         .map(|p| (p["stamp_ns"].as_u64().unwrap(), p["index"].as_u64().unwrap() as usize))
         .collect();
     let mut errors_m = vec![f64::NAN; scans];
-    // The first scan whose pose came after the operator's: it, or the scan before it, took it.
-    let given_ns = of_kind(&lines, "initialpose_published")[0]["wall_ns"].as_i64().unwrap();
-    let mut taken_at = scans;
     for pose in of_kind(&lines, "pose") {
         let i = index_of[&pose["stamp_ns"].as_u64().unwrap()];
         let p = floats(&pose["position"]);
         errors_m[i] = ((p[0] - truth[i].translation.x).powi(2) + (p[1] - truth[i].translation.y).powi(2)).sqrt();
-        if pose["recv_wall_ns"].as_i64().unwrap() > given_ns {
-            taken_at = taken_at.min(i);
-        }
     }
-    eprintln!("operator's pose taken at scan {taken_at} (or the one before); x-y error by scan, m: {errors_m:.2?}");
-    assert!((5..scans - 5).contains(&taken_at), "taken at scan {taken_at}");
-    let before = &errors_m[..taken_at - 1];
+    eprintln!("x-y error by scan, m: {errors_m:.2?}");
+    // The pose is stamped with scan 15's stamp: it is taken at that scan however far behind the
+    // robot planloc is, or at the next one if it comes just after planloc took scan 15.
+    let before = &errors_m[..15];
     assert!(before.iter().all(|e| *e > 1.0), "lost until the operator's pose: {before:?}");
-    let after = &errors_m[taken_at + 1..];
-    // Found: within 0.1 m, as a global start must be (this stretch of the office is tracked
-    // to a few centimetres without segmentation, 6 cm at worst).
-    assert!(after.iter().all(|e| *e < 0.1), "found from it on: {after:?}");
+    // Found: within 0.1 m, as a global start must be, and from then on tracked as well as from
+    // the true start (this office is tracked to 0.2 m at worst without segmentation, scans 22
+    // to 25): never again off by the 0.3 m of a loss.
+    let found = &errors_m[16..18];
+    assert!(found.iter().all(|e| *e < 0.1), "found: {found:?}");
+    let after = &errors_m[18..];
+    assert!(after.iter().all(|e| *e < 0.3), "tracked from it on: {after:?}");
 }
 
 #[test]
