@@ -12,6 +12,11 @@ pub enum Dof {
     /// x, y, z, yaw (roll and pitch kept): the paper's option for very cluttered sites.
     #[serde(rename = "4")]
     Four,
+    /// x, y, yaw, for a robot on its floor: the LiDAR's height and tilt come from the floor
+    /// under it, measured in every raw scan (as LeGO-LOAM takes z, roll and pitch from the
+    /// ground), so segmentation that drops the floor cannot let the pose float up or tilt.
+    #[serde(rename = "3")]
+    Three,
 }
 
 /// Point-to-plane ICP against the floorplan (paper appendix, "Localisation Parameters").
@@ -30,7 +35,7 @@ pub struct IcpConfig {
     pub normal_neighbours: usize,
     /// Largest angle between scan normal and plan normal for an association, radians.
     pub max_normal_angle_rad: f64,
-    /// `"6"` or `"4"` (x, y, z, yaw).
+    /// `"6"`, `"4"` (x, y, z, yaw) or `"3"` (x, y, yaw; height and tilt from the floor).
     pub dof: Dof,
     /// Iteration limit per scan.
     pub max_iterations: usize,
@@ -141,6 +146,14 @@ pub struct TrackingConfig {
     /// where it was, and one that never knew waits for an operator's pose (`/initialpose`):
     /// for plans too big to search in a scan period.
     pub global_search: bool,
+    /// Measure the floor under the robot in every raw scan (before segmentation) and start
+    /// each fit at the LiDAR's height above it and its tilt: a robot on its floor. Off (the
+    /// default), the height and tilt are whatever ICP made of the last scan, and a network that
+    /// drops the floor lets them wander. On, a weak network's unnoticed losses fell from 55 to 3
+    /// in 3,000 scans, but a drive without segmentation had 8 where it had 1, and a kidnap test
+    /// failed (BENCHMARKS.md "The floor under the robot"). `icp.dof = "3"` measures the floor
+    /// whatever this says.
+    pub floor_from_scan: bool,
 }
 
 impl Default for TrackingConfig {
@@ -159,6 +172,7 @@ impl Default for TrackingConfig {
             search_candidates: 32,
             initial_pose: None,
             global_search: true,
+            floor_from_scan: false,
         }
     }
 }

@@ -51,8 +51,9 @@ pub struct LocaliseArgs {
     /// Robot config for the ICP parameters and topic names (default: the paper's values).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Override the degrees of freedom: 6, or 4 (x, y, z, yaw).
-    #[arg(long, value_parser = ["6", "4"])]
+    /// Override the degrees of freedom: 6, 4 (x, y, z, yaw) or 3 (x, y, yaw: the LiDAR's
+    /// height and tilt measured from the floor in each scan).
+    #[arg(long, value_parser = ["6", "4", "3"])]
     dof: Option<String>,
     /// Pose of the first scan: X,Y,Z,YAW_DEG in the plan's frame (checked against the scan and
     /// searched around if wrong), or `gt` for the bag's first ground-truth pose (to study
@@ -111,7 +112,11 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
     };
     let mut icp = config.icp.clone();
     if let Some(dof) = &args.dof {
-        icp.dof = if dof == "4" { Dof::Four } else { Dof::Six };
+        icp.dof = match dof.as_str() {
+            "3" => Dof::Three,
+            "4" => Dof::Four,
+            _ => Dof::Six,
+        };
     }
     let topics: SensorTopics = config.sensors.clone();
     let plan =

@@ -12,7 +12,7 @@ use planloc_edge::floorplan::Floorplan;
 use planloc_edge::localise::tracking::TrackingState;
 use planloc_edge::localise::{
     FramePose, InitialPose, LocaliseOptions, LocaliseReport, Localiser, Segmentation, TrackingSummary, localise_bag,
-    localise_frame,
+    localise_frame, segment_points,
 };
 use planloc_edge::sensors::BagSensors;
 use planloc_mesh::TriangleMesh;
@@ -100,6 +100,70 @@ fn two_minute_drives_on_second_seeds() {
         .flat_map(|(style, seed)| two_minute_drive(style, seed))
         .collect();
     assert!(problems.is_empty(), "{problems:#?}");
+}
+
+/// A network that calls the floor foreground (a weak one does) leaves ICP nothing below the
+/// LiDAR to pin its height: the height then wandered from 0.1 to 2.6 m (truly 1.0 m) and the
+/// pose slid into lookalike rooms unnoticed. The floor measured in each raw scan holds it: over
+/// a two-minute office drive with every floor return dropped from ICP's points, no unnoticed
+/// loss, and the LiDAR's height within 5 cm and its tilt within 1 degree on 95 % of the tracked
+/// scans (ICP in six degrees of freedom can still tip one scan: the maximum is printed).
+#[test]
+fn the_floor_under_the_robot_holds_its_height_when_segmentation_drops_the_floor() {
+    let dir = tempfile::tempdir().unwrap();
+    record(Style::Office, 107, 1, 600, dir.path());
+    let plan = Floorplan::load(&dir.path().join("floorplan.ply")).unwrap();
+    let sensors = BagSensors::open(&dir.path().join("drive-0"), &SensorTopics::default()).unwrap();
+    for floor_from_scan in [true, false] {
+        let tracking = TrackingConfig { floor_from_scan, ..TrackingConfig::default() };
+        let mut localiser = Localiser::new(IcpConfig::default(), tracking, None);
+        let mut poses = Vec::new();
+        let (mut height_errors_m, mut tilt_errors_deg) = (Vec::new(), Vec::new());
+        for frame in sensors.frames() {
+            let frame = frame.unwrap();
+            let truth = frame.gt_map_from_lidar.unwrap();
+            // Background by the labels, less every return within 10 cm of the floor (z = 0).
+            let kept: Vec<Point3<f64>> = segment_points(&frame, &sensors, &Segmentation::GroundTruth)
+                .unwrap()
+                .points
+                .into_iter()
+                .filter(|p| (truth * p).z > 0.1)
+                .collect();
+            let pose = localise_frame(&mut localiser, &plan, &frame, &kept).unwrap();
+            if pose.health.state == TrackingState::Tracking {
+                height_errors_m.push((pose.map_from_lidar.translation.z - truth.translation.z).abs());
+                let up = |r: &nalgebra::UnitQuaternion<f64>| r.inverse() * nalgebra::Vector3::z();
+                tilt_errors_deg.push(up(&pose.map_from_lidar.rotation).angle(&up(&truth.rotation)).to_degrees());
+            }
+            poses.push(pose);
+        }
+        let summary = TrackingSummary::of(&poses);
+        let (height, tilt) = (tail(&mut height_errors_m), tail(&mut tilt_errors_deg));
+        eprintln!(
+            "floor_from_scan = {floor_from_scan}: {}; {} tracked scans; height error p95 / max {:.3} / {:.3} m, tilt error p95 / max {:.2} / {:.2} deg",
+            summary.describe(),
+            height_errors_m.len(),
+            height.0,
+            height.1,
+            tilt.0,
+            tilt.1
+        );
+        if floor_from_scan {
+            assert_eq!(summary.unnoticed_losses, Some(0), "{}", summary.describe());
+            assert!(height_errors_m.len() > 300, "only {} of 600 scans tracked", height_errors_m.len());
+            assert!(height.0 < 0.05, "height error p95 {:.3} m", height.0);
+            assert!(tilt.0 < 1.0, "tilt error p95 {:.2} deg", tilt.0);
+        }
+    }
+}
+
+/// The p95 and the maximum of `values`.
+fn tail(values: &mut [f64]) -> (f64, f64) {
+    values.sort_by(f64::total_cmp);
+    match values.last() {
+        Some(max) => (values[values.len() * 95 / 100], *max),
+        None => (f64::NAN, f64::NAN),
+    }
 }
 
 /// Two drives of one building spliced into one bag: at scan 150 the robot is carried elsewhere.

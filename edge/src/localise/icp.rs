@@ -347,6 +347,23 @@ fn solve_step(
             let x = ata.cholesky()?.solve(&(-atb));
             Some((Vector3::new(0.0, 0.0, x[0]), Vector3::new(x[1], x[2], x[3]), constraint))
         }
+        Dof::Three => {
+            let mut ata = Matrix3::zeros();
+            let mut atb = Vector3::zeros();
+            for a in associations {
+                let arm = a.p_map - center;
+                let j = Vector3::new(arm.cross(&a.n_map).z, a.n_map.x, a.n_map.y);
+                let r = (a.p_map - a.q_map).dot(&a.n_map);
+                ata += j * j.transpose();
+                atb += j * r;
+            }
+            let mut block = ata.fixed_view_mut::<2, 2>(1, 1);
+            block += damping.fixed_view::<2, 2>(0, 0);
+            let mut tail = atb.fixed_rows_mut::<2>(1);
+            tail += pull.fixed_rows::<2>(0);
+            let x = ata.cholesky()?.solve(&(-atb));
+            Some((Vector3::new(0.0, 0.0, x[0]), Vector3::new(x[1], x[2], 0.0), constraint))
+        }
     }
 }
 
@@ -531,6 +548,31 @@ pub(crate) mod tests {
         assert!(dt < 0.005 && dr < 0.1f64.to_radians(), "error {dt} m, {} deg", dr.to_degrees());
         let (roll, pitch, _) = result.map_from_lidar.rotation.euler_angles();
         assert!(roll.abs() < 1e-9 && pitch.abs() < 1e-9);
+    }
+
+    #[test]
+    fn three_dof_keeps_height_and_tilt_and_finds_x_y_and_yaw() {
+        let plan = office_plan();
+        let tilt = UnitQuaternion::from_euler_angles(0.01, -0.02, 0.0);
+        let truth = Isometry3::from_parts(
+            Translation3::new(6.0, 7.0, 1.0),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, -0.7) * tilt,
+        );
+        let config = IcpConfig {
+            dof: Dof::Three,
+            min_translation_step_m: 1e-4,
+            min_rotation_step_rad: 1e-5,
+            ..IcpConfig::default()
+        };
+        let scan = prepare_scan(&scan_of(&plan, &truth), &config);
+        let start = Translation3::new(0.15, 0.1, 0.0) * UnitQuaternion::from_euler_angles(0.0, 0.0, 0.05) * truth;
+        let result = register(&plan, &scan, &start, &config);
+        let (dt, dr) = error(&truth, &result.map_from_lidar);
+        assert!(dt < 0.005 && dr < 0.1f64.to_radians(), "error {dt} m, {} deg", dr.to_degrees());
+        // Height and tilt are the start's, to rounding: only x, y and yaw were solved.
+        assert!((result.map_from_lidar.translation.z - start.translation.z).abs() < 1e-12);
+        let up = |pose: &Isometry3<f64>| pose.rotation.inverse() * Vector3::z();
+        assert!(up(&result.map_from_lidar).angle(&up(&start)) < 1e-9);
     }
 
     #[test]

@@ -58,8 +58,12 @@ pub struct WallMap {
     width: usize,
     height: usize,
     levels: Vec<Vec<f32>>,
-    /// The plan's lowest point: its floor, for a single storey.
+    /// The plan's lowest point, where candidates of the search stand (a generated plan's slab
+    /// bottom, 0.2 m under its floor: ICP in six degrees of freedom lifts them).
     pub floor_z_m: f64,
+    /// The floor's surface ([`floor_level`]; the lowest point if no triangle faces up), where
+    /// the floor measured in a scan puts the LiDAR (`tracking.floor_from_scan`). One storey.
+    pub floor_surface_z_m: f64,
 }
 
 impl WallMap {
@@ -124,7 +128,8 @@ impl WallMap {
                 .collect();
             levels.push(level);
         }
-        Some(WallMap { origin, width, height, levels, floor_z_m: min.z })
+        let floor_surface_z_m = floor_level(plan).unwrap_or(min.z);
+        Some(WallMap { origin, width, height, levels, floor_z_m: min.z, floor_surface_z_m })
     }
 
     /// The map's extent, metres: (min corner, max corner).
@@ -205,6 +210,25 @@ fn distance_1d(f: &[f64]) -> Vec<f64> {
         *value = (q as f64 - v as f64).powi(2) + f[v];
     }
     out
+}
+
+/// The height of the plan's floor: the lowest upward-facing level with at least half the area
+/// of the largest one (a generated plan's slab is 0.2 m thick: its lowest point is not the
+/// floor, and the top of its ceiling faces up as well). `None` when no triangle faces up.
+pub fn floor_level(plan: &TriangleMesh) -> Option<f64> {
+    const BIN_M: f64 = 0.05;
+    let mut area_by_bin: std::collections::BTreeMap<i64, f64> = std::collections::BTreeMap::new();
+    for t in 0..plan.triangle_count() {
+        if plan.triangle_normal(t).z < 0.9 {
+            continue;
+        }
+        let [a, b, c] = plan.triangle(t);
+        let bin = ((a.z + b.z + c.z) / 3.0 / BIN_M).round() as i64;
+        *area_by_bin.entry(bin).or_default() += 0.5 * (b - a).cross(&(c - a)).norm();
+    }
+    let largest = area_by_bin.values().copied().fold(0.0, f64::max);
+    let (bin, _) = area_by_bin.iter().find(|(_, area)| **area >= 0.5 * largest && largest > 0.0)?;
+    Some(*bin as f64 * BIN_M)
 }
 
 /// The part of a scan the search scores: returns from vertical surfaces, seen from above in a

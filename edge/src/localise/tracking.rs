@@ -15,13 +15,16 @@
 //! A run of suspect scans searches the plan once too: a robot carried to a place that looks
 //! alike (a garage's bays) fits there passably and would otherwise never call itself lost. A
 //! badly fitting or doubtful scan is first re-seeded by a small search around its prediction
-//! (a sharp turn, a U-turn in a corridor).
+//! (a sharp turn, a U-turn in a corridor). With `tracking.floor_from_scan` (or `icp.dof = "3"`)
+//! the robot stands on its floor: every fit starts at the LiDAR's height and tilt measured from
+//! the floor in the raw scan ([`crate::localise::floor`]).
 
 use crate::floorplan::Floorplan;
+use crate::localise::floor::{FloorUnder, measure_floor};
 use crate::localise::icp::{Constraint, IcpFailure, IcpResult, PreparedScan, prepare_scan, register};
 use crate::localise::relocalise::{Candidate, SearchScan, SearchWindow, candidate_pose, search};
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion};
-use planloc_config::{IcpConfig, TrackingConfig};
+use planloc_config::{Dof, IcpConfig, TrackingConfig};
 use planloc_protocol::{compose, relative};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -152,6 +155,13 @@ const ALIAS_CHECK_SCANS: usize = 3;
 /// After this many suspect scans in a row the plan is searched (once per run of them).
 const SUSPECT_SEARCH_SCANS: usize = 3;
 
+/// Floor measurements whose median height is the LiDAR's height ([`Localiser::update_floor`]).
+const FLOOR_SCANS: usize = 31;
+
+/// A floor measured farther than this from that median is something else (desks hiding the
+/// floor), metres.
+const FLOOR_HEIGHT_TOLERANCE_M: f64 = 0.05;
+
 /// The window around a prediction that [`Localiser::refit_by_search`] searches.
 const REFIT_RADIUS_M: f64 = 1.0;
 const REFIT_YAW_RAD: f64 = std::f64::consts::FRAC_PI_4;
@@ -202,6 +212,10 @@ pub struct Localiser {
     suspect_in_row: usize,
     searched_while_suspect: bool,
     recent_inlier_shares: VecDeque<f64>,
+    /// The floor under the robot (where each fit starts in height and tilt), and the heights
+    /// the last scans measured.
+    floor: Option<FloorUnder>,
+    floor_heights: VecDeque<f64>,
 }
 
 /// What [`Localiser::step`] gives for one scan.
@@ -242,6 +256,8 @@ impl Localiser {
             suspect_in_row: 0,
             searched_while_suspect: false,
             recent_inlier_shares: VecDeque::with_capacity(RECENT_SCANS),
+            floor: None,
+            floor_heights: VecDeque::with_capacity(FLOOR_SCANS),
         }
     }
 
@@ -257,13 +273,19 @@ impl Localiser {
         self.hypotheses.iter().map(|h| h.map_from_lidar).collect()
     }
 
-    /// Localises one scan (stamped `stamp_ns`) from the points segmentation kept.
+    /// Localises one scan (stamped `stamp_ns`) from the points segmentation kept; `raw_lidar`
+    /// is the whole scan, where the floor is measured (`tracking.floor_from_scan`).
     pub fn step(
         &mut self,
         plan: &Floorplan,
         stamp_ns: u64,
         points_lidar: &[Point3<f64>],
+        raw_lidar: &[Point3<f64>],
     ) -> Result<StepResult, TrackingError> {
+        if self.uses_floor() {
+            let level_guess = self.previous.map_or(UnitQuaternion::identity(), |pose| level_from_lidar(&pose));
+            self.update_floor(measure_floor(raw_lidar, &level_guess));
+        }
         // The scan period bounds the motion model (0.2 s, 5 Hz, until two stamps are seen).
         let period_s = self
             .previous_stamp_ns
@@ -475,7 +497,7 @@ impl Localiser {
 
     /// Registers the scan from `prior` and scores the fit.
     fn fit(&self, plan: &Floorplan, scan: &PreparedScan, prior: &Isometry3<f64>) -> Fit {
-        let icp = register(&plan.index, scan, prior, &self.icp);
+        let icp = register(&plan.index, scan, &self.on_floor(plan, prior), &self.icp);
         let inlier_share = inlier_share(plan, scan, &icp.map_from_lidar, self.tracking.inlier_distance_m);
         let see_through_share = see_through_share(plan, scan, &icp.map_from_lidar);
         Fit { icp, inlier_share, see_through_share }
@@ -506,6 +528,50 @@ impl Localiser {
         } else {
             Grade::Confident
         }
+    }
+
+    fn uses_floor(&self) -> bool {
+        self.tracking.floor_from_scan || self.icp.dof == Dof::Three
+    }
+
+    /// Takes one scan's floor measurement. The LiDAR rides at its mount's height, so the
+    /// height is the median of the last `FLOOR_SCANS` measurements, and a measurement far from
+    /// it (desk tops where the floor is hidden) leaves the tilt as it was. A scan that shows no
+    /// floor changes nothing.
+    fn update_floor(&mut self, measured: Option<FloorUnder>) {
+        let Some(measured) = measured else {
+            tracing::debug!("no floor seen");
+            return;
+        };
+        tracing::debug!("floor {:.3} m below, {} returns", measured.height_m, measured.points);
+        if self.floor_heights.len() == FLOOR_SCANS {
+            self.floor_heights.pop_front();
+        }
+        self.floor_heights.push_back(measured.height_m);
+        let mut heights: Vec<f64> = self.floor_heights.iter().copied().collect();
+        heights.sort_by(f64::total_cmp);
+        let height_m = heights[heights.len() / 2];
+        let level_from_lidar = match self.floor {
+            Some(floor) if (measured.height_m - height_m).abs() > FLOOR_HEIGHT_TOLERANCE_M => floor.level_from_lidar,
+            _ => measured.level_from_lidar,
+        };
+        self.floor = Some(FloorUnder { height_m, level_from_lidar, ..measured });
+    }
+
+    /// `pose` with its height and tilt from the floor under the robot (the plan's floor: one
+    /// storey a plan), where the floor is measured; its x, y and heading are kept. ICP then
+    /// refines all six degrees of freedom, or (with [`Dof::Three`]) x, y and yaw only.
+    fn on_floor(&self, plan: &Floorplan, pose: &Isometry3<f64>) -> Isometry3<f64> {
+        let (true, Some(floor), Some(walls)) = (self.uses_floor(), &self.floor, &plan.walls) else {
+            return *pose;
+        };
+        // map_from_lidar = heading * level_from_lidar.
+        let heading = (pose.rotation * floor.level_from_lidar.inverse()).euler_angles().2;
+        let t = pose.translation.vector;
+        Isometry3::from_parts(
+            Translation3::new(t.x, t.y, walls.floor_surface_z_m + floor.height_m),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, heading) * floor.level_from_lidar,
+        )
     }
 
     fn recent_median_share(&self) -> Option<f64> {
