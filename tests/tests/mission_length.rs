@@ -11,8 +11,8 @@ use planloc_config::{IcpConfig, SensorTopics, TrackingConfig};
 use planloc_edge::floorplan::Floorplan;
 use planloc_edge::localise::tracking::TrackingState;
 use planloc_edge::localise::{
-    FramePose, InitialPose, LocaliseOptions, LocaliseReport, Localiser, Segmentation, TrackingSummary, localise_bag,
-    localise_frame, segment_points,
+    FramePose, InitialPose, LocaliseOptions, LocaliseReport, Localiser, Segmentation, Stats, TrackingSummary,
+    localise_bag, localise_frame, segment_points,
 };
 use planloc_edge::sensors::BagSensors;
 use planloc_mesh::TriangleMesh;
@@ -138,7 +138,9 @@ fn the_floor_under_the_robot_holds_its_height_when_segmentation_drops_the_floor(
             poses.push(pose);
         }
         let summary = TrackingSummary::of(&poses);
-        let (height, tilt) = (tail(&mut height_errors_m), tail(&mut tilt_errors_deg));
+        // The p95 and the maximum.
+        let tail = |v: &[f64]| Stats::of(v).map_or((f64::NAN, f64::NAN), |s| (s.p95, s.max));
+        let (height, tilt) = (tail(&height_errors_m), tail(&tilt_errors_deg));
         eprintln!(
             "floor_from_scan = {floor_from_scan}: {}; {} tracked scans; height error p95 / max {:.3} / {:.3} m, tilt error p95 / max {:.2} / {:.2} deg",
             summary.describe(),
@@ -154,15 +156,6 @@ fn the_floor_under_the_robot_holds_its_height_when_segmentation_drops_the_floor(
             assert!(height.0 < 0.05, "height error p95 {:.3} m", height.0);
             assert!(tilt.0 < 1.0, "tilt error p95 {:.2} deg", tilt.0);
         }
-    }
-}
-
-/// The p95 and the maximum of `values`.
-fn tail(values: &mut [f64]) -> (f64, f64) {
-    values.sort_by(f64::total_cmp);
-    match values.last() {
-        Some(max) => (values[values.len() * 95 / 100], *max),
-        None => (f64::NAN, f64::NAN),
     }
 }
 

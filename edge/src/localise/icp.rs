@@ -8,7 +8,7 @@
 //! step is small.
 
 use crate::localise::kdtree::{ChainedQueries, KdTree};
-use nalgebra::{Isometry3, Matrix3, Matrix4, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector4, Vector6};
+use nalgebra::{Isometry3, Matrix3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6};
 use planloc_config::{Dof, IcpConfig};
 use planloc_mesh::MeshIndex;
 use rayon::prelude::*;
@@ -311,60 +311,34 @@ fn solve_step(
             damping += count as f64 * vector * vector.transpose();
         }
     }
-    let pull = damping * from_prior;
-    match dof {
-        Dof::Six => {
-            let mut ata = Matrix6::zeros();
-            let mut atb = Vector6::zeros();
-            for a in associations {
-                let arm = a.p_map - center;
-                let j = Vector6::from_iterator(arm.cross(&a.n_map).iter().chain(a.n_map.iter()).copied());
-                let r = (a.p_map - a.q_map).dot(&a.n_map);
-                ata += j * j.transpose();
-                atb += j * r;
-            }
-            let mut block = ata.fixed_view_mut::<3, 3>(3, 3);
-            block += damping;
-            let mut tail = atb.fixed_rows_mut::<3>(3);
-            tail += pull;
-            let x = ata.cholesky()?.solve(&(-atb));
-            Some((Vector3::new(x[0], x[1], x[2]), Vector3::new(x[3], x[4], x[5]), constraint))
-        }
-        Dof::Four => {
-            let mut ata = Matrix4::zeros();
-            let mut atb = Vector4::zeros();
-            for a in associations {
-                let arm = a.p_map - center;
-                let j = Vector4::new(arm.cross(&a.n_map).z, a.n_map.x, a.n_map.y, a.n_map.z);
-                let r = (a.p_map - a.q_map).dot(&a.n_map);
-                ata += j * j.transpose();
-                atb += j * r;
-            }
-            let mut block = ata.fixed_view_mut::<3, 3>(1, 1);
-            block += damping;
-            let mut tail = atb.fixed_rows_mut::<3>(1);
-            tail += pull;
-            let x = ata.cholesky()?.solve(&(-atb));
-            Some((Vector3::new(0.0, 0.0, x[0]), Vector3::new(x[1], x[2], x[3]), constraint))
-        }
-        Dof::Three => {
-            let mut ata = Matrix3::zeros();
-            let mut atb = Vector3::zeros();
-            for a in associations {
-                let arm = a.p_map - center;
-                let j = Vector3::new(arm.cross(&a.n_map).z, a.n_map.x, a.n_map.y);
-                let r = (a.p_map - a.q_map).dot(&a.n_map);
-                ata += j * j.transpose();
-                atb += j * r;
-            }
-            let mut block = ata.fixed_view_mut::<2, 2>(1, 1);
-            block += damping.fixed_view::<2, 2>(0, 0);
-            let mut tail = atb.fixed_rows_mut::<2>(1);
-            tail += pull.fixed_rows::<2>(0);
-            let x = ata.cholesky()?.solve(&(-atb));
-            Some((Vector3::new(0.0, 0.0, x[0]), Vector3::new(x[1], x[2], 0.0), constraint))
-        }
+    // The normal equations in all six parameters (rotation vector, then translation), the
+    // weak directions' prior on the translation; fewer degrees of freedom solve a sub-system.
+    let mut ata = Matrix6::zeros();
+    let mut atb = Vector6::zeros();
+    for a in associations {
+        let arm = a.p_map - center;
+        let j = Vector6::from_iterator(arm.cross(&a.n_map).iter().chain(a.n_map.iter()).copied());
+        let r = (a.p_map - a.q_map).dot(&a.n_map);
+        ata += j * j.transpose();
+        atb += j * r;
     }
+    let mut block = ata.fixed_view_mut::<3, 3>(3, 3);
+    block += damping;
+    let mut tail = atb.fixed_rows_mut::<3>(3);
+    tail += damping * from_prior;
+    let free: &[usize] = match dof {
+        Dof::Six => &[0, 1, 2, 3, 4, 5],
+        // Yaw and the translation: roll and pitch kept.
+        Dof::Four => &[2, 3, 4, 5],
+        // Yaw, x and y: height, roll and pitch kept.
+        Dof::Three => &[2, 3, 4],
+    };
+    let solved = ata.select_rows(free).select_columns(free).cholesky()?.solve(&(-atb.select_rows(free)));
+    let mut x = Vector6::zeros();
+    for (k, &parameter) in free.iter().enumerate() {
+        x[parameter] = solved[k];
+    }
+    Some((x.fixed_rows::<3>(0).into_owned(), x.fixed_rows::<3>(3).into_owned(), constraint))
 }
 
 /// Share of associations the coarse iterations keep (see [`register`]).
@@ -530,17 +504,17 @@ pub(crate) mod tests {
         assert!(dt < 1e-6 && dr < 1e-7, "{dt} m, {dr} rad apart");
     }
 
+    /// ICP in `dof` degrees of freedom, iterating to a tenth of a millimetre.
+    fn converging_tightly(dof: Dof) -> IcpConfig {
+        IcpConfig { dof, min_translation_step_m: 1e-4, min_rotation_step_rad: 1e-5, ..IcpConfig::default() }
+    }
+
     #[test]
     fn four_dof_keeps_roll_and_pitch_and_finds_yaw() {
         let plan = office_plan();
         let truth =
             Isometry3::from_parts(Translation3::new(6.0, 7.0, 1.0), UnitQuaternion::from_euler_angles(0.0, 0.0, -0.7));
-        let config = IcpConfig {
-            dof: Dof::Four,
-            min_translation_step_m: 1e-4,
-            min_rotation_step_rad: 1e-5,
-            ..IcpConfig::default()
-        };
+        let config = converging_tightly(Dof::Four);
         let scan = prepare_scan(&scan_of(&plan, &truth), &config);
         let start = Translation3::new(0.15, 0.1, 0.0) * truth * UnitQuaternion::from_euler_angles(0.0, 0.0, 0.05);
         let result = register(&plan, &scan, &start, &config);
@@ -558,12 +532,7 @@ pub(crate) mod tests {
             Translation3::new(6.0, 7.0, 1.0),
             UnitQuaternion::from_euler_angles(0.0, 0.0, -0.7) * tilt,
         );
-        let config = IcpConfig {
-            dof: Dof::Three,
-            min_translation_step_m: 1e-4,
-            min_rotation_step_rad: 1e-5,
-            ..IcpConfig::default()
-        };
+        let config = converging_tightly(Dof::Three);
         let scan = prepare_scan(&scan_of(&plan, &truth), &config);
         let start = Translation3::new(0.15, 0.1, 0.0) * UnitQuaternion::from_euler_angles(0.0, 0.0, 0.05) * truth;
         let result = register(&plan, &scan, &start, &config);

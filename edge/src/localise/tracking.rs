@@ -548,9 +548,7 @@ impl Localiser {
             self.floor_heights.pop_front();
         }
         self.floor_heights.push_back(measured.height_m);
-        let mut heights: Vec<f64> = self.floor_heights.iter().copied().collect();
-        heights.sort_by(f64::total_cmp);
-        let height_m = heights[heights.len() / 2];
+        let height_m = upper_median(&self.floor_heights);
         let level_from_lidar = match self.floor {
             Some(floor) if (measured.height_m - height_m).abs() > FLOOR_HEIGHT_TOLERANCE_M => floor.level_from_lidar,
             _ => measured.level_from_lidar,
@@ -578,9 +576,7 @@ impl Localiser {
         if self.recent_inlier_shares.len() < 5 {
             return None;
         }
-        let mut shares: Vec<f64> = self.recent_inlier_shares.iter().copied().collect();
-        shares.sort_by(f64::total_cmp);
-        Some(shares[shares.len() / 2])
+        Some(upper_median(&self.recent_inlier_shares))
     }
 
     /// Takes the good hypotheses of this scan (each with its fit): scores them against the best,
@@ -815,6 +811,13 @@ impl Localiser {
             points_registered: scan.points_lidar.len(),
         }
     }
+}
+
+/// The middle of a non-empty window of values (the upper one of the middle two).
+fn upper_median(values: &VecDeque<f64>) -> f64 {
+    let mut sorted: Vec<f64> = values.iter().copied().collect();
+    sorted.sort_by(f64::total_cmp);
+    sorted[sorted.len() / 2]
 }
 
 /// The share of `scan`'s points within `inlier_distance_m` of the plan at `map_from_lidar`.
