@@ -59,6 +59,7 @@ pub mod curriculum;
 mod fsutil;
 pub mod memory;
 pub mod node;
+pub mod online;
 pub mod registry;
 pub mod regularise;
 pub mod replay;
@@ -70,6 +71,7 @@ mod testutil;
 
 pub use curriculum::{Curriculum, TaskEvent};
 pub use memory::{BufferKey, MemoryBuffer, buffer_size, is_holdout};
+pub use online::{OnlineLearner, OnlineStep};
 pub use registry::{CloudKey, KeyError, Lineage, Registry, RegistryEntry, RegistryError, verify_manifest_signature};
 pub use regularise::{Ewc, Regulariser, feature_distillation, output_distillation};
 pub use replay::{BatchComposer, Composition, Pick, memory_for_strategy};

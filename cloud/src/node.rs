@@ -1,21 +1,23 @@
 //! The cloud node on the fleet's Zenoh network: ingests pseudolabel frames (decode, check the
 //! sender, dedupe, store durably, then ack), trains in rounds per floorplan with the configured
-//! strategy, registers and signs each version, announces it, and serves manifests and weights.
+//! strategy (or online, a step per arriving frame: [`crate::online`]), registers and signs each
+//! version, announces it, and serves manifests and weights.
 //!
 //! Threads, not async, as on the robot: subscriber callbacks hand frames to the ingest thread;
 //! training runs on its own thread so ingest and serving never wait for it.
 
 use crate::curriculum::Curriculum;
 use crate::memory::is_holdout;
+use crate::online::OnlineLearner;
 use crate::registry::{CloudKey, Lineage, Registry, RegistryError};
 use crate::replay::memory_for_strategy;
 use crate::samples::{TaskSamples, frame_to_sample};
 use crate::stage::{StageData, StageError, adaptation_config, evaluate_tasks, run_stage};
 use crate::store::{Appended, DatasetStore, FrameKey, StoreError};
 use planloc_config::CloudConfig;
-use planloc_model::{FastScnn, Sample};
+use planloc_model::{FastScnn, Module, Sample, evaluate};
 use planloc_protocol::{Ack, FloorplanId, Key, Message, ModelManifest, PseudolabelFrame, decode, encode, keys};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
@@ -55,6 +57,10 @@ pub struct IngestCounters {
     pub stored: AtomicU64,
     pub duplicates: AtomicU64,
     pub refused: AtomicU64,
+    /// Stored frames the online learner was too far behind to take.
+    pub online_skipped: AtomicU64,
+    /// Online steps taken.
+    pub online_steps: AtomicU64,
 }
 
 struct Shared {
@@ -102,8 +108,9 @@ pub struct Round {
 
 impl CloudNode {
     /// Opens the store and registry, joins the fleet and starts ingest, serving and (when
-    /// `automatic_rounds`) the round timer. `source` is the pretraining set replayed as a past
-    /// task; `initial` the model the first round starts from (else `cloud.initial_model`).
+    /// `automatic_rounds`) the round timer, or the online learner with `online.enabled`.
+    /// `source` is the pretraining set replayed as a past task; `initial` the model the first
+    /// round starts from (else `cloud.initial_model`).
     pub fn start(
         config: CloudConfig,
         source: Vec<Sample>,
@@ -130,8 +137,10 @@ impl CloudNode {
             }
         };
         let untrained = untrained_frames(&store, registry.latest());
-        for (floorplan, n) in &untrained {
-            tracing::info!("{n} stored frames of {} not trained yet: a round is due", floorplan.short());
+        if !config.online.enabled {
+            for (floorplan, n) in &untrained {
+                tracing::info!("{n} stored frames of {} not trained yet: a round is due", floorplan.short());
+            }
         }
         let curriculum = Curriculum::from_order(store.floorplans());
         let session = planloc_config::session::open_session_blocking(&config.fleet)?;
@@ -188,11 +197,22 @@ impl CloudNode {
             shared.session.declare_queryable(keys::all_weights(&fleet)).wait().map_err(zenoh_error)?;
 
         let mut threads = Vec::new();
+        // Online, the learner hears of every stored frame; a full queue (the learner far behind)
+        // leaves a frame to the buffer of the next start, counted.
+        let (online_tx, online_rx) = if automatic_rounds && shared.config.online.enabled {
+            let (tx, rx) = mpsc::sync_channel::<(FloorplanId, FrameKey)>(ONLINE_QUEUE_FRAMES);
+            (Some(tx), Some(rx))
+        } else {
+            (None, None)
+        };
         let ingest_shared = Arc::clone(&shared);
-        threads.push(spawn("cloud-ingest", move || run_ingest(&ingest_shared, frames_rx)));
+        threads.push(spawn("cloud-ingest", move || run_ingest(&ingest_shared, frames_rx, online_tx)));
         let weights_shared = Arc::clone(&shared);
         threads.push(spawn("cloud-weights", move || serve_weights(&weights_shared, weights_queryable)));
-        if automatic_rounds {
+        if let Some(arrived) = online_rx {
+            let online_shared = Arc::clone(&shared);
+            threads.push(spawn("cloud-online", move || run_online(&online_shared, arrived)));
+        } else if automatic_rounds {
             let round_shared = Arc::clone(&shared);
             threads.push(spawn("cloud-rounds", move || run_round_timer(&round_shared)));
         }
@@ -212,6 +232,11 @@ impl CloudNode {
 
     pub fn latest(&self) -> Option<ModelManifest> {
         lock(&self.shared.registry).latest().cloned()
+    }
+
+    /// The verified weight bundle of `version`.
+    pub fn weights(&self, version: u64) -> Result<Vec<u8>, CloudError> {
+        Ok(lock(&self.shared.registry).weights(version)?)
     }
 
     /// The cloud's public key, 64 hex digits, for the robots' `cloud_public_key`.
@@ -253,10 +278,17 @@ fn lock<T>(mutex: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 /// Frames received and not yet stored, at most (at 16 MiB a frame at most, 1 GiB).
 const INGEST_QUEUE_FRAMES: usize = 64;
 
+/// Stored frames the online learner has not taken yet, at most (keys only).
+const ONLINE_QUEUE_FRAMES: usize = 4096;
+
 /// Decodes, checks and stores each frame, then answers the robot: stored (now or before), or
 /// refused for good with the reason. A frame that could not be stored for now (the store is
 /// full, the disk failed) gets no answer: the robot keeps it and sends it again later.
-fn run_ingest(shared: &Shared, frames: mpsc::Receiver<(String, Vec<u8>)>) {
+fn run_ingest(
+    shared: &Shared,
+    frames: mpsc::Receiver<(String, Vec<u8>)>,
+    online: Option<mpsc::SyncSender<(FloorplanId, FrameKey)>>,
+) {
     while !shared.stop.load(Ordering::Relaxed) {
         let Ok((key, bytes)) = frames.recv_timeout(Duration::from_millis(100)) else { continue };
         // The key says who sent it (access control guards keys).
@@ -294,6 +326,12 @@ fn run_ingest(shared: &Shared, frames: mpsc::Receiver<(String, Vec<u8>)>) {
                 shared.counters.stored.fetch_add(1, Ordering::Relaxed);
                 lock(&shared.curriculum).observe(&frame.floorplan);
                 *lock(&shared.new_frames).entry(frame.floorplan.clone()).or_default() += 1;
+                if let Some(online) = &online
+                    && online.try_send((frame.floorplan.clone(), FrameKey::of(&frame))).is_err()
+                {
+                    shared.counters.online_skipped.fetch_add(1, Ordering::Relaxed);
+                    tracing::debug!("online learner behind: frame {key} waits in the store");
+                }
             }
             Ok(Appended::Duplicate) => {
                 shared.counters.duplicates.fetch_add(1, Ordering::Relaxed);
@@ -381,6 +419,189 @@ fn run_round_timer(shared: &Shared) {
     }
 }
 
+/// Online learning (`online.enabled`): a step on the frames stored since the last one (at
+/// most a batch of them) as they arrive, and a new version whenever the building's hold-out
+/// scores `publish_margin` above the last published model on the same hold-out frames. The
+/// hold-out frames (by key, as in rounds) are never trained on.
+fn run_online(shared: &Shared, arrived: mpsc::Receiver<(FloorplanId, FrameKey)>) {
+    let (online, training) = (&shared.config.online, &shared.config.training);
+    let (published, latest) = match starting_model(shared) {
+        Ok(start) => start,
+        Err(e) => {
+            tracing::error!("online learning cannot start: {e}");
+            return;
+        }
+    };
+    let mut published = published.valid();
+    let mut parent = latest.as_ref().map(|m| m.version);
+    let mut floorplans: Vec<FloorplanId> = latest.map(|m| m.floorplans).unwrap_or_default();
+    let mut learner = OnlineLearner::new(published.clone(), online, &adaptation_config(training), training.seed);
+    let mut holdouts = restore_online(shared, &mut learner);
+    tracing::info!("learning online from version {parent:?}, {} buffered frames", learner.buffered());
+    let mut steps_since_scored = 0;
+    while !shared.stop.load(Ordering::Relaxed) {
+        let Ok(first) = arrived.recv_timeout(Duration::from_millis(100)) else { continue };
+        let mut keys = vec![first];
+        while keys.len() < training.batch_size
+            && let Ok(next) = arrived.try_recv()
+        {
+            keys.push(next);
+        }
+        let mut live = Vec::new();
+        let mut building = keys[0].0.clone();
+        for (floorplan, key) in keys {
+            let Some(sample) = stored_sample(shared, &key) else { continue };
+            if is_holdout(&key, training.validation_fraction, training.seed) {
+                hold_out(&mut holdouts, floorplan, sample, online.max_holdout_frames);
+            } else {
+                building = floorplan;
+                live.push(sample);
+            }
+        }
+        match learner.step(live, &shared.source) {
+            Ok(Some(step)) => {
+                shared.counters.online_steps.fetch_add(1, Ordering::Relaxed);
+                steps_since_scored += 1;
+                tracing::debug!(
+                    "online step {}: {} live, {} buffered, {} source frames, loss {:.4}",
+                    learner.steps(),
+                    step.live_frames,
+                    step.buffered_frames,
+                    step.source_frames,
+                    step.outcome.total()
+                );
+            }
+            Ok(None) => continue,
+            Err(e) => {
+                tracing::warn!("online step failed: {e}");
+                continue;
+            }
+        }
+        if steps_since_scored < online.evaluate_every_steps {
+            continue;
+        }
+        let Some(holdout) = holdouts.get(&building).filter(|h| h.len() >= online.min_holdout_frames) else { continue };
+        steps_since_scored = 0;
+        let holdout: Vec<&Sample> = holdout.iter().collect();
+        let model = learner.model();
+        let (now, before) = match (
+            evaluate(&model, &holdout, training.batch_size),
+            evaluate(&published, &holdout, training.batch_size),
+        ) {
+            (Ok(now), Ok(before)) => (now, before),
+            (Err(e), _) | (_, Err(e)) => {
+                tracing::warn!("online hold-out not scored: {e}");
+                continue;
+            }
+        };
+        let (Some(miou_now), Some(miou_before)) = (now.iou.miou(), before.iou.miou()) else { continue };
+        tracing::info!(
+            "online on {}: step {}, hold-out mIoU {miou_now:.3} ({} frames; published {miou_before:.3})",
+            building.short(),
+            learner.steps(),
+            holdout.len()
+        );
+        if miou_now < miou_before + online.publish_margin {
+            continue;
+        }
+        if !floorplans.contains(&building) {
+            floorplans.push(building.clone());
+        }
+        let stored = lock(&shared.store).frames(&building).len();
+        let metrics = BTreeMap::from([
+            (format!("{}/miou", building.as_str()), miou_now),
+            (format!("{}/loss", building.as_str()), now.loss),
+            ("online/steps".to_string(), learner.steps() as f64),
+            (frames_trained_metric(&building), stored as f64),
+        ]);
+        let lineage = Lineage { parent, floorplans: floorplans.clone(), strategy: "online".into(), metrics };
+        let registered = lock(&shared.registry).register_model(&model, lineage);
+        match registered {
+            Ok(manifest) => {
+                tracing::info!("online on {}: version {} published", building.short(), manifest.version);
+                announce(shared, &manifest);
+                parent = Some(manifest.version);
+                published = model;
+            }
+            Err(e) => tracing::warn!("online version not registered: {e}"),
+        }
+    }
+}
+
+/// The model training starts from: the newest version, or the initial model.
+fn starting_model(shared: &Shared) -> Result<(FastScnn, Option<ModelManifest>), CloudError> {
+    let latest = lock(&shared.registry).latest().cloned();
+    let model = match &latest {
+        Some(manifest) => {
+            let bytes = lock(&shared.registry).weights(manifest.version)?;
+            planloc_model::from_bytes(&bytes, &planloc_model::cpu_autodiff_device())?
+        }
+        None => lock(&shared.initial)
+            .clone()
+            .ok_or(CloudError::NoInitialModel)?
+            .with_input_size(shared.config.training.input_height as usize, shared.config.training.input_width as usize),
+    };
+    Ok((model, latest))
+}
+
+/// A stored frame as a sample at the training size (`None`, logged, if it is unreadable).
+fn stored_sample(shared: &Shared, key: &FrameKey) -> Option<Sample> {
+    let (h, w) = (shared.config.training.input_height as usize, shared.config.training.input_width as usize);
+    let read = lock(&shared.store).read(key);
+    match read.map(|frame| frame.map(|frame| frame_to_sample(&frame, h, w))) {
+        Ok(Some(Ok(sample))) => Some(sample),
+        Ok(None) => None,
+        Ok(Some(Err(e))) => {
+            tracing::warn!("stored frame {key:?} is no sample: {e}");
+            None
+        }
+        Err(e) => {
+            tracing::warn!("stored frame {key:?} unreadable: {e}");
+            None
+        }
+    }
+}
+
+/// Keeps the newest `max` hold-out frames of each building.
+fn hold_out(
+    holdouts: &mut BTreeMap<FloorplanId, VecDeque<Sample>>,
+    floorplan: FloorplanId,
+    sample: Sample,
+    max: usize,
+) {
+    let held = holdouts.entry(floorplan).or_default();
+    held.push_back(sample);
+    while held.len() > max {
+        held.pop_front();
+    }
+}
+
+/// What a restarted online learner had: the newest stored frames of each building go into its
+/// buffer (at most `buffer_cut_to_frames` each) and hold-outs, so that it goes on where it was.
+fn restore_online(shared: &Shared, learner: &mut OnlineLearner) -> BTreeMap<FloorplanId, VecDeque<Sample>> {
+    let (online, training) = (&shared.config.online, &shared.config.training);
+    let stored: Vec<(FloorplanId, Vec<FrameKey>)> = {
+        let store = lock(&shared.store);
+        store.floorplans().map(|f| (f.clone(), store.frames(f).iter().map(|s| s.key.clone()).collect())).collect()
+    };
+    let mut holdouts = BTreeMap::new();
+    for (floorplan, keys) in stored {
+        let (held, trained): (Vec<FrameKey>, Vec<FrameKey>) =
+            keys.into_iter().partition(|k| is_holdout(k, training.validation_fraction, training.seed));
+        for key in &held[held.len().saturating_sub(online.max_holdout_frames)..] {
+            if let Some(sample) = stored_sample(shared, key) {
+                hold_out(&mut holdouts, floorplan.clone(), sample, online.max_holdout_frames);
+            }
+        }
+        for key in &trained[trained.len().saturating_sub(online.buffer_cut_to_frames)..] {
+            if let Some(sample) = stored_sample(shared, key) {
+                learner.remember(sample);
+            }
+        }
+    }
+    holdouts
+}
+
 /// A task's stored frames as samples, split into training and hold-out.
 fn task_samples(shared: &Shared, floorplan: &FloorplanId) -> (Vec<Sample>, Vec<Sample>) {
     let (h, w) = (shared.config.training.input_height as usize, shared.config.training.input_width as usize);
@@ -433,17 +654,7 @@ fn train_round(shared: &Shared, floorplan: &FloorplanId) -> Result<Round, CloudE
     let started = Instant::now();
     let taken = lock(&shared.new_frames).remove(floorplan).unwrap_or(0);
     tracing::info!("round on {}: training, {taken} new frames", floorplan.short());
-    let latest = lock(&shared.registry).latest().cloned();
-    let model = match &latest {
-        Some(manifest) => {
-            let bytes = lock(&shared.registry).weights(manifest.version)?;
-            planloc_model::from_bytes(&bytes, &planloc_model::cpu_autodiff_device())?
-        }
-        None => lock(&shared.initial)
-            .clone()
-            .ok_or(CloudError::NoInitialModel)?
-            .with_input_size(shared.config.training.input_height as usize, shared.config.training.input_width as usize),
-    };
+    let (model, latest) = starting_model(shared)?;
     // Past tasks: every floorplan trained before this one, plus the source set.
     let trained: Vec<FloorplanId> = latest.as_ref().map(|m| m.floorplans.clone()).unwrap_or_default();
     let mut past: Vec<TaskSamples> = Vec::new();

@@ -146,12 +146,12 @@ pub struct TrackingConfig {
     /// where it was, and one that never knew waits for an operator's pose (`/initialpose`):
     /// for plans too big to search in a scan period.
     pub global_search: bool,
-    /// Measure the floor under the robot in every raw scan (before segmentation) and start
-    /// each fit at the LiDAR's height above it and its tilt: a robot on its floor. Off (the
-    /// default), the height and tilt are whatever ICP made of the last scan, and a network that
-    /// drops the floor lets them wander. On, a weak network's unnoticed losses fell from 55 to 3
-    /// in 3,000 scans, but a drive without segmentation had 8 where it had 1, and a kidnap test
-    /// failed (BENCHMARKS.md "The floor under the robot"). `icp.dof = "3"` measures the floor
+    /// Measure the floor under the robot in every raw scan (before segmentation). Once fits
+    /// have agreed with the measurements on the LiDAR's height above the floor, every fit
+    /// starts at that height and the measured tilt, and a fit that leaves the floor and is not
+    /// confident is redone in x, y and yaw: a robot on its floor. Off, the height and tilt
+    /// are whatever ICP made of the last scan, and a network that drops the floor lets them
+    /// wander (BENCHMARKS.md "The floor under the robot"). `icp.dof = "3"` measures the floor
     /// whatever this says.
     pub floor_from_scan: bool,
 }
@@ -172,7 +172,7 @@ impl Default for TrackingConfig {
             search_candidates: 32,
             initial_pose: None,
             global_search: true,
-            floor_from_scan: false,
+            floor_from_scan: true,
         }
     }
 }
@@ -442,10 +442,14 @@ impl ContinualConfig {
     }
 }
 
-/// The paper's online mode: learn while driving, one small step per incoming frame.
+/// The paper's online mode: learn while the robots drive, one small step per arriving frame,
+/// instead of rounds (the cloud's `[rounds]` is then not used). A version is published when
+/// the building's hold-out improves by `publish_margin`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct OnlineLearningConfig {
+    /// Learn online instead of in rounds.
+    pub enabled: bool,
     /// Buffered pseudolabelled frames added to each step.
     pub buffered_frames_per_step: usize,
     /// Source frames added to each step.
@@ -455,16 +459,30 @@ pub struct OnlineLearningConfig {
     pub buffer_max_frames: usize,
     /// ... it is cut at random to this many.
     pub buffer_cut_to_frames: usize,
+    /// The hold-out is scored after this many steps.
+    pub evaluate_every_steps: usize,
+    /// A version is published when the hold-out's mIoU is this much above the last published
+    /// (or the starting model's).
+    pub publish_margin: f64,
+    /// The hold-out needs this many frames of the building before it is scored.
+    pub min_holdout_frames: usize,
+    /// The newest hold-out frames kept per building.
+    pub max_holdout_frames: usize,
 }
 
 impl Default for OnlineLearningConfig {
     fn default() -> Self {
         OnlineLearningConfig {
+            enabled: false,
             buffered_frames_per_step: 9,
             source_frames_per_step: 1,
             learning_rate: 1e-5,
             buffer_max_frames: 500,
             buffer_cut_to_frames: 250,
+            evaluate_every_steps: 25,
+            publish_margin: 0.01,
+            min_holdout_frames: 5,
+            max_holdout_frames: 100,
         }
     }
 }
@@ -472,6 +490,31 @@ impl Default for OnlineLearningConfig {
 impl OnlineLearningConfig {
     pub fn validate(&self) -> Result<(), Problem> {
         require_range("online.learning_rate", self.learning_rate, 1e-12..=1.0)?;
+        require_range("online.publish_margin", self.publish_margin, 0.0..=1.0)?;
+        // Every frame of a step is a batch row, and the buffer and hold-out are kept in memory.
+        for (key, value, max) in [
+            ("online.buffered_frames_per_step", self.buffered_frames_per_step, 64),
+            ("online.source_frames_per_step", self.source_frames_per_step, 64),
+            ("online.buffer_max_frames", self.buffer_max_frames, 100_000),
+            ("online.max_holdout_frames", self.max_holdout_frames, 10_000),
+            ("online.evaluate_every_steps", self.evaluate_every_steps, 1_000_000),
+        ] {
+            if value > max {
+                return Err(Problem::new(key, format!("is {value}, at most {max}")));
+            }
+        }
+        if self.evaluate_every_steps == 0 {
+            return Err(Problem::new("online.evaluate_every_steps", "must be at least 1"));
+        }
+        if self.min_holdout_frames == 0 || self.min_holdout_frames > self.max_holdout_frames {
+            return Err(Problem::new(
+                "online.min_holdout_frames",
+                format!(
+                    "is {}, must be at least 1 and at most max_holdout_frames ({})",
+                    self.min_holdout_frames, self.max_holdout_frames
+                ),
+            ));
+        }
         if self.buffer_cut_to_frames == 0 || self.buffer_cut_to_frames >= self.buffer_max_frames {
             return Err(Problem::new(
                 "online.buffer_cut_to_frames",

@@ -49,17 +49,17 @@ pub struct DemoArgs {
 
 /// The sizes of a demo run.
 #[derive(Debug, Clone, Copy, serde::Serialize)]
-struct Size {
-    image: (u32, u32),
-    network: (usize, usize),
-    lidar_steps: usize,
-    scans_per_mission: usize,
-    source_scans: usize,
-    pretrain_epochs: usize,
-    round_epochs: usize,
+pub(crate) struct Size {
+    pub(crate) image: (u32, u32),
+    pub(crate) network: (usize, usize),
+    pub(crate) lidar_steps: usize,
+    pub(crate) scans_per_mission: usize,
+    pub(crate) source_scans: usize,
+    pub(crate) pretrain_epochs: usize,
+    pub(crate) round_epochs: usize,
 }
 
-const FULL: Size = Size {
+pub(crate) const FULL: Size = Size {
     image: (96, 128),
     network: (96, 128),
     lidar_steps: 512,
@@ -70,7 +70,7 @@ const FULL: Size = Size {
     round_epochs: 8,
 };
 
-const QUICK: Size = Size {
+pub(crate) const QUICK: Size = Size {
     image: (48, 64),
     network: (64, 64),
     lidar_steps: 360,
@@ -80,17 +80,17 @@ const QUICK: Size = Size {
     round_epochs: 3,
 };
 
-struct Building {
-    name: &'static str,
-    dir: PathBuf,
-    world: WorldInfo,
+pub(crate) struct Building {
+    pub(crate) name: &'static str,
+    pub(crate) dir: PathBuf,
+    pub(crate) world: WorldInfo,
 }
 
 impl Building {
     /// Where the robot starts a mission, as an operator gives it (`[x, y, z, yaw_deg]`, from the
     /// drive's first ground-truth pose): the generated garages are symmetric, so a robot that
     /// searched for itself would stay ambiguous, and an ambiguous robot labels nothing.
-    fn start(&self, mission: usize) -> Option<[f64; 4]> {
+    pub(crate) fn start(&self, mission: usize) -> Option<[f64; 4]> {
         let poses: Vec<planloc_bag::messages::PoseStamped> = planloc_bag::BagReader::open(&self.bag(mission))
             .ok()?
             .read_topic("/ground_truth/pose")
@@ -103,15 +103,15 @@ impl Building {
         Some([t.x, t.y, t.z, pose.rotation.euler_angles().2.to_degrees()])
     }
 
-    fn bag(&self, mission: usize) -> PathBuf {
+    pub(crate) fn bag(&self, mission: usize) -> PathBuf {
         self.dir.join(&self.world.trajectories[mission].bag)
     }
-    fn floorplan(&self) -> PathBuf {
+    pub(crate) fn floorplan(&self) -> PathBuf {
         self.dir.join("floorplan.ply")
     }
 }
 
-fn bar(len: u64, what: &str) -> ProgressBar {
+pub(crate) fn bar(len: u64, what: &str) -> ProgressBar {
     let bar = ProgressBar::new(len);
     bar.set_style(
         ProgressStyle::with_template(&format!("{what:<28} [{{bar:30}}] {{pos}}/{{len}} {{elapsed}} {{msg}}"))
@@ -121,7 +121,14 @@ fn bar(len: u64, what: &str) -> ProgressBar {
     bar
 }
 
-fn simulate(style: Style, seed: u64, size: &Size, scans: usize, trajectories: usize, out: &Path) -> Result<WorldInfo> {
+pub(crate) fn simulate(
+    style: Style,
+    seed: u64,
+    size: &Size,
+    scans: usize,
+    trajectories: usize,
+    out: &Path,
+) -> Result<WorldInfo> {
     let mut config = SimConfig {
         style,
         seed,
@@ -141,7 +148,7 @@ fn simulate(style: Style, seed: u64, size: &Size, scans: usize, trajectories: us
 
 /// Pretrains on the source building's ground truth, or loads the model a previous run made
 /// with the same settings.
-fn pretrained(out: &Path, source: &Path, size: &Size, seed: u64) -> Result<FastScnn> {
+pub(crate) fn pretrained(out: &Path, source: &Path, size: &Size, seed: u64) -> Result<FastScnn> {
     let path = out.join("pretrained.plnw");
     let settings_path = out.join("pretrained.json");
     let settings = json!({"size": size, "seed": seed}).to_string();
@@ -176,7 +183,7 @@ fn pretrained(out: &Path, source: &Path, size: &Size, seed: u64) -> Result<FastS
     Ok(model)
 }
 
-fn robot_config(out: &Path, id: &str, building: &Building, endpoint: &str, size: &Size) -> EdgeConfig {
+pub(crate) fn robot_config(out: &Path, id: &str, building: &Building, endpoint: &str, size: &Size) -> EdgeConfig {
     let mut config = EdgeConfig::default();
     config.fleet.name = "demo".into();
     config.fleet.zenoh.listen = vec!["tcp/127.0.0.1:0".into()];
@@ -192,7 +199,7 @@ fn robot_config(out: &Path, id: &str, building: &Building, endpoint: &str, size:
     config
 }
 
-fn cloud_config(out: &Path, endpoint: &str, size: &Size, strategy: Strategy, seed: u64) -> CloudConfig {
+pub(crate) fn cloud_config(out: &Path, endpoint: &str, size: &Size, strategy: Strategy, seed: u64) -> CloudConfig {
     let mut config = CloudConfig::default();
     config.fleet.name = "demo".into();
     config.fleet.zenoh.listen = vec![endpoint.into()];
@@ -210,7 +217,7 @@ fn cloud_config(out: &Path, endpoint: &str, size: &Size, strategy: Strategy, see
 }
 
 /// One row of the table: x-y error and the network's mIoU inside the LiDAR's field of view.
-fn row(report: &MissionReport) -> serde_json::Value {
+pub(crate) fn row(report: &MissionReport) -> serde_json::Value {
     let error = |s: Option<Stats>| {
         s.map(|s| json!({"mean": s.mean, "median": s.median, "std": s.std, "p95": s.p95, "max": s.max}))
     };
@@ -220,7 +227,7 @@ fn row(report: &MissionReport) -> serde_json::Value {
            "unnoticed_losses": t.unnoticed_losses, "scans": report.scans})
 }
 
-fn evaluate(building: &Building, edge: &EdgeConfig, model: Option<Installed>) -> Result<MissionReport> {
+pub(crate) fn evaluate(building: &Building, edge: &EdgeConfig, model: Option<Installed>) -> Result<MissionReport> {
     let plan = Floorplan::load(&building.floorplan())?;
     let sensors = BagSensors::open(&building.bag(1), &edge.sensors)?;
     let mut edge = edge.clone();

@@ -1,6 +1,7 @@
 //! The paper's experiments, as library code the `planloc` command line calls: [`demo`] is the
 //! whole loop on one machine (`planloc demo`: two buildings, a cloud and two robots, learning
-//! between two missions, with its [`plot`]), and [`sequence`] the continual-learning
+//! between two missions, with its [`plot`]), [`online`] learning while a robot drives
+//! (`planloc online`), and [`sequence`] the continual-learning
 //! experiment over buildings (`planloc train --sequence`, the paper's forgetting table). Start
 //! reading at [`demo::run`] and [`sequence::run`].
 //!
@@ -9,6 +10,7 @@
 //! level, its errors go to a person.
 
 pub mod demo;
+pub mod online;
 pub mod plot;
 pub mod sequence;
 

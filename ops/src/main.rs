@@ -32,6 +32,9 @@ enum Command {
     /// The whole system on this machine: two buildings, a cloud and two robots over Zenoh on
     /// loopback, learning between two missions; prints error and mIoU before and after.
     Demo(planloc_experiments::demo::DemoArgs),
+    /// Learning while the robot drives: one long mission with the cloud in online mode, each
+    /// version the robot ran scored on a second drive (mIoU and x-y error against time).
+    Online(planloc_experiments::online::OnlineArgs),
     /// Check configuration files, print the defaults, or name a floorplan.
     #[command(subcommand)]
     Config(config_cmd::ConfigCommand),
@@ -62,6 +65,7 @@ fn main() -> ExitCode {
     planloc_model::retain_freed_memory();
     let result = match cli.command {
         Command::Demo(args) => planloc_experiments::demo::run(args),
+        Command::Online(args) => planloc_experiments::online::run(args),
         Command::Config(command) => config_cmd::run(command),
         Command::Sim(args) => sim_cmd::run(args),
         Command::Localise(args) => localise_cmd::run(args),

@@ -327,6 +327,51 @@ fn a_robot_refuses_a_bundle_that_is_not_what_the_cloud_signed_and_keeps_its_mode
     assert_eq!(robot.model_version(), None);
 }
 
+/// Online learning (`online.enabled`): nobody asks for a round. The cloud takes a step as each
+/// frame is stored, scores the building's hold-out (frames it never trains on) as it goes, and
+/// publishes a version once that beats the starting model; the robot, still connected, takes it.
+#[test]
+fn online_the_cloud_steps_on_each_frame_as_it_arrives_and_publishes_when_the_hold_out_improves() {
+    let dir = tempfile::tempdir().unwrap();
+    let garage = dir.path().join("garage");
+    let world = simulate_small(Style::Garage, 15, 12, &garage);
+    let endpoint = free_loopback_endpoint().unwrap();
+    let mut config = cloud_config(dir.path(), &endpoint);
+    config.online.enabled = true;
+    config.online.learning_rate = 1e-3;
+    config.online.evaluate_every_steps = 2;
+    config.online.min_holdout_frames = 3;
+    config.training.validation_fraction = 0.25;
+    let initial = FastScnnConfig::new().with_input_height(INPUT.0 as usize).with_input_width(INPUT.1 as usize);
+    let cloud = CloudNode::start(config, Vec::new(), Some(initial.init(&cpu_device())), true).unwrap();
+    let key = public_key_file(&cloud, dir.path());
+    let robot =
+        EdgeNode::start(robot_config(dir.path(), "r1", &garage.join("floorplan.ply"), &endpoint, &key)).unwrap();
+    let mission = robot.run_mission(&garage.join(&world.trajectories[0].bag), Pace::Fastest).unwrap();
+    assert!(mission.frames_queued >= 20, "{mission:?}");
+    assert!(robot.flush(Duration::from_secs(30)), "no acks");
+    wait_until("the cloud publishes a version online", Duration::from_secs(120), || cloud.latest().is_some());
+    let manifest = cloud.latest().unwrap();
+    let steps = cloud.counters().online_steps.load(std::sync::atomic::Ordering::Relaxed);
+    let stored = cloud.counters().stored.load(std::sync::atomic::Ordering::Relaxed);
+    eprintln!(
+        "online: {stored} frames stored, {steps} steps, version {} metrics {:?}",
+        manifest.version, manifest.metrics
+    );
+    assert_eq!(manifest.strategy, "online");
+    assert_eq!(manifest.parent, None);
+    assert_eq!(manifest.floorplans, vec![robot.floorplan_id().clone()]);
+    // Every step trained on at least one frame, and only training frames are stepped on.
+    assert!(steps >= 2 && steps <= stored, "{steps} steps for {stored} frames");
+    let recorded_steps = manifest.metrics["online/steps"];
+    assert!(recorded_steps >= 2.0 && recorded_steps <= steps as f64, "{recorded_steps}");
+    let miou = manifest.metrics[&format!("{}/miou", robot.floorplan_id().as_str())];
+    assert!(miou > 0.0 && miou <= 1.0, "{miou}");
+    wait_until("the robot runs the online version", Duration::from_secs(30), || {
+        robot.model_version() == Some(manifest.version)
+    });
+}
+
 #[test]
 fn robots_in_two_buildings_make_two_tasks_and_the_second_round_replays_the_first() {
     let dir = tempfile::tempdir().unwrap();

@@ -1,5 +1,5 @@
 //! The floor under the robot, measured in each raw scan: the LiDAR's height above it and its
-//! tilt. A robot on its floor has both from its mount, so with `tracking.floor_from_scan`
+//! tilt. A robot on its floor has both from its mount, so with `tracking.floor_from_scan` (default)
 //! every fit starts at them, and tracking in x, y and yaw only ([`planloc_config::Dof::Three`])
 //! takes them from here outright. ICP alone cannot pin
 //! them once segmentation drops the floor: a weak network called the floor foreground, and the

@@ -15,9 +15,11 @@
 //! A run of suspect scans searches the plan once too: a robot carried to a place that looks
 //! alike (a garage's bays) fits there passably and would otherwise never call itself lost. A
 //! badly fitting or doubtful scan is first re-seeded by a small search around its prediction
-//! (a sharp turn, a U-turn in a corridor). With `tracking.floor_from_scan` (or `icp.dof = "3"`)
-//! the robot stands on its floor: every fit starts at the LiDAR's height and tilt measured from
-//! the floor in the raw scan ([`crate::localise::floor`]).
+//! (a sharp turn, a U-turn in a corridor). With `tracking.floor_from_scan` (the default) or
+//! `icp.dof = "3"` the robot stands on its floor: once fits have agreed with the floor
+//! measured in the raw scans ([`crate::localise::floor`]) on the LiDAR's height, every fit
+//! starts at that height and the measured tilt, and a doubtful fit that left the floor is
+//! redone in x, y and yaw.
 
 use crate::floorplan::Floorplan;
 use crate::localise::floor::{FloorUnder, measure_floor};
@@ -158,9 +160,19 @@ const SUSPECT_SEARCH_SCANS: usize = 3;
 /// Floor measurements whose median height is the LiDAR's height ([`Localiser::update_floor`]).
 const FLOOR_SCANS: usize = 31;
 
-/// A floor measured farther than this from that median is something else (desks hiding the
-/// floor), metres.
+/// A floor measured farther than this from the LiDAR's height is something else (desks hiding
+/// the floor), metres; a fit within this of a measurement agrees with it.
 const FLOOR_HEIGHT_TOLERANCE_M: f64 = 0.05;
+
+/// The LiDAR's height over the floor is known once this many scans' fits agreed with their
+/// floor measurements ([`Localiser::mount_height_m`]) ...
+const MOUNT_AGREEING_SCANS: usize = 5;
+/// ... and it is the median of the last this many that did.
+const MOUNT_HEIGHT_SCANS: usize = 101;
+
+/// A fit whose LiDAR is this far above or below its height over the measured floor has left
+/// the floor ([`Localiser::fit`]), metres.
+const OFF_FLOOR_M: f64 = 0.25;
 
 /// The window around a prediction that [`Localiser::refit_by_search`] searches.
 const REFIT_RADIUS_M: f64 = 1.0;
@@ -216,6 +228,9 @@ pub struct Localiser {
     /// the last scans measured.
     floor: Option<FloorUnder>,
     floor_heights: VecDeque<f64>,
+    /// This scan's floor measurement, and the measured heights that fits agreed with.
+    scan_floor: Option<FloorUnder>,
+    agreed_heights: VecDeque<f64>,
 }
 
 /// What [`Localiser::step`] gives for one scan.
@@ -258,13 +273,18 @@ impl Localiser {
             recent_inlier_shares: VecDeque::with_capacity(RECENT_SCANS),
             floor: None,
             floor_heights: VecDeque::with_capacity(FLOOR_SCANS),
+            scan_floor: None,
+            agreed_heights: VecDeque::with_capacity(MOUNT_HEIGHT_SCANS),
         }
     }
 
     /// Forgets where the robot was and starts again from `map_from_lidar` (an operator's pose):
     /// the next scan is fitted there, or searched for around it as an initial pose is.
     pub fn start_again_around(&mut self, map_from_lidar: Isometry3<f64>) {
+        // The LiDAR's height over the floor is the mount's: it stays known.
+        let agreed_heights = std::mem::take(&mut self.agreed_heights);
         *self = Localiser::new(self.icp.clone(), self.tracking.clone(), Some(map_from_lidar));
+        self.agreed_heights = agreed_heights;
     }
 
     /// Where the robot may be, best first: one pose while tracking, several while ambiguous,
@@ -284,8 +304,21 @@ impl Localiser {
     ) -> Result<StepResult, TrackingError> {
         if self.uses_floor() {
             let level_guess = self.previous.map_or(UnitQuaternion::identity(), |pose| level_from_lidar(&pose));
-            self.update_floor(measure_floor(raw_lidar, &level_guess));
+            self.scan_floor = measure_floor(raw_lidar, &level_guess);
+            self.update_floor(self.scan_floor);
         }
+        let result = self.track(plan, stamp_ns, points_lidar)?;
+        self.check_floor_agreement(plan, &result);
+        Ok(result)
+    }
+
+    /// [`Localiser::step`] after the floor is measured.
+    fn track(
+        &mut self,
+        plan: &Floorplan,
+        stamp_ns: u64,
+        points_lidar: &[Point3<f64>],
+    ) -> Result<StepResult, TrackingError> {
         // The scan period bounds the motion model (0.2 s, 5 Hz, until two stamps are seen).
         let period_s = self
             .previous_stamp_ns
@@ -327,7 +360,7 @@ impl Localiser {
         let fits: Vec<Fit> = predictions
             .iter()
             .map(|prediction| {
-                let fit = self.fit(plan, &scan, prediction);
+                let fit = self.fit_from_prediction(plan, &scan, prediction);
                 match self.grade(&fit) {
                     Grade::Confident => fit,
                     // A doubtful fit may be ICP held along a weak direction at a prediction
@@ -498,6 +531,34 @@ impl Localiser {
     /// Registers the scan from `prior` and scores the fit.
     fn fit(&self, plan: &Floorplan, scan: &PreparedScan, prior: &Isometry3<f64>) -> Fit {
         let icp = register(&plan.index, scan, &self.on_floor(plan, prior), &self.icp);
+        self.score(plan, scan, icp)
+    }
+
+    /// [`Localiser::fit`] from a hypothesis's prediction. Once the LiDAR's height over the floor
+    /// is known, a fit in six DOF that leaves it (lifts or sinks the LiDAR by more than
+    /// `OFF_FLOOR_M`) is redone in x, y and yaw from the floor: a robot does not fly, and
+    /// clutter pulled ICP there (desk tops taken for the floor without segmentation; a
+    /// building site's slab: 0.8 m down in one scan, unnoticed). Only tracking fits: a search's
+    /// candidates that leave the floor are wrong places, and refitted on the floor they would
+    /// linger as lookalikes.
+    fn fit_from_prediction(&self, plan: &Floorplan, scan: &PreparedScan, prediction: &Isometry3<f64>) -> Fit {
+        let on_floor = self.on_floor(plan, prediction);
+        let icp = register(&plan.index, scan, &on_floor, &self.icp);
+        let left_floor_m = icp.map_from_lidar.translation.z - on_floor.translation.z;
+        let fit = self.score(plan, scan, icp);
+        if self.icp.dof == Dof::Three
+            || self.mount_height_m().is_none()
+            || left_floor_m.abs() <= OFF_FLOOR_M
+            || self.grade(&fit) == Grade::Confident
+        {
+            return fit;
+        }
+        tracing::debug!("the fit left the floor by {left_floor_m:.2} m: refitting in x, y and yaw");
+        let icp = register(&plan.index, scan, &on_floor, &IcpConfig { dof: Dof::Three, ..self.icp.clone() });
+        self.score(plan, scan, icp)
+    }
+
+    fn score(&self, plan: &Floorplan, scan: &PreparedScan, icp: IcpResult) -> Fit {
         let inlier_share = inlier_share(plan, scan, &icp.map_from_lidar, self.tracking.inlier_distance_m);
         let see_through_share = see_through_share(plan, scan, &icp.map_from_lidar);
         Fit { icp, inlier_share, see_through_share }
@@ -534,10 +595,35 @@ impl Localiser {
         self.tracking.floor_from_scan || self.icp.dof == Dof::Three
     }
 
+    /// The LiDAR's height over the floor, once known: the median of the floor heights measured
+    /// in scans whose fit (tracked, not suspect) put the LiDAR at that height over the plan's
+    /// floor. A measurement alone is not enough: among desks at the start of a drive the lowest
+    /// level surface in view is a desk top (office kidnap test: fitted at the desks' height, 61
+    /// scans unnoticed), and the plan tells the two apart.
+    fn mount_height_m(&self) -> Option<f64> {
+        (self.agreed_heights.len() >= MOUNT_AGREEING_SCANS).then(|| upper_median(&self.agreed_heights))
+    }
+
+    /// Whether this scan's fit agrees with its floor measurement ([`Localiser::mount_height_m`]).
+    fn check_floor_agreement(&mut self, plan: &Floorplan, result: &StepResult) {
+        let (Some(measured), Some(walls)) = (self.scan_floor.take(), &plan.walls) else { return };
+        if !matches!(result.health.state, TrackingState::Tracking | TrackingState::Weak | TrackingState::Ambiguous) {
+            return;
+        }
+        let fitted_m = result.map_from_lidar.translation.z - walls.floor_surface_z_m;
+        if (fitted_m - measured.height_m).abs() < FLOOR_HEIGHT_TOLERANCE_M {
+            if self.agreed_heights.len() == MOUNT_HEIGHT_SCANS {
+                self.agreed_heights.pop_front();
+            }
+            self.agreed_heights.push_back(measured.height_m);
+        }
+    }
+
     /// Takes one scan's floor measurement. The LiDAR rides at its mount's height, so the
-    /// height is the median of the last `FLOOR_SCANS` measurements, and a measurement far from
-    /// it (desk tops where the floor is hidden) leaves the tilt as it was. A scan that shows no
-    /// floor changes nothing.
+    /// height is that ([`Localiser::mount_height_m`]), or with [`Dof::Three`] (where no fit can
+    /// tell) until it is known the median of the last `FLOOR_SCANS` measurements. A measurement
+    /// far from it (desk tops where the floor is hidden) leaves the tilt as it was. A scan that
+    /// shows no floor changes nothing.
     fn update_floor(&mut self, measured: Option<FloorUnder>) {
         let Some(measured) = measured else {
             tracing::debug!("no floor seen");
@@ -548,7 +634,14 @@ impl Localiser {
             self.floor_heights.pop_front();
         }
         self.floor_heights.push_back(measured.height_m);
-        let height_m = upper_median(&self.floor_heights);
+        let height_m = match self.mount_height_m() {
+            Some(height_m) => height_m,
+            None if self.icp.dof == Dof::Three => upper_median(&self.floor_heights),
+            None => {
+                self.floor = None;
+                return;
+            }
+        };
         let level_from_lidar = match self.floor {
             Some(floor) if (measured.height_m - height_m).abs() > FLOOR_HEIGHT_TOLERANCE_M => floor.level_from_lidar,
             _ => measured.level_from_lidar,
