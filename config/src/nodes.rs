@@ -519,7 +519,7 @@ impl Default for StoreConfig {
     }
 }
 
-/// When the cloud trains.
+/// When the cloud trains in rounds (not used with `online.enabled`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RoundConfig {

@@ -171,7 +171,7 @@ const MOUNT_AGREEING_SCANS: usize = 5;
 const MOUNT_HEIGHT_SCANS: usize = 101;
 
 /// A fit whose LiDAR is this far above or below its height over the measured floor has left
-/// the floor ([`Localiser::fit`]), metres.
+/// the floor ([`Localiser::fit_from_prediction`]), metres.
 const OFF_FLOOR_M: f64 = 0.25;
 
 /// The window around a prediction that [`Localiser::refit_by_search`] searches.
@@ -536,11 +536,13 @@ impl Localiser {
 
     /// [`Localiser::fit`] from a hypothesis's prediction. Once the LiDAR's height over the floor
     /// is known, a fit in six DOF that leaves it (lifts or sinks the LiDAR by more than
-    /// `OFF_FLOOR_M`) is redone in x, y and yaw from the floor: a robot does not fly, and
-    /// clutter pulled ICP there (desk tops taken for the floor without segmentation; a
-    /// building site's slab: 0.8 m down in one scan, unnoticed). Only tracking fits: a search's
-    /// candidates that leave the floor are wrong places, and refitted on the floor they would
-    /// linger as lookalikes.
+    /// `OFF_FLOOR_M`) and is not confident is redone in x, y and yaw from the floor: a robot
+    /// does not fly, and clutter pulled ICP there (a building site's slab: 0.8 m down in one
+    /// scan, unnoticed). A confident fit is kept: without segmentation ICP among desks sinks
+    /// the LiDAR so that desk tops lie on the floor and still fits well, while redone on the
+    /// floor it turns suspect, and the searches that follow chose lookalike rooms (3,000 office
+    /// scans: 150 unnoticed). Only tracking fits: a search's candidates that leave the floor
+    /// are wrong places, and refitted on the floor they would linger as lookalikes.
     fn fit_from_prediction(&self, plan: &Floorplan, scan: &PreparedScan, prediction: &Isometry3<f64>) -> Fit {
         let on_floor = self.on_floor(plan, prediction);
         let icp = register(&plan.index, scan, &on_floor, &self.icp);
