@@ -49,7 +49,7 @@ impl OnlineLearner {
             augmenter: Augmenter::from_config(augmentation),
             config: config.clone(),
             buffer: Vec::new(),
-            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x0411_4E),
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x0411_4E11),
             steps: 0,
         }
     }

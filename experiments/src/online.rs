@@ -50,14 +50,16 @@ pub struct OnlineArgs {
     #[arg(long, default_value_t = 3e-4)]
     learning_rate: f64,
     /// The hold-out is scored (and a version may be published) after this many steps.
-    #[arg(long, default_value_t = 5)]
-    evaluate_every_steps: usize,
+    /// Default: 5, or 1 with --quick.
+    #[arg(long)]
+    evaluate_every_steps: Option<usize>,
 }
 
 pub fn run(args: OnlineArgs) -> Result<()> {
     let started = Instant::now();
     let size = if args.quick { QUICK } else { FULL };
     let scans = args.scans.unwrap_or(if args.quick { 30 } else { 600 });
+    let evaluate_every_steps = args.evaluate_every_steps.unwrap_or(if args.quick { 1 } else { 5 }).max(1);
     if scans < 10 {
         bail!("--scans {scans}: a mission needs at least 10 scans to learn anything online");
     }
@@ -81,7 +83,7 @@ pub fn run(args: OnlineArgs) -> Result<()> {
     let mut cloud_config = cloud_config(&args.out, &endpoint, &size, Strategy::Replay, args.seed);
     cloud_config.online.enabled = true;
     cloud_config.online.learning_rate = args.learning_rate;
-    cloud_config.online.evaluate_every_steps = args.evaluate_every_steps.max(1);
+    cloud_config.online.evaluate_every_steps = evaluate_every_steps;
     let cloud = CloudNode::start(cloud_config, source.samples().cloned().collect(), Some(pretrained.clone()), true)
         .context("starting the cloud")?;
     let robot = EdgeNode::start(robot_config(&args.out, "robot-1", &building, &endpoint, &size))
@@ -147,7 +149,8 @@ pub fn run(args: OnlineArgs) -> Result<()> {
         "versions": rows,
         "no_segmentation": row(&none),
         "learning_rate": args.learning_rate,
-        "evaluate_every_steps": args.evaluate_every_steps,
+        "evaluate_every_steps": evaluate_every_steps,
+        "versions_published": cloud.latest().map_or(0, |m| m.version),
         "size": size,
         "duration_secs": started.elapsed().as_secs_f64(),
     });

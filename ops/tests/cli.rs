@@ -414,3 +414,31 @@ fn the_quick_demo_runs_the_whole_loop_and_writes_its_report() {
     }
     assert!(out.join("plot.png").is_file());
 }
+
+/// `planloc online --quick`: a mission at the recorded pace against a cloud learning online;
+/// the robot ends on a version the cloud published during the drive, and every version it ran
+/// is scored on the second drive.
+#[test]
+fn the_quick_online_experiment_learns_during_the_mission_and_scores_each_version() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("online");
+    // 60 scans: 12 s of driving, time for the cloud to publish and the robot to take it on a
+    // loaded machine.
+    let result = planloc(&["online", "--quick", "--scans", "60", "--out", out.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert!(result.status.success(), "{stderr}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert!(report["online_steps"].as_u64().is_some_and(|n| n >= 1), "{report}");
+    assert!(report["versions_published"].as_u64().is_some_and(|n| n >= 1), "{report}");
+    let versions = report["versions"].as_array().unwrap();
+    // The pretrained start, then at least one version taken while driving, in order.
+    assert!(versions[0]["version"].is_null(), "{report}");
+    assert!(versions.len() >= 2, "no version was taken during the mission: {report}");
+    let taken: Vec<f64> = versions.iter().map(|v| v["taken_at_secs"].as_f64().unwrap()).collect();
+    assert!(taken.windows(2).all(|w| w[0] <= w[1]), "{taken:?}");
+    for version in versions {
+        let miou = version["reference"]["miou_fov"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&miou), "{version}");
+    }
+}
