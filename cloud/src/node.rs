@@ -604,26 +604,12 @@ fn restore_online(shared: &Shared, learner: &mut OnlineLearner) -> BTreeMap<Floo
 
 /// A task's stored frames as samples, split into training and hold-out.
 fn task_samples(shared: &Shared, floorplan: &FloorplanId) -> (Vec<Sample>, Vec<Sample>) {
-    let (h, w) = (shared.config.training.input_height as usize, shared.config.training.input_width as usize);
-    let seed = shared.config.training.seed;
-    let fraction = shared.config.training.validation_fraction;
-    let store = lock(&shared.store);
+    let (seed, fraction) = (shared.config.training.seed, shared.config.training.validation_fraction);
+    let keys: Vec<FrameKey> = lock(&shared.store).frames(floorplan).iter().map(|s| s.key.clone()).collect();
     let (mut train, mut holdout) = (Vec::new(), Vec::new());
-    for stored in store.frames(floorplan) {
-        let key: &FrameKey = &stored.key;
-        let sample = match store.read(key) {
-            Ok(Some(frame)) => frame_to_sample(&frame, h, w),
-            Ok(None) => continue,
-            Err(e) => {
-                tracing::warn!("stored frame {key:?} unreadable: {e}");
-                continue;
-            }
-        };
-        match sample {
-            Ok(sample) if is_holdout(key, fraction, seed) => holdout.push(sample),
-            Ok(sample) => train.push(sample),
-            Err(e) => tracing::warn!("stored frame {key:?} is no sample: {e}"),
-        }
+    for key in keys {
+        let Some(sample) = stored_sample(shared, &key) else { continue };
+        if is_holdout(&key, fraction, seed) { holdout.push(sample) } else { train.push(sample) }
     }
     (train, holdout)
 }

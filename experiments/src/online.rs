@@ -90,7 +90,7 @@ pub fn run(args: OnlineArgs) -> Result<()> {
         cloud_config.training.validation_fraction = 0.25;
         cloud_config.online.min_holdout_frames = 3;
     }
-    let cloud_config_holdout = cloud_config.training.validation_fraction;
+    let holdout_fraction = cloud_config.training.validation_fraction;
     let cloud = CloudNode::start(cloud_config, source.samples().cloned().collect(), Some(pretrained.clone()), true)
         .context("starting the cloud")?;
     let robot = EdgeNode::start(robot_config(&args.out, "robot-1", &building, &endpoint, &size))
@@ -157,7 +157,7 @@ pub fn run(args: OnlineArgs) -> Result<()> {
         "no_segmentation": row(&none),
         "learning_rate": args.learning_rate,
         "evaluate_every_steps": evaluate_every_steps,
-        "holdout_fraction": cloud_config_holdout,
+        "holdout_fraction": holdout_fraction,
         "versions_published": cloud.latest().map_or(0, |m| m.version),
         "size": size,
         "duration_secs": started.elapsed().as_secs_f64(),

@@ -67,8 +67,13 @@ fn wait_until(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
 
 /// A cloud at `endpoint` with an untrained network of the test size, rounds by hand.
 fn start_cloud(dir: &Path, endpoint: &str) -> CloudNode {
+    start_cloud_with(cloud_config(dir, endpoint), false)
+}
+
+/// A cloud of `config` with an untrained network of the test size.
+fn start_cloud_with(config: CloudConfig, automatic_rounds: bool) -> CloudNode {
     let initial = FastScnnConfig::new().with_input_height(INPUT.0 as usize).with_input_width(INPUT.1 as usize);
-    CloudNode::start(cloud_config(dir, endpoint), Vec::new(), Some(initial.init(&cpu_device())), false).unwrap()
+    CloudNode::start(config, Vec::new(), Some(initial.init(&cpu_device())), automatic_rounds).unwrap()
 }
 
 fn public_key_file(cloud: &CloudNode, dir: &Path) -> std::path::PathBuf {
@@ -342,8 +347,7 @@ fn online_the_cloud_steps_on_each_frame_as_it_arrives_and_publishes_when_the_hol
     config.online.evaluate_every_steps = 2;
     config.online.min_holdout_frames = 3;
     config.training.validation_fraction = 0.25;
-    let initial = FastScnnConfig::new().with_input_height(INPUT.0 as usize).with_input_width(INPUT.1 as usize);
-    let cloud = CloudNode::start(config, Vec::new(), Some(initial.init(&cpu_device())), true).unwrap();
+    let cloud = start_cloud_with(config, true);
     let key = public_key_file(&cloud, dir.path());
     let robot =
         EdgeNode::start(robot_config(dir.path(), "r1", &garage.join("floorplan.ply"), &endpoint, &key)).unwrap();
@@ -564,8 +568,7 @@ fn over_mutual_tls_with_the_access_rules_only_fleet_members_connect_and_no_robot
     let mut config = cloud_config(dir.path(), &cloud_endpoint);
     config.fleet.zenoh.tls = Some(tls(&certs, "cloud"));
     config.fleet.zenoh.access_control = Some(acl("acl-cloud.json5"));
-    let initial = FastScnnConfig::new().with_input_height(INPUT.0 as usize).with_input_width(INPUT.1 as usize);
-    let cloud = CloudNode::start(config, Vec::new(), Some(initial.init(&cpu_device())), false).unwrap();
+    let cloud = start_cloud_with(config, false);
     let key = public_key_file(&cloud, dir.path());
     let garage = dir.path().join("garage");
     let world = simulate_small(Style::Garage, 14, 3, &garage);

@@ -224,7 +224,7 @@ pub fn floor_level(plan: &TriangleMesh) -> Option<f64> {
         }
         let [a, b, c] = plan.triangle(t);
         let bin = ((a.z + b.z + c.z) / 3.0 / BIN_M).round() as i64;
-        *area_by_bin.entry(bin).or_default() += 0.5 * (b - a).cross(&(c - a)).norm();
+        *area_by_bin.entry(bin).or_default() += plan.triangle_area(t);
     }
     let largest = area_by_bin.values().copied().fold(0.0, f64::max);
     let (bin, _) = area_by_bin.iter().find(|(_, area)| **area >= 0.5 * largest && largest > 0.0)?;

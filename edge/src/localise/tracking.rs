@@ -228,8 +228,7 @@ pub struct Localiser {
     /// the last scans measured.
     floor: Option<FloorUnder>,
     floor_heights: VecDeque<f64>,
-    /// This scan's floor measurement, and the measured heights that fits agreed with.
-    scan_floor: Option<FloorUnder>,
+    /// The measured floor heights that fits agreed with ([`Localiser::mount_height_m`]).
     agreed_heights: VecDeque<f64>,
 }
 
@@ -273,7 +272,6 @@ impl Localiser {
             recent_inlier_shares: VecDeque::with_capacity(RECENT_SCANS),
             floor: None,
             floor_heights: VecDeque::with_capacity(FLOOR_SCANS),
-            scan_floor: None,
             agreed_heights: VecDeque::with_capacity(MOUNT_HEIGHT_SCANS),
         }
     }
@@ -302,13 +300,16 @@ impl Localiser {
         points_lidar: &[Point3<f64>],
         raw_lidar: &[Point3<f64>],
     ) -> Result<StepResult, TrackingError> {
+        let mut measured = None;
         if self.uses_floor() {
             let level_guess = self.previous.map_or(UnitQuaternion::identity(), |pose| level_from_lidar(&pose));
-            self.scan_floor = measure_floor(raw_lidar, &level_guess);
-            self.update_floor(self.scan_floor);
+            measured = measure_floor(raw_lidar, &level_guess);
+            self.update_floor(measured);
         }
         let result = self.track(plan, stamp_ns, points_lidar)?;
-        self.check_floor_agreement(plan, &result);
+        if let Some(measured) = measured {
+            self.check_floor_agreement(plan, &measured, &result);
+        }
         Ok(result)
     }
 
@@ -607,17 +608,14 @@ impl Localiser {
     }
 
     /// Whether this scan's fit agrees with its floor measurement ([`Localiser::mount_height_m`]).
-    fn check_floor_agreement(&mut self, plan: &Floorplan, result: &StepResult) {
-        let (Some(measured), Some(walls)) = (self.scan_floor.take(), &plan.walls) else { return };
+    fn check_floor_agreement(&mut self, plan: &Floorplan, measured: &FloorUnder, result: &StepResult) {
+        let Some(walls) = &plan.walls else { return };
         if !matches!(result.health.state, TrackingState::Tracking | TrackingState::Weak | TrackingState::Ambiguous) {
             return;
         }
         let fitted_m = result.map_from_lidar.translation.z - walls.floor_surface_z_m;
         if (fitted_m - measured.height_m).abs() < FLOOR_HEIGHT_TOLERANCE_M {
-            if self.agreed_heights.len() == MOUNT_HEIGHT_SCANS {
-                self.agreed_heights.pop_front();
-            }
-            self.agreed_heights.push_back(measured.height_m);
+            push_to_window(&mut self.agreed_heights, measured.height_m, MOUNT_HEIGHT_SCANS);
         }
     }
 
@@ -632,10 +630,7 @@ impl Localiser {
             return;
         };
         tracing::debug!("floor {:.3} m below, {} returns", measured.height_m, measured.points);
-        if self.floor_heights.len() == FLOOR_SCANS {
-            self.floor_heights.pop_front();
-        }
-        self.floor_heights.push_back(measured.height_m);
+        push_to_window(&mut self.floor_heights, measured.height_m, FLOOR_SCANS);
         let height_m = match self.mount_height_m() {
             Some(height_m) => height_m,
             None if self.icp.dof == Dof::Three => upper_median(&self.floor_heights),
@@ -734,10 +729,7 @@ impl Localiser {
         self.bad_in_row = 0;
         let confident = self.grade(&fit) == Grade::Confident;
         if !ambiguous && confident {
-            if self.recent_inlier_shares.len() == RECENT_SCANS {
-                self.recent_inlier_shares.pop_front();
-            }
-            self.recent_inlier_shares.push_back(fit.inlier_share);
+            push_to_window(&mut self.recent_inlier_shares, fit.inlier_share, RECENT_SCANS);
         }
         let state = if ambiguous {
             TrackingState::Ambiguous
@@ -906,6 +898,14 @@ impl Localiser {
             points_registered: scan.points_lidar.len(),
         }
     }
+}
+
+/// Appends `value` to a window of the last `capacity` values.
+fn push_to_window(window: &mut VecDeque<f64>, value: f64, capacity: usize) {
+    if window.len() == capacity {
+        window.pop_front();
+    }
+    window.push_back(value);
 }
 
 /// The middle of a non-empty window of values (the upper one of the middle two).
