@@ -312,10 +312,47 @@ impl PointCloud2 {
     /// endianness; points with a NaN or infinite coordinate are skipped (an organised cloud's
     /// beams without a return). float64 coordinates come back as f32: 18 µm at 300 m.
     pub fn read_xyz(&self) -> Result<Vec<[f32; 3]>, BagError> {
-        self.read_xyz_inner().map_err(|problem| BagError::PointCloud { at: None, problem })
+        let (points, _) = self.read_inner(None).map_err(|problem| BagError::PointCloud { at: None, problem })?;
+        Ok(points)
     }
 
-    fn read_xyz_inner(&self) -> Result<Vec<[f32; 3]>, PointCloudProblem> {
+    /// [`PointCloud2::read_xyz`], with each point's time in seconds after the header's stamp
+    /// where the cloud carries one: `time` (float seconds after the stamp: Velodyne), `t`
+    /// (uint32 nanoseconds after it: Ouster) or `timestamp` (float64 absolute seconds, Hesai, or
+    /// nanoseconds, Livox). `None` without such a field, or when a time lies more than a second
+    /// from the stamp (a field this reader does not understand must not bend the scan).
+    #[allow(clippy::type_complexity)]
+    pub fn read_xyz_times(&self) -> Result<(Vec<[f32; 3]>, Option<Vec<f32>>), BagError> {
+        let time = self.time_field();
+        let (points, times) = self.read_inner(time).map_err(|problem| BagError::PointCloud { at: None, problem })?;
+        let usable = time.is_some() && times.iter().all(|t| t.abs() <= 1.0);
+        Ok((points, usable.then(|| times.into_iter().map(|t| t as f32).collect())))
+    }
+
+    /// Where each point's time is and how to read it.
+    fn time_field(&self) -> Option<TimeField> {
+        let find = |name: &str| self.fields.iter().find(|f| f.name == name);
+        let (field, unit) =
+            if let Some(f) = find("time").filter(|f| matches!(f.datatype, PointField::FLOAT32 | PointField::FLOAT64)) {
+                (f, TimeUnit::SecondsAfterStamp)
+            } else if let Some(f) = find("t").filter(|f| f.datatype == PointField::UINT32) {
+                (f, TimeUnit::NanosecondsAfterStamp)
+            } else if let Some(f) = find("timestamp").filter(|f| f.datatype == PointField::FLOAT64) {
+                (f, TimeUnit::Absolute)
+            } else {
+                return None;
+            };
+        let size = if field.datatype == PointField::FLOAT32 || field.datatype == PointField::UINT32 { 4 } else { 8 };
+        (u64::from(field.offset) + size <= u64::from(self.point_step)).then_some(TimeField {
+            offset: field.offset,
+            datatype: field.datatype,
+            unit,
+        })
+    }
+
+    /// The points (and their times, seconds after the stamp, where `time` is given; otherwise
+    /// empty).
+    fn read_inner(&self, time: Option<TimeField>) -> Result<(Vec<[f32; 3]>, Vec<f64>), PointCloudProblem> {
         let fields = [self.float_field("x")?, self.float_field("y")?, self.float_field("z")?];
         let (needed, field) = fields
             .iter()
@@ -340,7 +377,7 @@ impl PointCloud2 {
             });
         }
         if self.width == 0 {
-            return Ok(Vec::new());
+            return Ok((Vec::new(), Vec::new()));
         }
         let needed_data = u64::from(self.height) * u64::from(self.row_step);
         let truncated = PointCloudProblem::DataTruncated {
@@ -363,7 +400,33 @@ impl PointCloud2 {
             let bytes: [u8; 4] = self.data.get(at..at + 4)?.try_into().ok()?;
             Some(if self.is_bigendian { f32::from_be_bytes(bytes) } else { f32::from_le_bytes(bytes) })
         };
+        let stamp_s = self.header.stamp.to_ns() as f64 * 1e-9;
+        let read_time = |at: usize, field: &TimeField| -> Option<f64> {
+            let bytes = |n: usize| self.data.get(at..at + n);
+            let raw = match field.datatype {
+                PointField::UINT32 => {
+                    let b: [u8; 4] = bytes(4)?.try_into().ok()?;
+                    f64::from(if self.is_bigendian { u32::from_be_bytes(b) } else { u32::from_le_bytes(b) })
+                }
+                PointField::FLOAT32 => {
+                    let b: [u8; 4] = bytes(4)?.try_into().ok()?;
+                    f64::from(if self.is_bigendian { f32::from_be_bytes(b) } else { f32::from_le_bytes(b) })
+                }
+                _ => {
+                    let b: [u8; 8] = bytes(8)?.try_into().ok()?;
+                    if self.is_bigendian { f64::from_be_bytes(b) } else { f64::from_le_bytes(b) }
+                }
+            };
+            Some(match field.unit {
+                TimeUnit::SecondsAfterStamp => raw,
+                TimeUnit::NanosecondsAfterStamp => raw * 1e-9,
+                // Nanoseconds since the epoch are above 1e15; seconds are not.
+                TimeUnit::Absolute if raw > 1e15 => raw * 1e-9 - stamp_s,
+                TimeUnit::Absolute => raw - stamp_s,
+            })
+        };
         let mut points = Vec::with_capacity(self.width as usize * self.height as usize);
+        let mut times = Vec::with_capacity(if time.is_some() { points.capacity() } else { 0 });
         for row in 0..self.height as usize {
             for col in 0..self.width as usize {
                 let base = row * row_step + col * point_step;
@@ -373,11 +436,31 @@ impl PointCloud2 {
                 }
                 if p.iter().all(|v| v.is_finite()) {
                     points.push(p);
+                    if let Some(field) = &time {
+                        let t = read_time(base + field.offset as usize, field).ok_or_else(|| truncated.clone())?;
+                        times.push(if t.is_finite() { t } else { f64::INFINITY });
+                    }
                 }
             }
         }
-        Ok(points)
+        Ok((points, times))
     }
+}
+
+/// A per-point time field of a LiDAR driver's cloud.
+#[derive(Debug, Clone, Copy)]
+struct TimeField {
+    offset: u32,
+    datatype: u8,
+    unit: TimeUnit,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum TimeUnit {
+    SecondsAfterStamp,
+    NanosecondsAfterStamp,
+    /// Since the epoch, in seconds or nanoseconds.
+    Absolute,
 }
 
 impl RosMessage for PointCloud2 {

@@ -912,3 +912,48 @@ fn log_time_order_holds_across_overlapping_chunks() {
         .unwrap();
     assert_eq!(got, [(0, 5), (10, 1), (20, 3), (30, 4), (40, 2), (50, 0)]);
 }
+
+#[test]
+fn read_xyz_times_reads_each_drivers_point_times_relative_to_the_stamp() {
+    const F32: u8 = PointField::FLOAT32;
+    const F64: u8 = PointField::FLOAT64;
+    let values = [[1.0, 0.0, 0.0], [f64::NAN, 0.0, 0.0], [0.0, 2.0, 0.0]];
+    // Seconds after the stamp of points 0 and 2 (point 1 has no return and is skipped).
+    let expected = [0.0125f32, 0.09];
+    let stamp_ns: u64 = 1_700_000_000_500_000_000;
+    let write = |cloud: &mut PointCloud2, offset: usize, bytes_of: &dyn Fn(f64) -> Vec<u8>| {
+        for (i, t) in [0.0125, 0.05, 0.09].iter().enumerate() {
+            let at = i * cloud.point_step as usize + offset;
+            let bytes = bytes_of(*t);
+            cloud.data[at..at + bytes.len()].copy_from_slice(&bytes);
+        }
+    };
+    let xyz = [("x", F32, 0), ("y", F32, 4), ("z", F32, 8)];
+    // Each driver's name, time field and how it writes a time (seconds after the stamp).
+    type TimeBytes = Box<dyn Fn(f64) -> Vec<u8>>;
+    let layouts: [(&str, (&str, u8, u32), TimeBytes); 4] = [
+        ("velodyne", ("time", F32, 12), Box::new(|t| (t as f32).to_le_bytes().to_vec())),
+        ("ouster", ("t", 6, 12), Box::new(|t| ((t * 1e9).round() as u32).to_le_bytes().to_vec())),
+        ("hesai", ("timestamp", F64, 12), Box::new(move |t| (stamp_ns as f64 * 1e-9 + t).to_le_bytes().to_vec())),
+        ("livox", ("timestamp", F64, 12), Box::new(move |t| (stamp_ns as f64 + t * 1e9).to_le_bytes().to_vec())),
+    ];
+    for (name, time, bytes_of) in &layouts {
+        let fields = [xyz[0], xyz[1], xyz[2], *time];
+        let mut cloud = driver_cloud(&fields, 20, 1, 3, false, &values);
+        cloud.header.stamp = Time::from_ns(stamp_ns);
+        write(&mut cloud, 12, bytes_of.as_ref());
+        let (points, times) = cloud.read_xyz_times().unwrap();
+        assert_eq!(points.len(), 2, "{name}");
+        let times = times.unwrap_or_else(|| panic!("{name}: no times"));
+        for (got, want) in times.iter().zip(expected) {
+            // Absolute float64 seconds keep about 0.2 µs near 1.7e9 s.
+            assert!((got - want).abs() < 1e-5, "{name}: {got} s, expected {want} s");
+        }
+    }
+    // No time field, or times a driver cannot mean: no times rather than wrong ones.
+    let plain = driver_cloud(&xyz, 12, 1, 3, false, &values);
+    assert_eq!(plain.read_xyz_times().unwrap().1, None);
+    let mut far = driver_cloud(&[xyz[0], xyz[1], xyz[2], ("time", F32, 12)], 16, 1, 3, false, &values);
+    write(&mut far, 12, &|t| ((t * 100.0) as f32).to_le_bytes().to_vec());
+    assert_eq!(far.read_xyz_times().unwrap().1, None);
+}

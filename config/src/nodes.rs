@@ -163,11 +163,15 @@ pub struct LidarFilterConfig {
     pub max_range_m: f64,
     /// Returns inside this box (in the LiDAR's frame, metres) are the robot itself: dropped.
     pub body_box: Option<BodyBox>,
+    /// Undo the robot's motion during each sweep, where the cloud stamps its points (fields
+    /// `time`, `t` or `timestamp`): every point is moved to where it would have been measured
+    /// at the scan's stamp, with the motion between the last two poses (or the odometry).
+    pub deskew: bool,
 }
 
 impl Default for LidarFilterConfig {
     fn default() -> Self {
-        LidarFilterConfig { min_range_m: 0.0, max_range_m: 300.0, body_box: None }
+        LidarFilterConfig { min_range_m: 0.0, max_range_m: 300.0, body_box: None, deskew: true }
     }
 }
 

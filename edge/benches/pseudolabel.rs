@@ -26,6 +26,7 @@ fn bench_pseudolabel(c: &mut Criterion) {
         seed: 7,
         trajectories: 1,
         frames: 2,
+        realism: planloc_sim::Realism::Easy,
         ..planloc_sim::SimConfig::default()
     };
     planloc_sim::simulate(&sim, dir.path(), &|_, _| {}).expect("simulate");

@@ -9,6 +9,7 @@
 //! ground truth where the bag has it, tails and unnoticed losses included. Start reading at
 //! [`localise_bag`], then [`tracking::Localiser::localise`].
 
+pub mod deskew;
 pub mod filter;
 pub mod floor;
 pub mod icp;
@@ -500,8 +501,9 @@ pub fn localise_bag_showing(
     let mut ended_early = None;
     let mut segment_ms: Vec<f64> = Vec::new();
     let mut localiser: Option<Localiser> = None;
+    let mut deskewer = deskew::Deskewer::new(sensors.deskews());
     for frame in sensors.frames() {
-        let frame = match frame {
+        let mut frame = match frame {
             Ok(frame) => frame,
             Err(e) => {
                 tracing::warn!("skipping: {e}");
@@ -513,6 +515,7 @@ pub fn localise_bag_showing(
                 continue;
             }
         };
+        deskewer.apply(&mut frame);
         let segment_started = Instant::now();
         let segmented = segment_points(&frame, sensors, &options.segmentation)?;
         if matches!(options.segmentation, Segmentation::Model(_)) {
@@ -531,6 +534,7 @@ pub fn localise_bag_showing(
         };
         let pose = localise_frame(localiser, plan, &frame, &segmented.points)?;
         release_after_search(&pose);
+        deskewer.observe(&pose);
         tally.add(&pose);
         on_frame(pose, &frame, &segmented);
     }

@@ -141,8 +141,9 @@ pub fn run_mission_on(
     let mut resolution: Option<LidarResolution> = None;
     let mut health = LocalisationHealth::default();
     let mut first_stamp_ns = None;
+    let mut deskewer = crate::localise::deskew::Deskewer::new(config.sensors.lidar.deskew);
     for frame in frames {
-        let frame = match frame {
+        let mut frame = match frame {
             Ok(frame) => frame,
             Err(e) => {
                 tracing::warn!("skipping a scan: {e}");
@@ -157,6 +158,7 @@ pub fn run_mission_on(
                 std::thread::sleep(wait);
             }
         }
+        deskewer.apply(&mut frame);
         // The model of this moment, for the whole scan: a swap lands between scans.
         let model = hooks.model();
         let masks = match &model {
@@ -181,6 +183,7 @@ pub fn run_mission_on(
         }
         let pose = localise_frame(&mut localiser, plan, &frame, &points)?;
         crate::localise::release_after_search(&pose);
+        deskewer.observe(&pose);
         health.frames += 1;
         if let Some(failure) = &pose.failure {
             health.failures += 1;

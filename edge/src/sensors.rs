@@ -47,6 +47,9 @@ pub struct SensorFrame {
     pub index: usize,
     pub stamp_ns: u64,
     pub points_lidar: Vec<Point3<f64>>,
+    /// When each point was measured, seconds after `stamp_ns`, where the driver says (a
+    /// spinning LiDAR's points are spread over its sweep); one per point.
+    pub point_times_s: Option<Vec<f32>>,
     /// One entry per calibrated camera (same order as [`SensorLayout::cameras`]); `None` when no
     /// image lay within the tolerance.
     pub images: Vec<Option<CameraImage>>,
@@ -208,6 +211,11 @@ impl BagSensors {
         &self.layout.cameras
     }
 
+    /// Whether scans are deskewed (`sensors.lidar.deskew`).
+    pub fn deskews(&self) -> bool {
+        self.layout.lidar_filter.deskew
+    }
+
     /// Number of scans in the bag.
     pub fn scan_count(&self) -> u64 {
         self.reader.topics().iter().find(|t| t.name == self.layout.lidar_topic).map_or(0, |t| t.message_count)
@@ -325,8 +333,12 @@ struct PendingScan {
     stamp_ns: u64,
     /// When it was taken in (live input waits for late images only so long).
     arrived: std::time::Instant,
-    points: Result<Vec<Point3<f64>>, String>,
+    points: Result<ScanPoints, String>,
 }
+
+/// A scan's kept returns, and when each was measured (seconds after the stamp) where the
+/// cloud says.
+type ScanPoints = (Vec<Point3<f64>>, Option<Vec<f32>>);
 
 /// Streaming iterator over a bag's [`SensorFrame`]s.
 pub struct Frames<'a> {
@@ -393,10 +405,17 @@ impl Matcher<'_> {
     }
 }
 
-fn read_points(cloud: &PointCloud2, filter: &LidarFilterConfig) -> Result<Vec<Point3<f64>>, String> {
-    let xyz = cloud.read_xyz().map_err(|e| e.to_string())?;
+/// The returns a scan keeps, and their times where the cloud has them.
+#[allow(clippy::type_complexity)]
+fn read_points(
+    cloud: &PointCloud2,
+    filter: &LidarFilterConfig,
+) -> Result<(Vec<Point3<f64>>, Option<Vec<f32>>), String> {
+    let (xyz, times) = cloud.read_xyz_times().map_err(|e| e.to_string())?;
     let points = xyz.into_iter().map(|[x, y, z]| Point3::new(f64::from(x), f64::from(y), f64::from(z)));
-    Ok(points.filter(|p| keep_return(p, filter)).collect())
+    let Some(times) = times else { return Ok((points.filter(|p| keep_return(p, filter)).collect(), None)) };
+    let (kept, kept_times) = points.zip(times).filter(|(p, _)| keep_return(p, filter)).unzip();
+    Ok((kept, Some(kept_times)))
 }
 
 /// Whether a return is within range and outside the robot's body.
@@ -613,10 +632,11 @@ impl Matcher<'_> {
             self.odometry.pop_front();
         }
         Some(match scan.points {
-            Ok(points_lidar) => Ok(SensorFrame {
+            Ok((points_lidar, point_times_s)) => Ok(SensorFrame {
                 index: scan.index,
                 stamp_ns: scan.stamp_ns,
                 points_lidar,
+                point_times_s,
                 images,
                 gt_map_from_lidar,
                 odom_from_lidar,

@@ -136,6 +136,7 @@ pub(crate) fn simulate(
         frames: scans,
         image_height: size.image.0,
         image_width: size.image.1,
+        realism: planloc_sim::Realism::Easy,
         ..SimConfig::default()
     };
     config.lidar.steps_per_revolution = size.lidar_steps;

@@ -411,6 +411,7 @@ fn sim_config(style: Style, seed: u64, preset: &Preset, scans: usize) -> SimConf
         frames: scans,
         image_height: preset.image.0 as u32,
         image_width: preset.image.1 as u32,
+        realism: planloc_sim::Realism::Easy,
         ..SimConfig::default()
     };
     config.lidar.rings = preset.lidar.0;

@@ -3,7 +3,7 @@
 use anyhow::{Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use planloc_sim::{SimConfig, Style};
+use planloc_sim::{Effects, Realism, SimConfig, Style};
 use std::path::PathBuf;
 
 /// Generate a synthetic building (floorplan + cluttered world) and record ROS 2 bags of a robot
@@ -43,12 +43,30 @@ pub struct SimArgs {
     /// Std of the LiDAR range noise, metres.
     #[arg(long, default_value_t = 0.01)]
     range_noise_m: f64,
-    /// Stamp images this many milliseconds after their scan (a sync error to test against).
-    #[arg(long, default_value_t = 0.0)]
-    camera_offset_ms: f64,
+    /// Stamp images this many milliseconds after the moment they were taken (a sync error to
+    /// test against). Default: the realism level's (0 at easy, 20 at paper, 40 at hard).
+    #[arg(long)]
+    camera_offset_ms: Option<f64>,
+    /// How far the world departs from an ideal one. easy: walls within 4 cm of the plan, a
+    /// perfect instantaneous LiDAR, perfect calibration (the worlds of planloc before realism
+    /// levels). paper: as the paper's real buildings (walls up to 15 cm off, glass, mirrors,
+    /// people walking, ceiling ducts, LiDAR motion distortion and dropouts, camera exposure,
+    /// blur and vignetting, extrinsics off by 0.5 degrees, a 20 ms time offset). hard: worse.
+    /// world.json records the level and every knob.
+    #[arg(long, default_value = "paper", value_parser = parse_realism)]
+    realism: Realism,
+    /// A JSON file of realism knobs to use instead of the level's, e.g.
+    /// {"lidar": {"sweep_distortion": true}}; knobs it leaves out are off. world.json's
+    /// "effects" lists every knob.
+    #[arg(long, value_name = "JSON")]
+    effects: Option<PathBuf>,
     /// Driving speed, metres per second.
     #[arg(long, default_value_t = 1.0)]
     speed_mps: f64,
+}
+
+fn parse_realism(s: &str) -> Result<Realism, String> {
+    s.parse::<Realism>().map_err(|e| e.to_string())
 }
 
 fn parse_style(s: &str) -> Result<Style, String> {
@@ -74,11 +92,24 @@ pub fn run(args: SimArgs) -> Result<()> {
         frames: args.frames as usize,
         image_height: args.image_size.0,
         image_width: args.image_size.1,
-        camera_offset_ms: args.camera_offset_ms,
         speed_mps: args.speed_mps,
         floorplan: args.floorplan.clone(),
+        realism: args.realism,
         ..SimConfig::default()
     };
+    if let Some(path) = &args.effects {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let effects: Effects =
+            serde_json::from_str(&text).with_context(|| format!("{}: not a set of realism knobs", path.display()))?;
+        config.effects = Some(effects);
+    }
+    if let Some(offset_ms) = args.camera_offset_ms {
+        // The flag replaces the level's offset rather than adding to it.
+        let mut effects = config.effects();
+        effects.calibration.camera_time_offset_ms = 0.0;
+        config.effects = Some(effects);
+        config.camera_offset_ms = offset_ms;
+    }
     config.lidar.rings = args.lidar.0 as usize;
     config.lidar.steps_per_revolution = args.lidar.1 as usize;
     config.lidar.range_noise_std_m = args.range_noise_m;
@@ -99,8 +130,9 @@ pub fn run(args: SimArgs) -> Result<()> {
         .with_context(|| format!("simulating {building} into {}", args.out.display()))?;
     bar.finish_and_clear();
     tracing::info!(
-        "{building} (seed {}): {} drives x {} frames in {:.1} s; floorplan {} ({}); foreground share {:.3}",
+        "{building} (seed {}, realism {}): {} drives x {} frames in {:.1} s; floorplan {} ({}); foreground share {:.3}",
         config.seed,
+        config.realism,
         info.trajectories.len(),
         config.frames,
         started.elapsed().as_secs_f64(),

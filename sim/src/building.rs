@@ -2,8 +2,10 @@
 //! a little off the plan, plus an unplanned partition and the clutter the plan lacks). A user's
 //! own floorplan is furnished the same way by [`from_floorplan`] (in `building/user_plan.rs`).
 
+mod as_built;
 mod user_plan;
 
+pub use as_built::{AsBuilt, AsBuiltStats};
 pub(crate) use user_plan::MIN_FREE_CELLS;
 pub use user_plan::{Levels, PlanError, find_levels, from_floorplan};
 
@@ -57,6 +59,9 @@ pub struct BuildingStats {
     pub shifted_walls: usize,
     pub max_wall_shift_m: f64,
     pub unplanned_partitions: usize,
+    /// What the realism effects added (all 0 in `easy` worlds; see [`crate::realism`]).
+    #[serde(default)]
+    pub as_built: AsBuiltStats,
 }
 
 /// A generated building, or a user's floorplan with clutter added.
@@ -147,7 +152,20 @@ struct Builder {
     keep_clear: Vec<Rect>,
     /// A user's plan: where objects may stand and where the robot must still be able to drive.
     placement: Option<user_plan::Placement>,
+    /// The realism effects on structure, where they are on.
+    as_built: Option<Box<AsBuilt>>,
     stats: BuildingStats,
+}
+
+/// What a placed object counts as in [`BuildingStats`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Placed {
+    Clutter,
+    Partition,
+    /// A column the plan lacks.
+    Column,
+    /// Furniture flush against a wall: checked against other footprints without a margin.
+    AgainstWall,
 }
 
 impl Builder {
@@ -163,12 +181,17 @@ impl Builder {
             taken: Vec::new(),
             keep_clear: Vec::new(),
             placement: None,
+            as_built: None,
             stats: BuildingStats { size_m, floor_m, ceiling_m: floor_m + ceiling_m, ..Default::default() },
         }
     }
 
-    fn new(style: Style, rng: ChaCha8Rng, size_m: [f64; 2], ceiling_m: f64) -> Builder {
+    fn new(style: Style, rng: ChaCha8Rng, size_m: [f64; 2], ceiling_m: f64, as_built: Option<AsBuilt>) -> Builder {
         let mut b = Builder::empty(style, rng, size_m, 0.0, ceiling_m);
+        if let Some(as_built) = as_built {
+            as_built.restyle(&mut b.palette);
+            b.as_built = Some(Box::new(as_built));
+        }
         let [w, d] = size_m;
         let m = 0.5;
         let floor = b.palette.floor;
@@ -185,6 +208,9 @@ impl Builder {
             ([w, 0.0, 0.0], [w + t, d, ceiling_m]),
         ] {
             b.structure(Shape::aabb(min, max), wall);
+        }
+        if let Some(as_built) = &mut b.as_built {
+            as_built.add_outer_faces(w, d);
         }
         b
     }
@@ -216,6 +242,8 @@ impl Builder {
         } else {
             0.0
         };
+        let (extra_shift_m, yaw) = self.as_built.as_mut().map_or((0.0, 0.0), |a| a.displacement());
+        let shift_m = shift_m + extra_shift_m;
         if shift_m != 0.0 {
             self.stats.shifted_walls += 1;
             self.stats.max_wall_shift_m = self.stats.max_wall_shift_m.max(shift_m.abs());
@@ -231,6 +259,12 @@ impl Builder {
                 pieces.push((cursor, door_start, 0.0, self.ceiling_m));
             }
             pieces.push((door_start, door_end, DOOR_HEIGHT_M, self.ceiling_m));
+            if let Some(as_built) = &mut self.as_built
+                && let Some(leaf) = as_built.door_leaf(along_x, line + shift_m, door_start, width)
+            {
+                self.block(&leaf.shape);
+                self.parts.push(leaf);
+            }
             let clear = 1.2;
             self.keep_clear.push(if along_x {
                 [door_start, line - clear, door_end, line + clear]
@@ -244,20 +278,38 @@ impl Builder {
         }
         let h = WALL_T / 2.0;
         let wall = self.palette.wall;
+        let middle = (start + end) / 2.0;
         for (from, to, z0, z1) in pieces {
             let planned = if along_x {
                 Shape::aabb([from, line - h, z0], [to, line + h, z1])
             } else {
                 Shape::aabb([line - h, from, z0], [line + h, to, z1])
             };
-            let built = if along_x {
+            let built = if yaw != 0.0 {
+                // Turned about the wall's middle: every piece stays on one straight line.
+                let (s, c) = yaw.sin_cos();
+                let along = (from + to) / 2.0 - middle;
+                let (dx, dy) = if along_x { (along * c, along * s) } else { (-along * s, along * c) };
+                let (cx, cy) =
+                    if along_x { (middle + dx, line + shift_m + dy) } else { (line + shift_m + dx, middle + dy) };
+                let size = if along_x { [to - from, WALL_T, z1 - z0] } else { [WALL_T, to - from, z1 - z0] };
+                Shape::standing_box([cx, cy], size, z0, yaw)
+            } else if along_x {
                 Shape::aabb([from, line - h + shift_m, z0], [to, line + h + shift_m, z1])
             } else {
                 Shape::aabb([line - h + shift_m, from, z0], [line + h + shift_m, to, z1])
             };
             self.block(&built);
             self.plan.append(&planned.to_mesh());
-            self.parts.push(Part { shape: built, surface: Surface::Planned, material: wall });
+            let full_height = z0 == 0.0;
+            let material = match &mut self.as_built {
+                Some(as_built) if full_height => {
+                    as_built.add_wall_piece(self.parts.len(), along_x, line + shift_m, from, to);
+                    as_built.wall_material(wall)
+                }
+                _ => wall,
+            };
+            self.parts.push(Part { shape: built, surface: Surface::Planned, material });
         }
     }
 
@@ -271,14 +323,15 @@ impl Builder {
     }
 
     /// Places an object if its footprint is free; returns whether it was placed.
-    fn try_place(&mut self, object: Object, unplanned_structure: bool) -> bool {
+    fn try_place(&mut self, object: Object, placed: Placed) -> bool {
         let rects: Vec<Rect> = object
             .iter()
             .filter(|(shape, _)| shape.z_range_m().0 < ROBOT_HEIGHT_M)
             .map(|(shape, _)| bounding_rect(&shape.footprint()))
             .collect();
+        let margin = if placed == Placed::AgainstWall { 0.0 } else { 0.05 };
         let blocked = rects.iter().any(|r| {
-            self.taken.iter().any(|t| overlaps(r, t, 0.05)) || self.keep_clear.iter().any(|k| overlaps(r, k, 0.0))
+            self.taken.iter().any(|t| overlaps(r, t, margin)) || self.keep_clear.iter().any(|k| overlaps(r, k, 0.0))
         });
         if blocked || object.is_empty() {
             return false;
@@ -293,10 +346,11 @@ impl Builder {
             let shape = if self.floor_m == 0.0 { shape } else { shape.lifted(self.floor_m) };
             self.parts.push(Part { shape, surface: Surface::Unplanned, material });
         }
-        if unplanned_structure {
-            self.stats.unplanned_partitions += 1;
-        } else {
-            self.stats.clutter_objects += 1;
+        match placed {
+            Placed::Clutter => self.stats.clutter_objects += 1,
+            Placed::Partition => self.stats.unplanned_partitions += 1,
+            Placed::Column => self.stats.as_built.unplanned_columns += 1,
+            Placed::AgainstWall => self.stats.as_built.wall_furniture += 1,
         }
         true
     }
@@ -321,7 +375,7 @@ impl Builder {
                 yaw = (yaw / quarter).round() * quarter + self.rng.random_range(-0.05..0.05);
             }
             let object = make(self, [x, y], yaw);
-            if self.try_place(object, false) {
+            if self.try_place(object, Placed::Clutter) {
                 placed += 1;
             }
         }
@@ -556,11 +610,18 @@ fn partition(b: &mut Builder, center: [f64; 2], yaw: f64) -> Object {
 
 /// Generates a building of the given style; the same seed gives the same building.
 pub fn generate(style: Style, rng: ChaCha8Rng) -> Building {
+    generate_as_built(style, rng, None)
+}
+
+/// [`generate`] with the realism effects on structure (`None`: the building as planned, within
+/// a few centimetres). The effects draw from their own stream, so the building's rooms and
+/// clutter are those of [`generate`] with the same seed.
+pub fn generate_as_built(style: Style, rng: ChaCha8Rng, as_built: Option<AsBuilt>) -> Building {
     match style {
-        Style::Garage => garage(rng),
-        Style::Construction => construction(rng),
-        Style::Office => office(rng),
-        Style::Source => source(rng),
+        Style::Garage => garage(rng, as_built),
+        Style::Construction => construction(rng, as_built),
+        Style::Office => office(rng, as_built),
+        Style::Source => source(rng, as_built),
     }
 }
 
@@ -570,7 +631,7 @@ fn add_partition(b: &mut Builder, area: Rect) {
         let y = b.rng.random_range(area[1]..area[3]);
         let yaw = b.rng.random_range(0.0..std::f64::consts::TAU);
         let object = partition(b, [x, y], yaw);
-        if b.try_place(object, true) {
+        if b.try_place(object, Placed::Partition) {
             return;
         }
     }
@@ -581,9 +642,9 @@ fn dimension(rng: &mut ChaCha8Rng, nominal_m: f64, spread: f64) -> f64 {
     (nominal_m * rng.random_range(1.0 - spread..1.0 + spread) * 2.0).round() / 2.0
 }
 
-fn garage(mut rng: ChaCha8Rng) -> Building {
+fn garage(mut rng: ChaCha8Rng, as_built: Option<AsBuilt>) -> Building {
     let (w, d, h) = (dimension(&mut rng, 30.0, 0.12), dimension(&mut rng, 20.0, 0.1), 2.8);
-    let mut b = Builder::new(Style::Garage, rng, [w, d], h);
+    let mut b = Builder::new(Style::Garage, rng, [w, d], h, as_built);
     // Pillars on two rows; the drive lanes between rows stay clear.
     let rows = [d / 3.0, 2.0 * d / 3.0];
     for y in rows {
@@ -610,7 +671,7 @@ fn garage(mut rng: ChaCha8Rng) -> Building {
                 let jitter = [b.rng.random_range(-0.15..0.15), b.rng.random_range(-0.2..0.2)];
                 let yaw = yaw + b.rng.random_range(-0.05..0.05);
                 let object = car(&mut b, [x + jitter[0], y + jitter[1]], yaw);
-                b.try_place(object, false);
+                b.try_place(object, Placed::Clutter);
             }
             x += 2.6;
         }
@@ -619,13 +680,14 @@ fn garage(mut rng: ChaCha8Rng) -> Building {
     b.scatter(interior, 3, 200, person);
     b.scatter(interior, 3, 200, barrel);
     add_partition(&mut b, interior);
+    as_built::finish_as_built(&mut b, interior);
     let spacing = b.palette.lighting.lamp_spacing_m;
     b.finish(Style::Garage, [0.0, 0.0], [w, d], spacing)
 }
 
-fn construction(mut rng: ChaCha8Rng) -> Building {
+fn construction(mut rng: ChaCha8Rng, as_built: Option<AsBuilt>) -> Building {
     let (w, d, h) = (dimension(&mut rng, 22.0, 0.1), dimension(&mut rng, 16.0, 0.1), 3.0);
-    let mut b = Builder::new(Style::Construction, rng, [w, d], h);
+    let mut b = Builder::new(Style::Construction, rng, [w, d], h, as_built);
     // A 3 x 2 grid of rooms with wide openings.
     let xs = [w / 3.0, 2.0 * w / 3.0];
     for x in xs {
@@ -648,13 +710,14 @@ fn construction(mut rng: ChaCha8Rng) -> Building {
     b.scatter(interior, 8, 300, barrel);
     b.scatter(interior, 6, 300, person);
     b.scatter(interior, 4, 300, cabinet);
+    as_built::finish_as_built(&mut b, interior);
     let spacing = b.palette.lighting.lamp_spacing_m;
     b.finish(Style::Construction, [0.0, 0.0], [w, d], spacing)
 }
 
-fn office(mut rng: ChaCha8Rng) -> Building {
+fn office(mut rng: ChaCha8Rng, as_built: Option<AsBuilt>) -> Building {
     let (w, d, h) = (dimension(&mut rng, 24.0, 0.1), 14.0, 2.7);
-    let mut b = Builder::new(Style::Office, rng, [w, d], h);
+    let mut b = Builder::new(Style::Office, rng, [w, d], h, as_built);
     let (corridor_lo, corridor_hi) = (6.0, 8.0);
     let rooms = (w / 4.0).round() as usize;
     let room_w = w / rooms as f64;
@@ -690,13 +753,14 @@ fn office(mut rng: ChaCha8Rng) -> Building {
     b.scatter(corridor, 4, 100, cabinet);
     b.scatter(corridor, 3, 100, person);
     add_partition(&mut b, [0.5, 0.5, w - 0.5, corridor_lo - 0.5]);
+    as_built::finish_as_built(&mut b, [0.5, 0.5, w - 0.5, d - 0.5]);
     let spacing = b.palette.lighting.lamp_spacing_m;
     b.finish(Style::Office, [0.0, 0.0], [w, d], spacing)
 }
 
-fn source(rng: ChaCha8Rng) -> Building {
+fn source(rng: ChaCha8Rng, as_built: Option<AsBuilt>) -> Building {
     let (w, d, h) = (16.0, 12.0, 2.6);
-    let mut b = Builder::new(Style::Source, rng, [w, d], h);
+    let mut b = Builder::new(Style::Source, rng, [w, d], h, as_built);
     let (cols, rows) = (4usize, 3usize);
     let (room_w, room_d) = (w / cols as f64, d / rows as f64);
     // Every wall between two rooms has a door, so the whole flat is connected.
@@ -735,6 +799,7 @@ fn source(rng: ChaCha8Rng) -> Building {
             }
         }
     }
+    as_built::finish_as_built(&mut b, [0.5, 0.5, w - 0.5, d - 0.5]);
     let spacing = b.palette.lighting.lamp_spacing_m;
     b.finish(Style::Source, [0.0, 0.0], [w, d], spacing)
 }

@@ -11,13 +11,16 @@
 //! networking.
 
 pub mod building;
+pub mod realism;
 pub mod record;
 pub mod render;
 pub mod rig;
+pub mod sensor_effects;
 pub mod shapes;
 pub mod style;
 pub mod texture;
 pub mod trajectory;
 
+pub use realism::{Effects, Realism};
 pub use record::{SimConfig, SimError, SourceFloorplan, TrajectoryInfo, WorldInfo, simulate};
 pub use style::Style;

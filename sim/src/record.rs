@@ -1,7 +1,10 @@
 //! Writes a simulated building to disk: the floorplan, world.json and one ROS 2 bag per drive.
 
-use crate::building::{Building, PlanError, ROBOT_HEIGHT_M, ROBOT_RADIUS_M, from_floorplan, generate};
-use crate::render::{LidarPoint, Scene};
+use crate::building::{
+    AsBuilt, Building, PlanError, ROBOT_HEIGHT_M, ROBOT_RADIUS_M, from_floorplan, generate_as_built,
+};
+use crate::realism::{Effects, Realism};
+use crate::render::{LidarPoint, Scene, Sweep, Walker};
 use crate::rig::{CameraMount, LidarConfig, default_cameras};
 use crate::style::Style;
 use crate::trajectory::{DriveConfig, FreeSpace, drive};
@@ -35,6 +38,14 @@ pub struct SimConfig {
     /// style's clutter and drive through, instead of generating a building.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub floorplan: Option<PathBuf>,
+    /// How far the world departs from the ideal (worlds written before there were levels are
+    /// `easy`).
+    #[serde(default = "Realism::of_old_worlds")]
+    pub realism: Realism,
+    /// Knobs to use instead of the level's (see [`Realism::effects`]); world.json records the
+    /// knobs used either way.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub effects: Option<Effects>,
 }
 
 impl Default for SimConfig {
@@ -51,6 +62,8 @@ impl Default for SimConfig {
             speed_mps: 1.0,
             lidar_height_m: 1.0,
             floorplan: None,
+            realism: Realism::Paper,
+            effects: None,
         }
     }
 }
@@ -103,7 +116,12 @@ impl SimConfig {
         if !(self.lidar_height_m > 0.0 && self.lidar_height_m < 5.0) {
             return bad("LiDAR height must be in (0, 5) m");
         }
-        Ok(())
+        self.effects().validate().map_err(|e| SimError::Invalid(format!("realism effect {e}")))
+    }
+
+    /// The realism knobs in force: the given ones, else the level's.
+    pub fn effects(&self) -> Effects {
+        self.effects.clone().unwrap_or_else(|| self.realism.effects())
     }
 
     pub fn cameras(&self) -> Vec<CameraMount> {
@@ -148,6 +166,12 @@ pub struct WorldInfo {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub source_floorplan: Option<SourceFloorplan>,
     pub building: crate::building::BuildingStats,
+    /// The realism knobs the world was made with (all off in `easy` worlds).
+    #[serde(default)]
+    pub effects: Effects,
+    /// People walking through each drive.
+    #[serde(default)]
+    pub walkers: usize,
     pub cameras: Vec<CameraMount>,
     pub topics: Topics,
     pub trajectories: Vec<TrajectoryInfo>,
@@ -186,10 +210,11 @@ fn header(stamp_ns: u64, frame_id: &str) -> Header {
 }
 
 /// x, y, z, intensity (float32), ring (uint16) and the ground-truth label (uint8) per point:
-/// an extra field real bags lack, which readers that do not know it skip.
-fn point_cloud(stamp_ns: u64, points: &[LidarPoint]) -> PointCloud2 {
-    const STEP: u32 = 20;
-    let mut data = Vec::with_capacity(points.len() * STEP as usize);
+/// an extra field real bags lack, which readers that do not know it skip. A moving sweep adds
+/// each point's `time` (float32 seconds after the stamp), as the Velodyne driver does.
+fn point_cloud(stamp_ns: u64, points: &[LidarPoint], with_time: bool) -> PointCloud2 {
+    let step: u32 = if with_time { 24 } else { 20 };
+    let mut data = Vec::with_capacity(points.len() * step as usize);
     for p in points {
         for v in p.p_lidar {
             data.extend_from_slice(&v.to_le_bytes());
@@ -198,23 +223,30 @@ fn point_cloud(stamp_ns: u64, points: &[LidarPoint]) -> PointCloud2 {
         data.extend_from_slice(&p.ring.to_le_bytes());
         data.push(p.label);
         data.push(0);
+        if with_time {
+            data.extend_from_slice(&p.time_s.to_le_bytes());
+        }
     }
     let field = |name: &str, offset, datatype| PointField { name: name.into(), offset, datatype, count: 1 };
+    let mut fields = vec![
+        field("x", 0, PointField::FLOAT32),
+        field("y", 4, PointField::FLOAT32),
+        field("z", 8, PointField::FLOAT32),
+        field("intensity", 12, PointField::FLOAT32),
+        field("ring", 16, PointField::UINT16),
+        field("gt_label", 18, PointField::UINT8),
+    ];
+    if with_time {
+        fields.push(field("time", 20, PointField::FLOAT32));
+    }
     PointCloud2 {
         header: header(stamp_ns, "lidar"),
         height: 1,
         width: points.len() as u32,
-        fields: vec![
-            field("x", 0, PointField::FLOAT32),
-            field("y", 4, PointField::FLOAT32),
-            field("z", 8, PointField::FLOAT32),
-            field("intensity", 12, PointField::FLOAT32),
-            field("ring", 16, PointField::UINT16),
-            field("gt_label", 18, PointField::UINT8),
-        ],
+        fields,
         is_bigendian: false,
-        point_step: STEP,
-        row_step: STEP * points.len() as u32,
+        point_step: step,
+        row_step: step * points.len() as u32,
         data,
         is_dense: true,
     }
@@ -270,9 +302,12 @@ pub fn simulate(
     let floorplan_path = out_dir.join("floorplan.ply");
     std::fs::write(&floorplan_path, &plan_ply).map_err(io(&floorplan_path))?;
     let scene = Scene::new(&building)?;
+    let effects = config.effects();
+    // The rig as calibrated (written to /tf_static) and as mounted (what the images show).
     let cameras = config.cameras();
+    let mounted = crate::sensor_effects::mounted_cameras(&cameras, &effects.calibration, config.seed);
     let rays: Vec<Vec<nalgebra::Vector3<f64>>> =
-        cameras.iter().map(|m| crate::render::camera_rays(&m.camera)).collect();
+        mounted.iter().map(|m| crate::render::camera_rays(&m.camera)).collect();
     let no_free_space = || match &config.floorplan {
         Some(path) => SimError::Floorplan {
             path: path.clone(),
@@ -291,9 +326,11 @@ pub fn simulate(
         speed_mps: config.speed_mps,
         lidar_height_m: building.floor_m + config.lidar_height_m.min(ROBOT_HEIGHT_M),
         min_goal_distance_m: 4.0,
+        smooth_speed: effects.smooth_driving,
     };
     let total = config.trajectories * config.frames;
     let mut done = 0;
+    let mut walker_count = 0;
     let mut trajectories = Vec::new();
     let (mut foreground, mut labelled) = (0u64, 0u64);
     let mut rgb_sum = [0f64; 3];
@@ -301,22 +338,57 @@ pub fn simulate(
     for t in 0..config.trajectories {
         let mut rng = ChaCha8Rng::seed_from_u64(config.seed.wrapping_mul(1000).wrapping_add(t as u64 + 1));
         let poses = drive(&space, &drive_config, &mut rng).ok_or_else(no_free_space)?;
+        let walkers = crate::sensor_effects::walkers_for_drive(
+            &space,
+            &effects.people,
+            &building,
+            &drive_config,
+            crate::realism::stream_seed(config.seed ^ t as u64, "walkers"),
+        );
+        walker_count = walker_count.max(walkers.len());
+        let mut camera_effects =
+            crate::sensor_effects::CameraDrift::new(&effects.camera, cameras.len(), config.seed, t as u64);
         let name = format!("drive-{t}");
         let bag_dir = out_dir.join(&name);
         remove_previous_bag(&bag_dir)?;
         let mut bag = BagWriter::create(&bag_dir)?;
         bag.write("/tf_static", START_NS, &tf_static(START_NS, &cameras))?;
+        let offset_ms = config.camera_offset_ms + effects.calibration.camera_time_offset_ms;
         for (k, map_from_lidar) in poses.iter().enumerate() {
             let stamp_ns = START_NS + (k as f64 * scan_period_secs * 1e9) as u64;
-            let image_stamp_ns = (stamp_ns as i64 + (config.camera_offset_ms * 1e6) as i64) as u64;
+            let image_stamp_ns = (stamp_ns as i64 + (offset_ms * 1e6) as i64) as u64;
             let frame_seed = crate::texture::hash64(config.seed ^ ((t as u64) << 32) ^ k as u64);
             bag.write("/ground_truth/pose", stamp_ns, &PoseStamped::new(stamp_ns, "map", map_from_lidar))?;
-            let points = scene.scan(&config.lidar, map_from_lidar, frame_seed);
-            bag.write("/lidar/points", stamp_ns, &point_cloud(stamp_ns, &points))?;
-            for (c, mount) in cameras.iter().enumerate() {
+            let people: Vec<Walker> = walkers.iter().filter_map(|w| w.at(k)).collect();
+            // Where the LiDAR is when the sweep ends: at the next scan's pose.
+            let sweep_end = effects.lidar.sweep_distortion.then(|| match poses.get(k + 1) {
+                Some(next) => *next,
+                None if k > 0 => map_from_lidar * (poses[k - 1].inverse() * map_from_lidar),
+                None => *map_from_lidar,
+            });
+            let sweep = Sweep {
+                map_from_lidar_start: *map_from_lidar,
+                map_from_lidar_end: sweep_end,
+                effects: &effects.lidar,
+                glass: &effects.glass,
+                walkers: &people,
+            };
+            let points = scene.sweep(&config.lidar, &sweep, frame_seed);
+            let cloud = point_cloud(stamp_ns, &points, effects.lidar.sweep_distortion);
+            bag.write("/lidar/points", stamp_ns, &cloud)?;
+            let turn_rad_per_s = poses
+                .get(k + 1)
+                .map_or(0.0, |next| (map_from_lidar.rotation.inverse() * next.rotation).angle() / scan_period_secs);
+            for (c, mount) in mounted.iter().enumerate() {
                 let map_from_camera = planloc_protocol::compose(map_from_lidar, &mount.lidar_from_camera());
-                let image =
-                    scene.render_rays(&mount.camera, &rays[c], &map_from_camera, frame_seed.wrapping_add(c as u64 + 1));
+                let frame = camera_effects.frame(c, turn_rad_per_s * mount.camera.fx, &people);
+                let image = scene.render_rays(
+                    &mount.camera,
+                    &rays[c],
+                    &map_from_camera,
+                    frame_seed.wrapping_add(c as u64 + 1),
+                    &frame,
+                );
                 for label in image.labels.labels() {
                     if *label != planloc_protocol::LabelMask::IGNORE {
                         labelled += 1;
@@ -365,6 +437,8 @@ pub fn simulate(
         floorplan_id: FloorplanId::from_mesh_bytes(&plan_ply),
         source_floorplan,
         building: building.stats.clone(),
+        effects,
+        walkers: walker_count,
         cameras,
         topics: Topics::default(),
         trajectories,
@@ -401,7 +475,14 @@ pub fn building_for(config: &SimConfig) -> Result<Building, SimError> {
 /// The building of a config, and for `--floorplan` where its plan came from.
 fn load_building(config: &SimConfig) -> Result<(Building, Option<SourceFloorplan>), SimError> {
     let rng = ChaCha8Rng::seed_from_u64(config.seed);
-    let Some(path) = &config.floorplan else { return Ok((generate(config.style, rng), None)) };
+    let Some(path) = &config.floorplan else {
+        let effects = config.effects();
+        let as_built = (!effects.is_easy()).then(|| {
+            let stream = ChaCha8Rng::seed_from_u64(crate::realism::stream_seed(config.seed, "structure"));
+            AsBuilt::new(effects.structure.clone(), effects.glass.clone(), effects.camera.detailed_textures, stream)
+        });
+        return Ok((generate_as_built(config.style, rng, as_built), None));
+    };
     let format = planloc_mesh::MeshFormat::from_path(path).ok_or_else(|| planloc_mesh::MeshError::UnknownFormat {
         path: path.clone(),
         extension: path.extension().map(|e| e.to_string_lossy().into_owned()).unwrap_or_default(),

@@ -62,17 +62,35 @@ pub enum Texture {
     Wood { rings_per_m: f32 },
 }
 
+/// How light and LiDAR beams meet a surface.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Optics {
+    /// Everything stops at the surface.
+    #[default]
+    Opaque,
+    /// The camera sees through (faintly tinted); a beam returns only near normal incidence.
+    Glass,
+    /// The camera and the beam are reflected.
+    Mirror,
+}
+
 /// How a surface looks: linear RGB albedo in 0..1, a texture and a LiDAR reflectivity.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Material {
     pub rgb: [f32; 3],
     pub texture: Texture,
     pub reflectivity: f32,
+    #[serde(default)]
+    pub optics: Optics,
+    /// Posters and stains over the texture, 0 (none) to 1 (realism's detailed textures).
+    #[serde(default)]
+    pub detail: f32,
 }
 
 impl Material {
     pub const fn new(rgb: [f32; 3], texture: Texture) -> Material {
-        Material { rgb, texture, reflectivity: 0.5 }
+        Material { rgb, texture, reflectivity: 0.5, optics: Optics::Opaque, detail: 0.0 }
     }
 }
 

@@ -60,8 +60,34 @@ fn scaled(p: &Point3<f64>, s: f64) -> [f64; 3] {
     [p.x * s, p.y * s, p.z * s]
 }
 
-/// Surface colour (linear RGB, 0..1) of a material at a point with the given normal.
+/// Surface colour (linear RGB, 0..1) of a material at a point with the given normal, with the
+/// material's posters and stains over it.
 pub fn albedo(material: &Material, p: &Point3<f64>, normal: &Vector3<f64>) -> [f64; 3] {
+    let colour = texture_albedo(material, p, normal);
+    if material.detail > 0.0 { with_detail(colour, material.detail as f64, p, normal) } else { colour }
+}
+
+/// Posters on vertical faces (one in some 2.5 m cells, 1.1 to 1.9 m up) and grime stains:
+/// colour that belongs to structure as much as to clutter.
+fn with_detail(colour: [f64; 3], detail: f64, p: &Point3<f64>, normal: &Vector3<f64>) -> [f64; 3] {
+    if normal.z.abs() < 0.3 {
+        let along = if normal.x.abs() > normal.y.abs() { p.y } else { p.x };
+        let cell = (along / 2.5).floor();
+        let h = hash64((cell as i64 as u64).wrapping_mul(0x9E37_79B9) ^ ((normal.x.abs() > normal.y.abs()) as u64));
+        let within = (along / 2.5 - cell) * 2.5;
+        let (start, width) = (0.4 + 0.8 * unit(h), 0.5 + 0.4 * unit(hash64(h)));
+        if unit(hash64(h ^ 1)) < 0.4 * detail && within > start && within < start + width && p.z > 1.1 && p.z < 1.9 {
+            let hue = [unit(hash64(h ^ 2)), unit(hash64(h ^ 3)), unit(hash64(h ^ 4))];
+            let band = ((p.z * 9.0 + along * 3.0).sin() > 0.3) as u8 as f64;
+            return hue.map(|c| (0.1 + 0.8 * c) * (0.75 + 0.25 * band));
+        }
+    }
+    let stain = value_noise(scaled(p, 1.3)) * 0.7 + value_noise(scaled(p, 7.0)) * 0.3;
+    let grime = 1.0 - 0.45 * detail * (stain - 0.45).max(0.0);
+    colour.map(|c| (c * grime).clamp(0.0, 1.0))
+}
+
+fn texture_albedo(material: &Material, p: &Point3<f64>, normal: &Vector3<f64>) -> [f64; 3] {
     let base = material.rgb.map(f64::from);
     let shade = |k: f64| base.map(|c| (c * k).clamp(0.0, 1.0));
     match material.texture {

@@ -423,6 +423,10 @@ pub struct DriveConfig {
     pub lidar_height_m: f64,
     /// Goals are at least this far apart.
     pub min_goal_distance_m: f64,
+    /// The speed wanders smoothly and turns start and end gradually (a real robot's inertia),
+    /// instead of the speed jumping by up to 15 % from one scan to the next and the turn rate
+    /// from nothing to its most (the drives of `easy` worlds).
+    pub smooth_speed: bool,
 }
 
 /// `map_from_lidar` at every scan of one drive through free space.
@@ -449,6 +453,9 @@ pub fn drive(space: &FreeSpace, config: &DriveConfig, rng: &mut ChaCha8Rng) -> O
             waypoints.push(*p);
         }
         current = goal;
+    }
+    if config.smooth_speed {
+        return smooth_drive(&waypoints, config, rng);
     }
     // Sample the polyline every step (with a little speed variation).
     let mut positions = Vec::with_capacity(config.frames);
@@ -488,17 +495,62 @@ pub fn drive(space: &FreeSpace, config: &DriveConfig, rng: &mut ChaCha8Rng) -> O
             }
         };
         yaw = Some(new_yaw);
-        // A wheeled robot rocks a little: about a degree of roll and pitch, a centimetre of bounce.
-        let s = k as f64 * config.scan_period_secs;
-        let roll = 0.015 * (1.7 * s).sin() + 0.004 * rng.random_range(-1.0..1.0);
-        let pitch = 0.015 * (1.3 * s + 0.5).sin() + 0.004 * rng.random_range(-1.0..1.0);
-        let z = config.lidar_height_m + 0.01 * (2.1 * s).sin();
-        poses.push(Isometry3::from_parts(
-            Translation3::new(p.x, p.y, z),
-            UnitQuaternion::from_euler_angles(roll, pitch, new_yaw),
-        ));
+        poses.push(rocking_pose(p, new_yaw, k, config, rng));
     }
     (poses.len() == config.frames).then_some(poses)
+}
+
+/// The pose of a wheeled robot that rocks a little: about a degree of roll and pitch, a
+/// centimetre of bounce.
+fn rocking_pose(p: &Point2<f64>, yaw: f64, k: usize, config: &DriveConfig, rng: &mut ChaCha8Rng) -> Isometry3<f64> {
+    let s = k as f64 * config.scan_period_secs;
+    let roll = 0.015 * (1.7 * s).sin() + 0.004 * rng.random_range(-1.0..1.0);
+    let pitch = 0.015 * (1.3 * s + 0.5).sin() + 0.004 * rng.random_range(-1.0..1.0);
+    let z = config.lidar_height_m + 0.01 * (2.1 * s).sin();
+    Isometry3::from_parts(Translation3::new(p.x, p.y, z), UnitQuaternion::from_euler_angles(roll, pitch, yaw))
+}
+
+/// A drive along `waypoints` as a wheeled robot makes it: the speed wanders slowly, turns
+/// start and end gradually (at most 1.5 rad/s, changing by at most 3 rad/s²) and the robot
+/// slows down while its heading is off the path, instead of sliding sideways.
+fn smooth_drive(waypoints: &[Point2<f64>], config: &DriveConfig, rng: &mut ChaCha8Rng) -> Option<Vec<Isometry3<f64>>> {
+    let mut cumulative = vec![0.0];
+    for w in waypoints.windows(2) {
+        cumulative.push(cumulative.last().expect("invariant: starts with 0") + (w[1] - w[0]).norm());
+    }
+    let total_m = *cumulative.last().expect("invariant: starts with 0");
+    let point_at = |s: f64| -> Point2<f64> {
+        let i = cumulative.partition_point(|&c| c <= s).clamp(1, waypoints.len().max(2) - 1);
+        let (a, b) = (waypoints[i - 1], waypoints[(i).min(waypoints.len() - 1)]);
+        let len = cumulative[i.min(cumulative.len() - 1)] - cumulative[i - 1];
+        if len < 1e-9 { a } else { a + (b - a) * ((s - cumulative[i - 1]) / len).clamp(0.0, 1.0) }
+    };
+    let dt = config.scan_period_secs;
+    let step_m = config.speed_mps * dt;
+    let look_ahead_m = 3.0 * step_m;
+    let (max_turn, max_turn_change) = (1.5 * dt, 3.0 * dt * dt);
+    let heading_to = |from: &Point2<f64>, s: f64, fallback: f64| {
+        let ahead = point_at((s + look_ahead_m).min(total_m));
+        if (ahead - from).norm() > 1e-3 { (ahead.y - from.y).atan2(ahead.x - from.x) } else { fallback }
+    };
+    let (mut s, mut speed_factor, mut turn): (f64, f64, f64) = (0.0, 1.0, 0.0);
+    let mut yaw = heading_to(&point_at(0.0), 0.0, 0.0);
+    let mut poses = Vec::with_capacity(config.frames);
+    for k in 0..config.frames {
+        let p = point_at(s);
+        poses.push(rocking_pose(&p, yaw, k, config, rng));
+        let off = heading_to(&p, s, yaw) - yaw;
+        let off = (off + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+        // Close the heading gap in about three scans, within the turn rate and its change.
+        turn += ((off / 3.0).clamp(-max_turn, max_turn) - turn).clamp(-max_turn_change, max_turn_change);
+        yaw += turn;
+        speed_factor = (speed_factor + (rng.random_range(0.85..1.15) - 1.0) * 0.15).clamp(0.85, 1.15);
+        s += step_m * speed_factor * off.cos().max(0.15);
+        if s > total_m {
+            return None;
+        }
+    }
+    Some(poses)
 }
 
 #[cfg(test)]
@@ -525,6 +577,7 @@ mod tests {
             speed_mps: 1.0,
             lidar_height_m: 1.0,
             min_goal_distance_m: 3.0,
+            smooth_speed: false,
         };
         let poses = drive(&space, &config, &mut ChaCha8Rng::seed_from_u64(4)).expect("a drive");
         assert_eq!(poses.len(), 200);

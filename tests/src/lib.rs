@@ -39,6 +39,7 @@ pub fn simulate_small(style: planloc_sim::Style, seed: u64, frames: usize, out_d
         frames,
         image_height: 48,
         image_width: 64,
+        realism: planloc_sim::Realism::Easy,
         ..planloc_sim::SimConfig::default()
     };
     config.lidar.steps_per_revolution = 360;

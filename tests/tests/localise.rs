@@ -11,8 +11,16 @@ use std::path::Path;
 
 /// A recording at test size: 16x1024 LiDAR as the real sensor, small images.
 fn record(style: Style, seed: u64, frames: usize, dir: &Path) {
-    let config =
-        SimConfig { style, seed, trajectories: 1, frames, image_height: 72, image_width: 96, ..SimConfig::default() };
+    let config = SimConfig {
+        style,
+        seed,
+        trajectories: 1,
+        frames,
+        image_height: 72,
+        image_width: 96,
+        realism: planloc_sim::Realism::Easy,
+        ..SimConfig::default()
+    };
     planloc_sim::simulate(&config, dir, &|_, _| {}).expect("simulate");
 }
 
@@ -67,6 +75,7 @@ fn the_height_holds_in_a_cluttered_garage_seen_by_a_sparse_lidar() {
         frames: 6,
         image_height: 48,
         image_width: 64,
+        realism: planloc_sim::Realism::Easy,
         ..SimConfig::default()
     };
     config.lidar.steps_per_revolution = 360;
@@ -225,4 +234,48 @@ fn cameras_are_placed_through_a_tf_tree_of_several_hops_and_a_broken_tree_is_nam
     let (camera, reason) = &sensors.layout.missing_cameras[0];
     assert_eq!(camera, "cam1");
     assert!(reason.contains("\"lidar\"") && reason.contains("cam1_optical"), "{reason}");
+}
+
+/// A 2 m/s drive with the LiDAR's motion during each sweep (and nothing else of `paper`): the
+/// last points of a sweep are 40 cm from where the first were measured. Deskewing with the
+/// motion between the last poses must bring the error down.
+#[test]
+fn deskewing_lowers_the_error_of_a_fast_drive() {
+    let dir = tempfile::tempdir().unwrap();
+    let effects = planloc_sim::Effects {
+        smooth_driving: true,
+        lidar: planloc_sim::realism::LidarEffects { sweep_distortion: true, ..Default::default() },
+        ..Default::default()
+    };
+    let mut config = SimConfig {
+        style: Style::Office,
+        seed: 3,
+        trajectories: 1,
+        frames: 80,
+        image_height: 24,
+        image_width: 32,
+        speed_mps: 2.0,
+        effects: Some(effects),
+        ..SimConfig::default()
+    };
+    config.lidar.steps_per_revolution = 512;
+    planloc_sim::simulate(&config, dir.path(), &|_, _| {}).expect("simulate");
+    let plan = Floorplan::load(&dir.path().join("floorplan.ply")).unwrap();
+    let median_mm = |deskew: bool| {
+        let mut topics = SensorTopics::default();
+        topics.lidar.deskew = deskew;
+        let sensors = BagSensors::open(&dir.path().join("drive-0"), &topics).unwrap();
+        let options = LocaliseOptions {
+            icp: IcpConfig::default(),
+            tracking: TrackingConfig::default(),
+            segmentation: Segmentation::GroundTruth,
+            initial: InitialPose::GroundTruth,
+        };
+        let report = localise_bag(&plan, &sensors, &options, |_| {}).unwrap();
+        let error = report.tracking.xy_error_mm.unwrap();
+        eprintln!("deskew {deskew}: x-y error {error:?}");
+        error.median
+    };
+    let (skewed, deskewed) = (median_mm(false), median_mm(true));
+    assert!(deskewed < 0.6 * skewed, "median x-y error {deskewed:.1} mm deskewed, {skewed:.1} mm not");
 }

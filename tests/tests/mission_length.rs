@@ -21,8 +21,16 @@ use std::path::Path;
 
 /// A recording at test size: a 16x512 LiDAR, 48x64 images.
 fn record(style: Style, seed: u64, trajectories: usize, frames: usize, dir: &Path) {
-    let mut config =
-        SimConfig { style, seed, trajectories, frames, image_height: 48, image_width: 64, ..SimConfig::default() };
+    let mut config = SimConfig {
+        style,
+        seed,
+        trajectories,
+        frames,
+        image_height: 48,
+        image_width: 64,
+        realism: planloc_sim::Realism::Easy,
+        ..SimConfig::default()
+    };
     config.lidar.steps_per_revolution = 512;
     planloc_sim::simulate(&config, dir, &|_, _| {}).expect("simulate");
 }
@@ -295,6 +303,7 @@ fn in_a_featureless_corridor_the_weak_direction_is_reported_not_hidden() {
         image_height: 48,
         image_width: 64,
         floorplan: Some(plan_path.clone()),
+        realism: planloc_sim::Realism::Easy,
         ..SimConfig::default()
     };
     config.lidar.steps_per_revolution = 512;

@@ -31,6 +31,7 @@ fn simulate(style: Style, seed: u64, trajectories: usize, frames: usize, dir: &s
         frames,
         image_height: HEIGHT as u32,
         image_width: WIDTH as u32,
+        realism: planloc_sim::Realism::Easy,
         ..planloc_sim::SimConfig::default()
     };
     config.lidar.steps_per_revolution = 90;

@@ -17,6 +17,7 @@ fn record(style: Style, seed: u64, dir: &Path) {
         frames: 30,
         image_height: 120,
         image_width: 160,
+        realism: planloc_sim::Realism::Easy,
         ..SimConfig::default()
     };
     planloc_sim::simulate(&config, dir, &|_, _| {}).expect("simulate");
@@ -49,4 +50,27 @@ fn with_ground_truth_poses_pseudolabels_agree_with_the_truth_and_cover_the_lidar
         assert!(miou >= min_miou, "{style}: pseudolabel mIoU {miou:.3} over labelled pixels");
         assert!(coverage >= 0.4, "{style}: {coverage:.3} of the field of view labelled");
     }
+}
+
+#[test]
+fn pseudolabels_in_a_paper_world_are_worse_than_in_an_easy_one_and_better_than_chance() {
+    let miou = |realism| {
+        let dir = tempfile::tempdir().unwrap();
+        let config = SimConfig {
+            style: Style::Office,
+            seed: 11,
+            trajectories: 1,
+            frames: 30,
+            image_height: 96,
+            image_width: 128,
+            realism,
+            ..SimConfig::default()
+        };
+        planloc_sim::simulate(&config, dir.path(), &|_, _| {}).expect("simulate");
+        pseudolabel(dir.path(), &PseudolabelConfig::default()).pseudolabel_miou.unwrap()
+    };
+    let (easy, paper) = (miou(planloc_sim::Realism::Easy), miou(planloc_sim::Realism::Paper));
+    // Two classes: labels at random score about a third.
+    assert!(paper < easy - 0.1, "paper {paper:.3}, easy {easy:.3}");
+    assert!(paper > 0.4, "paper {paper:.3}");
 }

@@ -106,6 +106,7 @@ fn a_real_robots_bag_layout_localises_and_labels_as_the_sims_own_bag() {
         frames: 45,
         image_height: 120,
         image_width: 160,
+        realism: planloc_sim::Realism::Easy,
         ..SimConfig::default()
     };
     config.lidar.steps_per_revolution = 512;

@@ -500,6 +500,7 @@ mod tests {
             image_height: 24,
             image_width: 32,
             floorplan: Some(floorplan.to_path_buf()),
+            realism: crate::Realism::Easy,
             ..SimConfig::default()
         };
         config.lidar.rings = 8;
