@@ -235,6 +235,9 @@ pub struct PseudolabelConfig {
     pub max_depth_spread_m: f64,
     /// Label every n-th frame (the paper labels every 3rd).
     pub every_nth_frame: usize,
+    /// Each superpixel takes the majority of its points' labels (the paper's SLIC voting).
+    /// Off, each point labels only the pixel it projects to: the ablation of the paper's Table 3.
+    pub superpixel_voting: bool,
 }
 
 impl Default for PseudolabelConfig {
@@ -246,6 +249,7 @@ impl Default for PseudolabelConfig {
             smoothing_sigma_px: 0.2,
             max_depth_spread_m: 0.5,
             every_nth_frame: 3,
+            superpixel_voting: true,
         }
     }
 }

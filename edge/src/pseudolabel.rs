@@ -135,7 +135,22 @@ pub fn pseudolabel_frame(
         || -> Vec<Option<Result<Superpixels, SlicError>>> {
             images
                 .par_iter()
-                .map(|image| image.map(|i| slic(i.rgb, i.width as usize, i.height as usize, &params)))
+                .map(|image| {
+                    image.map(|i| {
+                        let (width, height) = (i.width as usize, i.height as usize);
+                        if config.superpixel_voting {
+                            slic(i.rgb, width, height, &params)
+                        } else {
+                            // Without voting every pixel is a superpixel of its own.
+                            Ok(Superpixels {
+                                width,
+                                height,
+                                labels: (0..(width * height) as u32).collect(),
+                                count: width * height,
+                            })
+                        }
+                    })
+                })
                 .collect()
         },
         || {

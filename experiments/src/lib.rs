@@ -1,7 +1,8 @@
 //! The paper's experiments, as library code the `planloc` command line calls: [`demo`] is the
 //! whole loop on one machine (`planloc demo`: two buildings, a cloud and two robots, learning
 //! between two missions, with its [`plot`]), [`online`] learning while a robot drives
-//! (`planloc online`), and [`sequence`] the continual-learning
+//! (`planloc online`), [`paper`] the paper's tables over seeds in realistic worlds (`planloc
+//! paper`), and [`sequence`] the continual-learning
 //! experiment over buildings (`planloc train --sequence`, the paper's forgetting table). Start
 //! reading at [`demo::run`] and [`sequence::run`].
 //!
@@ -11,6 +12,7 @@
 
 pub mod demo;
 pub mod online;
+pub mod paper;
 pub mod plot;
 pub mod sequence;
 

@@ -269,6 +269,89 @@ pub fn write_plot(path: &Path, labels: &[String], first: &[MissionReport], secon
     image.save(path).with_context(|| format!("writing the plot {}", path.display()))
 }
 
+/// A bar chart of groups (e.g. buildings) with one bar per series (e.g. method): each bar
+/// the mean over its values (seeds), a whisker of one standard deviation and the values as
+/// dots. A group without values shows "n/a".
+pub fn write_bars(
+    path: &Path,
+    title: &str,
+    (x_desc, y_desc): (&str, &str),
+    groups: &[String],
+    series: &[(String, Vec<Vec<f64>>)],
+) -> Result<()> {
+    const BARS_WIDTH: u32 = 900;
+    register_font()?;
+    let mut buffer = vec![255u8; (BARS_WIDTH * HEIGHT * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buffer, (BARS_WIDTH, HEIGHT)).into_drawing_area();
+        let (chart_area, legend_area) = root.split_vertically(HEIGHT - LEGEND_HEIGHT);
+        let finite = |v: &&f64| v.is_finite();
+        let highest = series.iter().flat_map(|(_, g)| g.iter().flatten()).filter(finite).fold(0f64, |m, v| m.max(*v));
+        let top = if highest > 0.0 { highest * 1.15 } else { 1.0 };
+        // Ten units a group: its bars share 1..9, its name at 5.
+        let slots = groups.len().max(1) as i32;
+        let centres: Vec<i32> = (0..slots).map(|g| 10 * g + 5).collect();
+        let mut chart = drawing(
+            ChartBuilder::on(&chart_area)
+                .caption(title, (FAMILY, 22))
+                .margin(MARGIN)
+                .x_label_area_size(X_LABEL_AREA)
+                .y_label_area_size(Y_LABEL_AREA)
+                .build_cartesian_2d((0..10 * slots).with_key_points(centres), 0f64..top),
+        )?;
+        let name_of = |v: &i32| groups.get((v / 10).max(0) as usize).cloned().unwrap_or_default();
+        drawing(
+            chart
+                .configure_mesh()
+                .disable_x_mesh()
+                .y_desc(y_desc)
+                .x_desc(x_desc)
+                .y_labels(6)
+                .x_label_formatter(&name_of)
+                .label_style((FAMILY, 14))
+                .axis_desc_style((FAMILY, 15))
+                .bold_line_style(GRID)
+                .light_line_style(FAINT_GRID)
+                .draw(),
+        )?;
+        let n = series.len().max(1) as i32;
+        let width = (8 / n).max(1);
+        let small = TextStyle::from((FAMILY, 12).into_font());
+        for (k, (_, per_group)) in series.iter().enumerate() {
+            for (g, values) in per_group.iter().enumerate() {
+                let values: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
+                let x0 = 10 * g as i32 + 1 + width * k as i32;
+                let (x1, centre) = (x0 + width, x0 + width / 2);
+                if values.is_empty() {
+                    drawing(chart.draw_series(std::iter::once(Text::new("n/a", (x0, top * 0.02), small.clone()))))?;
+                    continue;
+                }
+                let mean = values.iter().sum::<f64>() / values.len() as f64;
+                let std = if values.len() > 1 {
+                    (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (values.len() - 1) as f64).sqrt()
+                } else {
+                    0.0
+                };
+                let c = colour(k);
+                drawing(
+                    chart.draw_series(std::iter::once(Rectangle::new([(x0, 0.0), (x1, mean)], light(c).filled()))),
+                )?;
+                let whisker = vec![(centre, (mean - std).max(0.0)), (centre, (mean + std).min(top))];
+                drawing(chart.draw_series(std::iter::once(PathElement::new(whisker, BLACK.stroke_width(2)))))?;
+                drawing(chart.draw_series(values.iter().map(|v| Circle::new((centre, *v), 3, c.filled()))))?;
+            }
+        }
+        let entries: Vec<(Key, String)> =
+            series.iter().enumerate().map(|(k, (name, _))| (Key::Squares(vec![colour(k)]), name.clone())).collect();
+        let mut entries = entries;
+        entries.push((Key::Line(BLACK), "bar: mean over seeds, line: ± 1 std, dots: each seed".into()));
+        legend(&legend_area, &entries)?;
+        drawing(root.present())?;
+    }
+    let image = RgbImage::from_raw(BARS_WIDTH, HEIGHT, buffer).context("the plot's buffer has the wrong size")?;
+    image.save(path).with_context(|| format!("writing the plot {}", path.display()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -37,7 +37,7 @@ use planloc_model::{
     FastScnn, FastScnnConfig, Sample, TrainConfig, cpu_device, evaluate_regions, holdout_split, no_extra_loss,
     resize_labels_nearest, resize_rgb_bilinear,
 };
-use planloc_sim::{SimConfig, Style, WorldInfo};
+use planloc_sim::{Realism, SimConfig, Style, WorldInfo};
 use serde::Serialize;
 use serde_json::json;
 
@@ -50,8 +50,12 @@ pub enum PosesArg {
     /// The bags' ground-truth poses.
     GroundTruth,
     /// Localise each bag first (point-to-plane ICP on the points the pretrained model calls
-    /// background), as a robot deployed with the pretrained model would.
+    /// background), as a robot deployed with the pretrained model would, finding its start by
+    /// searching the plan.
     Localise,
+    /// As `localise`, from the drive's first ground-truth pose given as an operator gives it
+    /// (generated garages are symmetric: a search can stay ambiguous there).
+    LocaliseFromStart,
 }
 
 /// The `--sequence` flags of `planloc train` (the shared ones, --size, --epochs, --lr, --seed,
@@ -117,6 +121,28 @@ pub struct SequenceArgs {
     /// paper's values).
     #[arg(long, value_name = "FILE", conflicts_with = "data")]
     pub edge_config: Option<PathBuf>,
+    /// Generated buildings: realism level, easy, paper or hard (see `planloc sim --help`;
+    /// default easy, the worlds the sequence's figures in BENCHMARKS.md were measured in).
+    #[arg(long, value_parser = parse_realism, conflicts_with = "data")]
+    pub realism: Option<Realism>,
+    /// Generated buildings: LiDAR rings and steps per revolution, RINGSxSTEPS (default: the
+    /// preset's).
+    #[arg(long, value_parser = parse_lidar, value_name = "RINGSxSTEPS", conflicts_with = "data")]
+    pub lidar: Option<(usize, usize)>,
+}
+
+fn parse_lidar(s: &str) -> Result<(usize, usize), String> {
+    let (rings, steps) = s.split_once('x').ok_or_else(|| format!("{s:?} is not RINGSxSTEPS, e.g. 16x1024"))?;
+    let parse = |v: &str| v.trim().parse::<usize>().map_err(|_| format!("{v:?} in {s:?} is not a whole number"));
+    let (rings, steps) = (parse(rings)?, parse(steps)?);
+    if !(1..=512).contains(&rings) || !(1..=16384).contains(&steps) {
+        return Err(format!("{s:?}: between 1x1 and 512x16384"));
+    }
+    Ok((rings, steps))
+}
+
+fn parse_realism(s: &str) -> Result<Realism, String> {
+    s.parse::<Realism>().map_err(|e| e.to_string())
 }
 
 /// The flags of `planloc train` that a sequence shares with plain training: each `None` (or
@@ -212,6 +238,7 @@ impl Preset {
         }
         self.image = args.image_size.unwrap_or(self.image);
         self.drives = args.drives.unwrap_or(self.drives);
+        self.lidar = args.lidar.unwrap_or(self.lidar);
         self.source_scans = args.source_scans.unwrap_or(self.source_scans);
         self.scans = args.scans.unwrap_or(self.scans);
         self.pseudolabel_every = args.pseudolabel_every.unwrap_or(self.pseudolabel_every);
@@ -403,7 +430,7 @@ fn generated_building(style: Style, config: &SimConfig, dir: &Path) -> Result<Wo
     Ok(world)
 }
 
-fn sim_config(style: Style, seed: u64, preset: &Preset, scans: usize) -> SimConfig {
+fn sim_config(style: Style, seed: u64, preset: &Preset, scans: usize, realism: Realism) -> SimConfig {
     let mut config = SimConfig {
         style,
         seed,
@@ -411,7 +438,7 @@ fn sim_config(style: Style, seed: u64, preset: &Preset, scans: usize) -> SimConf
         frames: scans,
         image_height: preset.image.0 as u32,
         image_width: preset.image.1 as u32,
-        realism: planloc_sim::Realism::Easy,
+        realism,
         ..SimConfig::default()
     };
     config.lidar.rings = preset.lidar.0;
@@ -427,14 +454,14 @@ enum Source {
     Dataset { path: PathBuf },
 }
 
-fn resolve(spec: &TaskSpec, first: bool, seed: u64, preset: &Preset, work: &Path) -> Result<Source> {
+fn resolve(spec: &TaskSpec, first: bool, seed: u64, preset: &Preset, work: &Path, realism: Realism) -> Result<Source> {
     match spec {
         TaskSpec::Style(style) => {
             let scans = if first { preset.source_scans } else { preset.scans };
-            let config = sim_config(*style, seed, preset, scans);
+            let config = sim_config(*style, seed, preset, scans, realism);
             let (h, w) = preset.image;
             let dir = work.join("buildings").join(format!(
-                "{}-seed{seed}-{h}x{w}-{}x{}-lidar{}x{}",
+                "{}-{realism}-seed{seed}-{h}x{w}-{}x{}-lidar{}x{}",
                 style.name(),
                 preset.drives,
                 scans,
@@ -564,7 +591,7 @@ fn pseudolabel_sim(
         }
         let pose_source = match poses {
             PosesArg::GroundTruth => PoseSource::GroundTruth,
-            PosesArg::Localise => {
+            PosesArg::Localise | PosesArg::LocaliseFromStart => {
                 let segmentation = match segmenter {
                     Some(s) => Segmentation::Model(Arc::clone(s)),
                     None => Segmentation::None,
@@ -573,7 +600,7 @@ fn pseudolabel_sim(
                     icp: edge.icp.clone(),
                     tracking: edge.tracking.clone(),
                     segmentation,
-                    initial: InitialPose::Search,
+                    initial: if poses == PosesArg::Localise { InitialPose::Search } else { InitialPose::GroundTruth },
                 };
                 let progress = bar(sensors.scan_count(), &format!("localising {name}/{}", trajectory.name));
                 // Only poses the tracker trusts: a wrong pose makes wrong labels.
@@ -731,6 +758,12 @@ struct StageRow {
 
 /// Runs the sequence of `args` with the shared training flags of `train`.
 pub fn run(train: &TrainOverrides, args: &SequenceArgs) -> Result<()> {
+    run_sequence(train, args).map(|_| ())
+}
+
+/// [`run`], returning the report it writes to --json: per stage, its weights and every task's
+/// mIoU.
+pub fn run_sequence(train: &TrainOverrides, args: &SequenceArgs) -> Result<serde_json::Value> {
     let started = Instant::now();
     let cloud = match &train.config {
         Some(path) => planloc_config::load_cloud(path)?,
@@ -798,6 +831,7 @@ pub fn run(train: &TrainOverrides, args: &SequenceArgs) -> Result<()> {
     let work = args.work.clone().unwrap_or_else(|| PathBuf::from("planloc-sequence"));
     std::fs::create_dir_all(&work).with_context(|| format!("creating --work {}", work.display()))?;
     let poses = args.poses.unwrap_or(PosesArg::GroundTruth);
+    let realism = args.realism.unwrap_or(Realism::Easy);
     let size = preset.network;
     tracing::info!(
         "sequence {} with {}: network {}x{}, {} epochs per stage at lr {:e} (pretraining {} at {:e}), seed {seed}",
@@ -812,8 +846,11 @@ pub fn run(train: &TrainOverrides, args: &SequenceArgs) -> Result<()> {
     );
 
     // Buildings first (generated or reused), then the source set and the pretrained model.
-    let sources: Vec<Source> =
-        specs.iter().enumerate().map(|(i, spec)| resolve(spec, i == 0, seed, &preset, &work)).collect::<Result<_>>()?;
+    let sources: Vec<Source> = specs
+        .iter()
+        .enumerate()
+        .map(|(i, spec)| resolve(spec, i == 0, seed, &preset, &work, realism))
+        .collect::<Result<_>>()?;
     let (source_frames, source_info) = read_source(&sources[0], size, train)?;
     let source_all: Vec<Sample> = source_frames.iter().map(|f| f.labelled.clone()).collect();
     // The source's hold-out is exactly the validation split `planloc_model::train` makes of
@@ -836,7 +873,8 @@ pub fn run(train: &TrainOverrides, args: &SequenceArgs) -> Result<()> {
     };
     drop(source_all);
 
-    let segmenter = (poses == PosesArg::Localise).then(|| Arc::new(ModelSegmenter::new(model.clone(), size.0, size.1)));
+    let localises = matches!(poses, PosesArg::Localise | PosesArg::LocaliseFromStart);
+    let segmenter = localises.then(|| Arc::new(ModelSegmenter::new(model.clone(), size.0, size.1)));
     let labelling = Labelling { edge: &edge, poses, segmenter: segmenter.as_ref(), size };
     let mut tasks = vec![source];
     for (i, source) in sources.iter().enumerate().skip(1) {
@@ -959,7 +997,7 @@ pub fn run(train: &TrainOverrides, args: &SequenceArgs) -> Result<()> {
     if let Some(path) = &train.json {
         write_json(path, &report)?;
     }
-    Ok(())
+    Ok(report)
 }
 
 /// The forgetting table, the paper's layout: a row per stage, per task its ground-truth and

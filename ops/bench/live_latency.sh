@@ -23,7 +23,7 @@ port=$((17000 + RANDOM % 2000))
 for size in demo:96x128:512 full:480x640:1024; do
     IFS=: read -r name image steps <<<"$size"
     if [ ! -f "$out/$name/world.json" ]; then
-        /usr/bin/time -f "sim $name: %e s" "$planloc" sim --style office --seed 5 --trajectories 1 \
+        /usr/bin/time -f "sim $name: %e s" "$planloc" sim --realism easy --style office --seed 5 --trajectories 1 \
             --frames "$scans" --image-size "$image" --lidar "16x$steps" --out "$out/$name" >/dev/null
     fi
     # The first ground-truth pose as x, y, z, yaw in degrees.

@@ -15,7 +15,7 @@ planloc="${CARGO_TARGET_DIR:-target}/release/planloc"
 cargo build --release -p planloc-ops --quiet
 mkdir -p "$out"
 if [ ! -f "$out/office/world.json" ]; then
-    /usr/bin/time -f "sim: %e s, %M KiB peak" "$planloc" sim --style office --seed 7 --trajectories 1 \
+    /usr/bin/time -f "sim: %e s, %M KiB peak" "$planloc" sim --realism easy --style office --seed 7 --trajectories 1 \
         --frames "$scans" --image-size 96x128 --lidar 16x512 --out "$out/office"
 fi
 segmentations=(gt)

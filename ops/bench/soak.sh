@@ -17,7 +17,7 @@ cargo build --release -p planloc-ops --quiet
 rm -rf "$out" && mkdir -p "$out" && cd "$out"
 port=$((20000 + RANDOM % 20000))
 
-"$planloc" sim --style office --seed 5 --trajectories "$robots" --frames 300 --image-size 48x64 \
+"$planloc" sim --realism easy --style office --seed 5 --trajectories "$robots" --frames 300 --image-size 48x64 \
     --lidar 16x512 --out office 2>&1 | tail -1
 fleet="[fleet]
 name = \"soak\"

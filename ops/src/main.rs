@@ -35,6 +35,9 @@ enum Command {
     /// Learning while the robot drives: one long mission with the cloud in online mode, each
     /// version the robot ran scored on a second drive (mIoU and x-y error against time).
     Online(planloc_experiments::online::OnlineArgs),
+    /// The paper's claims (its Tables 1, 3 and 6 and the loop over rounds) over seeds, in
+    /// buildings at the paper's realism and harder: writes report.md with tables and plots.
+    Paper(planloc_experiments::paper::PaperArgs),
     /// Check configuration files, print the defaults, or name a floorplan.
     #[command(subcommand)]
     Config(config_cmd::ConfigCommand),
@@ -66,6 +69,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Demo(args) => planloc_experiments::demo::run(args),
         Command::Online(args) => planloc_experiments::online::run(args),
+        Command::Paper(args) => planloc_experiments::paper::run(args),
         Command::Config(command) => config_cmd::run(command),
         Command::Sim(args) => sim_cmd::run(args),
         Command::Localise(args) => localise_cmd::run(args),

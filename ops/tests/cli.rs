@@ -442,3 +442,43 @@ fn the_quick_online_experiment_learns_during_the_mission_and_scores_each_version
         assert!((0.0..=1.0).contains(&miou), "{version}");
     }
 }
+
+/// `planloc paper --quick` runs every part of the paper bench and writes every table and plot
+/// (numbers at this size mean nothing; the bench's are in BENCHMARKS.md).
+#[test]
+fn the_quick_paper_bench_writes_every_table_and_plot() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("paper");
+    let result = planloc(&["paper", "--quick", "--seeds", "1", "--out", out.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert!(result.status.success(), "{stderr}");
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    for heading in ["## Targets", "## Table 1", "## Table 3", "## Table 6", "## The loop over rounds", "## Plots"] {
+        assert!(md.contains(heading), "no {heading:?} in report.md:\n{md}");
+    }
+    for building in ["garage", "construction", "office"] {
+        for method in ["none", "pretrained", "self_improved"] {
+            assert!(md.contains(&format!("| paper | {building} | {method} |")), "Table 1 lacks {building} {method}");
+        }
+        for variant in ["default", "no_depth_filter", "no_slic"] {
+            assert!(md.contains(&format!("| {building} | {variant} |")), "Table 3 lacks {building} {variant}");
+        }
+    }
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let run = &report["runs"][0];
+    assert!(run["failure"].is_null(), "{run}");
+    for building in ["garage", "construction", "office"] {
+        let miou = run["table_1"][building]["self_improved"]["miou_fov"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&miou), "{building}: {miou}");
+    }
+    assert_eq!(run["rounds"].as_array().unwrap().len(), 4, "the pretrained model and three rounds");
+    for strategy in ["replay", "finetune"] {
+        assert_eq!(run["table_6"][strategy].as_array().unwrap().len(), 4, "{strategy}: a row per stage");
+    }
+    for plot in ["table1-miou-paper.png", "table1-error-paper.png", "rounds-miou.png", "rounds-error.png"] {
+        let image = image::open(out.join(plot)).unwrap_or_else(|e| panic!("{plot}: {e}"));
+        assert!(image.width() >= 600 && image.height() >= 300, "{plot}");
+        assert!(md.contains(plot), "report.md does not show {plot}");
+    }
+}

@@ -59,7 +59,20 @@ fn runs_as_root(why: &str) -> bool {
 fn sim_office(out: &Path, trajectories: usize, frames: usize) {
     let (trajectories, frames) = (trajectories.to_string(), frames.to_string());
     let out = out.to_str().unwrap();
-    let args = ["sim", "--style", "office", "--seed", "5", "--trajectories", &trajectories, "--frames", &frames];
+    // Easy: the timeouts and counts below were set in worlds without realism effects.
+    let args = [
+        "sim",
+        "--style",
+        "office",
+        "--seed",
+        "5",
+        "--realism",
+        "easy",
+        "--trajectories",
+        &trajectories,
+        "--frames",
+        &frames,
+    ];
     run(PLANLOC, &[&args[..], &["--image-size", "48x64", "--lidar", "16x512", "--out", out]].concat());
 }
 

@@ -18,12 +18,15 @@ fn run(args: &[&str]) -> std::process::Output {
     out
 }
 
-/// An office drive of `frames` scans (48x64 images, a 16x360 LiDAR): (floorplan, bag).
+/// An office drive of `frames` scans (48x64 images, a 16x360 LiDAR) in an easy world (the
+/// error bounds below were set there): (floorplan, bag).
 fn sim_office(dir: &Path, frames: usize) -> (PathBuf, PathBuf) {
     let out = dir.join("office");
     let frames = frames.to_string();
     run(&[
         "sim",
+        "--realism",
+        "easy",
         "--style",
         "office",
         "--seed",

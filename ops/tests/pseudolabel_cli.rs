@@ -22,7 +22,7 @@ fn report(dir: &Path) -> serde_json::Value {
 fn pseudolabel_writes_image_label_pairs_a_jsonl_index_and_a_report() {
     let dir = tempfile::tempdir().unwrap();
     let world = dir.path().join("garage");
-    let sim = ["sim", "--style", "garage", "--seed", "5", "--frames", "6", "--trajectories", "1"];
+    let sim = ["sim", "--style", "garage", "--realism", "easy", "--seed", "5", "--frames", "6", "--trajectories", "1"];
     ok(planloc(
         &[&sim[..], &["--image-size", "48x64", "--lidar", "16x360", "--out", world.to_str().unwrap()]].concat(),
     ));
@@ -113,7 +113,7 @@ fn pseudolabel_refuses_a_bad_poses_file_with_one_line() {
     let csv = dir.path().join("poses.csv");
     std::fs::write(&csv, "frame,x\n1,2\n").unwrap();
     let world = dir.path().join("w");
-    let sim = ["sim", "--style", "garage", "--seed", "5", "--frames", "2", "--trajectories", "1"];
+    let sim = ["sim", "--style", "garage", "--realism", "easy", "--seed", "5", "--frames", "2", "--trajectories", "1"];
     ok(planloc(
         &[&sim[..], &["--image-size", "48x64", "--lidar", "16x360", "--out", world.to_str().unwrap()]].concat(),
     ));

@@ -18,12 +18,21 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
+fn is_zero(n: &usize) -> bool {
+    *n == 0
+}
+
 /// Everything that decides what `planloc sim` writes; the same config gives the same bytes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SimConfig {
     pub style: Style,
     pub seed: u64,
     pub trajectories: usize,
+    /// The first drive's number: drives `first_trajectory..first_trajectory + trajectories`
+    /// are recorded (`drive-N`), each exactly as in a run that records all drives up to it
+    /// (an evaluation drive without the training drives before it).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub first_trajectory: usize,
     /// Scans per trajectory.
     pub frames: usize,
     pub image_height: u32,
@@ -54,6 +63,7 @@ impl Default for SimConfig {
             style: Style::Garage,
             seed: 0,
             trajectories: 3,
+            first_trajectory: 0,
             frames: 300,
             image_height: 480,
             image_width: 640,
@@ -90,6 +100,9 @@ impl SimConfig {
         let bad = |m: &str| Err(SimError::Invalid(m.to_owned()));
         if self.trajectories == 0 {
             return bad("--trajectories must be at least 1");
+        }
+        if self.first_trajectory > 100_000 {
+            return bad("the first drive's number must be at most 100000");
         }
         if self.frames == 0 {
             return bad("--frames must be at least 1");
@@ -335,7 +348,7 @@ pub fn simulate(
     let (mut foreground, mut labelled) = (0u64, 0u64);
     let mut rgb_sum = [0f64; 3];
     let mut pixels = 0u64;
-    for t in 0..config.trajectories {
+    for t in config.first_trajectory..config.first_trajectory + config.trajectories {
         let mut rng = ChaCha8Rng::seed_from_u64(config.seed.wrapping_mul(1000).wrapping_add(t as u64 + 1));
         let poses = drive(&space, &drive_config, &mut rng).ok_or_else(no_free_space)?;
         let walkers = crate::sensor_effects::walkers_for_drive(
