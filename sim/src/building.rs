@@ -614,8 +614,9 @@ pub fn generate(style: Style, rng: ChaCha8Rng) -> Building {
 }
 
 /// [`generate`] with the realism effects on structure (`None`: the building as planned, within
-/// a few centimetres). The effects draw from their own stream, so the building's rooms and
-/// clutter are those of [`generate`] with the same seed.
+/// a few centimetres). The effects draw from their own stream, so the plan is that of
+/// [`generate`] with the same seed; clutter may stand elsewhere (walls moved, doors in the way,
+/// clutter colours added).
 pub fn generate_as_built(style: Style, rng: ChaCha8Rng, as_built: Option<AsBuilt>) -> Building {
     match style {
         Style::Garage => garage(rng, as_built),

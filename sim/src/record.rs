@@ -18,10 +18,6 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-fn is_zero(n: &usize) -> bool {
-    *n == 0
-}
-
 /// Everything that decides what `planloc sim` writes; the same config gives the same bytes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SimConfig {
@@ -462,6 +458,11 @@ pub fn simulate(
     let json = serde_json::to_string_pretty(&info).expect("invariant: world info is plain data");
     std::fs::write(&json_path, json).map_err(io(&json_path))?;
     Ok(info)
+}
+
+/// Whether a count is 0 (left out of world.json).
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 /// A bag folder from an earlier run (only `metadata.yaml` and `.mcap` files) is replaced; any
