@@ -31,6 +31,18 @@ pub fn parse_size(s: &str) -> Result<(usize, usize), String> {
     Ok((h, w))
 }
 
+/// Mean and sample standard deviation (0 for one value); `None` for none. Over seeds, in the
+/// paper bench's tables and plots.
+pub fn mean_and_std(values: &[f64]) -> Option<(f64, f64)> {
+    if values.is_empty() {
+        return None;
+    }
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let var = if values.len() > 1 { values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0) } else { 0.0 };
+    Some((mean, var.sqrt()))
+}
+
 /// Saves through a temporary file and a rename, so `path` always holds a whole weight file.
 pub fn save_atomic(model: &FastScnn, path: &Path) -> Result<()> {
     let mut tmp = path.as_os_str().to_owned();

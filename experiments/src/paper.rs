@@ -34,6 +34,7 @@ use serde_json::{Value, json};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+use std::str::FromStr;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -57,7 +58,7 @@ pub struct PaperArgs {
     seeds: Option<u64>,
     /// Realism levels of Table 1, comma separated; Tables 3 and 6 and the rounds are measured
     /// at the first (default paper,hard; --quick paper).
-    #[arg(long, value_delimiter = ',', value_parser = parse_realism)]
+    #[arg(long, value_delimiter = ',', value_parser = Realism::from_str)]
     realism: Vec<Realism>,
     /// Scans per drive, training and evaluation (default 300: a minute of driving).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(4..=100_000))]
@@ -65,10 +66,6 @@ pub struct PaperArgs {
     /// Training rounds in the office (at least 3 in the paper's sense of a loop).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=20))]
     rounds: Option<u64>,
-}
-
-fn parse_realism(s: &str) -> Result<Realism, String> {
-    s.parse::<Realism>().map_err(|e| e.to_string())
 }
 
 /// Sizes and schedules of a run.
@@ -331,17 +328,7 @@ fn evaluation_drive(dir: &Path, style: Style, seed: u64, size: &Size, level: Rea
         ..SimConfig::default()
     };
     (config.lidar.rings, config.lidar.steps_per_revolution) = size.lidar;
-    let world_path = out.join("world.json");
-    let same = std::fs::read_to_string(&world_path)
-        .ok()
-        .and_then(|text| serde_json::from_str::<planloc_sim::WorldInfo>(&text).ok())
-        .is_some_and(|world| world.config == config);
-    if !same {
-        let progress = crate::demo::bar(size.scans as u64, &format!("evaluation drive, {}", style.name()));
-        planloc_sim::simulate(&config, &out, &|done, _| progress.set_position(done as u64))
-            .with_context(|| format!("simulating the {} evaluation drive in {}", style.name(), out.display()))?;
-        progress.finish_and_clear();
-    }
+    crate::sequence::generated_building(style, &config, &out)?;
     Ok(out)
 }
 
@@ -444,20 +431,9 @@ struct Report {
     duration_secs: f64,
 }
 
-/// Mean, sample standard deviation and the values, over seeds.
-fn spread(values: &[f64]) -> Option<(f64, f64)> {
-    if values.is_empty() {
-        return None;
-    }
-    let n = values.len() as f64;
-    let mean = values.iter().sum::<f64>() / n;
-    let var = if values.len() > 1 { values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0) } else { 0.0 };
-    Some((mean, var.sqrt()))
-}
-
 /// `mean ± std (v1, v2, ...)` with `digits` decimals; `-` for no values.
 fn cell(values: &[f64], digits: usize) -> String {
-    let Some((mean, std)) = spread(values) else { return "-".into() };
+    let Some((mean, std)) = crate::mean_and_std(values) else { return "-".into() };
     let each: Vec<String> = values.iter().map(|v| format!("{v:.digits$}")).collect();
     format!("{mean:.digits$} ± {std:.digits$} ({})", each.join(", "))
 }
@@ -471,7 +447,7 @@ fn forgetting(stages: &[BTreeMap<String, f64>], tasks: &[String]) -> Option<(f64
         .enumerate()
         .filter_map(|(j, task)| Some(stages.get(j)?.get(task)? - last.get(task)?))
         .collect();
-    let (mean, _) = spread(&drops)?;
+    let (mean, _) = crate::mean_and_std(&drops)?;
     Some((mean, -mean))
 }
 

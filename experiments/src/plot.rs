@@ -322,15 +322,9 @@ pub fn write_bars(
                 let values: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
                 let x0 = 10 * g as i32 + 1 + width * k as i32;
                 let (x1, centre) = (x0 + width, x0 + width / 2);
-                if values.is_empty() {
+                let Some((mean, std)) = crate::mean_and_std(&values) else {
                     drawing(chart.draw_series(std::iter::once(Text::new("n/a", (x0, top * 0.02), small.clone()))))?;
                     continue;
-                }
-                let mean = values.iter().sum::<f64>() / values.len() as f64;
-                let std = if values.len() > 1 {
-                    (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (values.len() - 1) as f64).sqrt()
-                } else {
-                    0.0
                 };
                 let c = colour(k);
                 drawing(

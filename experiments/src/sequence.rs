@@ -123,7 +123,7 @@ pub struct SequenceArgs {
     pub edge_config: Option<PathBuf>,
     /// Generated buildings: realism level, easy, paper or hard (see `planloc sim --help`;
     /// default easy, the worlds the sequence's figures in BENCHMARKS.md were measured in).
-    #[arg(long, value_parser = parse_realism, conflicts_with = "data")]
+    #[arg(long, value_parser = Realism::from_str, conflicts_with = "data")]
     pub realism: Option<Realism>,
     /// Generated buildings: LiDAR rings and steps per revolution, RINGSxSTEPS (default: the
     /// preset's).
@@ -139,10 +139,6 @@ fn parse_lidar(s: &str) -> Result<(usize, usize), String> {
         return Err(format!("{s:?}: between 1x1 and 512x16384"));
     }
     Ok((rings, steps))
-}
-
-fn parse_realism(s: &str) -> Result<Realism, String> {
-    s.parse::<Realism>().map_err(|e| e.to_string())
 }
 
 /// The flags of `planloc train` that a sequence shares with plain training: each `None` (or
@@ -405,7 +401,7 @@ fn bar(len: u64, what: &str) -> ProgressBar {
 
 /// Generates a building of `style` in `dir`, or reuses the one there if it was made with the
 /// same configuration.
-fn generated_building(style: Style, config: &SimConfig, dir: &Path) -> Result<WorldInfo> {
+pub(crate) fn generated_building(style: Style, config: &SimConfig, dir: &Path) -> Result<WorldInfo> {
     let world_path = dir.join(planloc_data::sim::WORLD_FILE);
     if let Ok(text) = std::fs::read_to_string(&world_path)
         && let Ok(world) = serde_json::from_str::<WorldInfo>(&text)

@@ -5,6 +5,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use planloc_sim::{Effects, Realism, SimConfig, Style};
 use std::path::PathBuf;
+use std::str::FromStr;
 
 /// Generate a synthetic building (floorplan + cluttered world) and record ROS 2 bags of a robot
 /// driving through it, with ground-truth poses and labels. With --floorplan, use your own
@@ -53,7 +54,7 @@ pub struct SimArgs {
     /// people walking, ceiling ducts, LiDAR motion distortion and dropouts, camera exposure,
     /// blur and vignetting, extrinsics off by 0.5 degrees, a 20 ms time offset). hard: worse.
     /// world.json records the level and every knob.
-    #[arg(long, default_value = "paper", value_parser = parse_realism)]
+    #[arg(long, default_value = "paper", value_parser = Realism::from_str)]
     realism: Realism,
     /// A JSON file of realism knobs to use instead of the level's, e.g.
     /// {"lidar": {"sweep_distortion": true}}; knobs it leaves out are off. world.json's
@@ -63,10 +64,6 @@ pub struct SimArgs {
     /// Driving speed, metres per second.
     #[arg(long, default_value_t = 1.0)]
     speed_mps: f64,
-}
-
-fn parse_realism(s: &str) -> Result<Realism, String> {
-    s.parse::<Realism>().map_err(|e| e.to_string())
 }
 
 fn parse_style(s: &str) -> Result<Style, String> {
