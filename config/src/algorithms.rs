@@ -154,6 +154,10 @@ pub struct TrackingConfig {
     /// wander (BENCHMARKS.md "The floor under the robot"). `icp.dof = "3"` measures the floor
     /// whatever this says.
     pub floor_from_scan: bool,
+    /// Predict each scan's pose by the odometry's motion since the last scan, where the bag or
+    /// the robot has odometry (`sensors.tf`, `odom_frame` -> `base_frame`), as AMCL does. Off,
+    /// or without odometry, the robot is assumed to move on as it did over the last scan.
+    pub use_odometry: bool,
 }
 
 impl Default for TrackingConfig {
@@ -173,6 +177,7 @@ impl Default for TrackingConfig {
             initial_pose: None,
             global_search: true,
             floor_from_scan: true,
+            use_odometry: true,
         }
     }
 }

@@ -437,7 +437,7 @@ pub fn localise_frame(
     points_lidar: &[nalgebra::Point3<f64>],
 ) -> Result<FramePose, LocaliseError> {
     let started = Instant::now();
-    let step = localiser.step(plan, frame.stamp_ns, points_lidar, &frame.points_lidar)?;
+    let step = localiser.step(plan, frame.stamp_ns, frame.odom_from_lidar, points_lidar, &frame.points_lidar)?;
     let icp_ms = started.elapsed().as_secs_f64() * 1e3;
     tracing::debug!(
         "scan {}: {} points, {} registered, {} iterations, {icp_ms:.1} ms, {:?}, inliers {:.2}, through {:.2}, rms {:.3} m, constraint {:.0?}, {:?}",

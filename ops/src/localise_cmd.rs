@@ -86,7 +86,10 @@ pub struct LocaliseArgs {
 /// How often the heap is sampled for the report's `rss_anon_mb_by_scan`.
 const HEAP_SAMPLE_SCANS: usize = 500;
 
-pub const POSES_CSV_HEADER: &str = "index,stamp_ns,x_m,y_m,z_m,qx,qy,qz,qw,state,inlier_share,xy_error_mm,failure";
+/// The poses CSV's columns. `weakest_constraint` is the smallest translation constraint weight
+/// (in associations, as `ScanHealth::constraint` holds it): a corridor's length
+/// scores low.
+pub const POSES_CSV_HEADER: &str = "index,stamp_ns,x_m,y_m,z_m,qx,qy,qz,qw,state,inlier_share,rms_residual_mm,weakest_constraint,see_through_share,xy_error_mm,failure";
 
 pub fn parse_initial_pose(s: &str) -> Result<InitialPose, String> {
     if s == "gt" {
@@ -241,7 +244,7 @@ fn write_pose(
         let failure = p.failure.as_deref().unwrap_or("").replace(',', ";");
         writeln!(
             file,
-            "{},{},{},{},{},{},{},{},{},{},{:.4},{},{failure}",
+            "{},{},{},{},{},{},{},{},{},{},{:.4},{:.1},{:.1},{:.4},{},{failure}",
             p.index,
             p.stamp_ns,
             t.x,
@@ -253,6 +256,9 @@ fn write_pose(
             q.w,
             p.health.state.name(),
             p.health.inlier_share,
+            p.health.rms_residual_m * 1000.0,
+            p.health.constraint[0],
+            p.health.see_through_share,
             p.xy_error_mm().map_or(String::new(), |e| format!("{e:.1}"))
         )?;
     }

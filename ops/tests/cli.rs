@@ -192,7 +192,12 @@ fn localise_with_a_model_writes_csv_bag_and_report_that_agree() {
     // The CSV: a header and one row per scan, poses finite.
     let text = std::fs::read_to_string(&csv).unwrap();
     let mut lines = text.lines();
-    assert_eq!(lines.next(), Some("index,stamp_ns,x_m,y_m,z_m,qx,qy,qz,qw,state,inlier_share,xy_error_mm,failure"));
+    assert_eq!(
+        lines.next(),
+        Some(
+            "index,stamp_ns,x_m,y_m,z_m,qx,qy,qz,qw,state,inlier_share,rms_residual_mm,weakest_constraint,see_through_share,xy_error_mm,failure"
+        )
+    );
     let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
     assert_eq!(rows.len(), 4);
     // The bag: the same poses on /planloc/pose, in order.

@@ -81,6 +81,12 @@ impl Realism {
                     translation_max_m: 0.01,
                     camera_time_offset_ms: 20.0,
                 },
+                odometry: OdometryEffects {
+                    rate_hz: 50.0,
+                    scale_error_max: 0.02,
+                    heading_drift_max_deg_per_m: 0.5,
+                    noise_per_step: 0.02,
+                },
             },
             Realism::Hard => Effects {
                 smooth_driving: true,
@@ -119,6 +125,12 @@ impl Realism {
                     translation_max_m: 0.02,
                     camera_time_offset_ms: 40.0,
                 },
+                odometry: OdometryEffects {
+                    rate_hz: 50.0,
+                    scale_error_max: 0.05,
+                    heading_drift_max_deg_per_m: 2.0,
+                    noise_per_step: 0.05,
+                },
             },
         }
     }
@@ -155,6 +167,7 @@ pub struct Effects {
     pub lidar: LidarEffects,
     pub camera: CameraEffects,
     pub calibration: CalibrationEffects,
+    pub odometry: OdometryEffects,
 }
 
 /// The building as built is not the building as planned (generated buildings only; a user's
@@ -257,6 +270,21 @@ pub struct CalibrationEffects {
     pub camera_time_offset_ms: f64,
 }
 
+/// Wheel odometry, as a wheeled robot's base driver publishes it on `/tf` (odom -> lidar): the
+/// true planar motion, integrated with the errors of wheels on a floor.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OdometryEffects {
+    /// Samples per second (0: the bag has no odometry, as `easy` bags have none).
+    pub rate_hz: f64,
+    /// Each drive's distances are off by up to this fraction (a wheel radius slightly wrong).
+    pub scale_error_max: f64,
+    /// Each drive's heading drifts by up to this much per metre driven (unequal wheels), degrees.
+    pub heading_drift_max_deg_per_m: f64,
+    /// Random error of each sample's step, as a fraction of the step's length (slip, bumps).
+    pub noise_per_step: f64,
+}
+
 impl Effects {
     /// Whether every knob is off: the world is exactly an `easy` one.
     pub fn is_easy(&self) -> bool {
@@ -306,6 +334,11 @@ impl Effects {
         share("camera.detailed_textures", c.detailed_textures)?;
         within("calibration.rotation_max_deg", self.calibration.rotation_max_deg, 10.0)?;
         within("calibration.translation_max_m", self.calibration.translation_max_m, 0.5)?;
+        let o = &self.odometry;
+        within("odometry.rate_hz", o.rate_hz, 1000.0)?;
+        within("odometry.scale_error_max", o.scale_error_max, 0.5)?;
+        within("odometry.heading_drift_max_deg_per_m", o.heading_drift_max_deg_per_m, 30.0)?;
+        within("odometry.noise_per_step", o.noise_per_step, 1.0)?;
         let offset = self.calibration.camera_time_offset_ms;
         if !(offset.is_finite() && offset.abs() < 1000.0) {
             return Err(format!("calibration.camera_time_offset_ms must be under 1 s, not {offset}"));

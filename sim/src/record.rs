@@ -198,6 +198,9 @@ pub struct Topics {
     pub ground_truth_pose: String,
     /// `/<camera>/image_raw`, `/<camera>/camera_info`, `/ground_truth/<camera>/labels`.
     pub camera_pattern: String,
+    /// Wheel odometry on /tf (odom -> lidar), where the level has it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub odometry: Option<String>,
 }
 
 impl Default for Topics {
@@ -207,6 +210,7 @@ impl Default for Topics {
             tf_static: "/tf_static".into(),
             ground_truth_pose: "/ground_truth/pose".into(),
             camera_pattern: "/<camera>/image_raw, /<camera>/camera_info, /ground_truth/<camera>/labels".into(),
+            odometry: None,
         }
     }
 }
@@ -276,6 +280,19 @@ fn camera_info(stamp_ns: u64, mount: &CameraMount) -> CameraInfo {
         binning_x: 0,
         binning_y: 0,
         roi: Default::default(),
+    }
+}
+
+/// Where the bag has wheel odometry (levels with `odometry.rate_hz` above 0): odom -> lidar.
+pub const ODOMETRY_TOPIC: &str = "/tf";
+
+fn odometry_message(stamp_ns: u64, odom_from_lidar: &nalgebra::Isometry3<f64>) -> TFMessage {
+    TFMessage {
+        transforms: vec![TransformStamped {
+            header: header(stamp_ns, "odom"),
+            child_frame_id: "lidar".into(),
+            transform: Transform::from_isometry(odom_from_lidar),
+        }],
     }
 }
 
@@ -362,12 +379,24 @@ pub fn simulate(
         remove_previous_bag(&bag_dir)?;
         let mut bag = BagWriter::create(&bag_dir)?;
         bag.write("/tf_static", START_NS, &tf_static(START_NS, &cameras))?;
+        let odometry =
+            crate::sensor_effects::wheel_odometry(&poses, scan_period_secs, &effects.odometry, config.seed ^ t as u64);
+        let mut odometry_written = 0;
         let offset_ms = config.camera_offset_ms + effects.calibration.camera_time_offset_ms;
         for (k, map_from_lidar) in poses.iter().enumerate() {
             let stamp_ns = START_NS + (k as f64 * scan_period_secs * 1e9) as u64;
             let image_stamp_ns = (stamp_ns as i64 + (offset_ms * 1e6) as i64) as u64;
             let frame_seed = crate::texture::hash64(config.seed ^ ((t as u64) << 32) ^ k as u64);
             bag.write("/ground_truth/pose", stamp_ns, &PoseStamped::new(stamp_ns, "map", map_from_lidar))?;
+            // The odometry up to the next scan, ahead of this scan's cloud: a reader has the
+            // sample at the scan's stamp when the cloud arrives.
+            let next_scan_s = (k + 1) as f64 * scan_period_secs;
+            for (t_s, odom_from_lidar) in odometry[odometry_written..].iter().take_while(|(t_s, _)| *t_s < next_scan_s)
+            {
+                let odom_ns = START_NS + (t_s * 1e9).round() as u64;
+                bag.write(ODOMETRY_TOPIC, odom_ns, &odometry_message(odom_ns, odom_from_lidar))?;
+                odometry_written += 1;
+            }
             let people: Vec<Walker> = walkers.iter().filter_map(|w| w.at(k)).collect();
             // Where the LiDAR is when the sweep ends: at the next scan's pose.
             let sweep_end = effects.lidar.sweep_distortion.then(|| match poses.get(k + 1) {
@@ -439,6 +468,8 @@ pub fn simulate(
             length_m,
         });
     }
+    let topics =
+        Topics { odometry: (effects.odometry.rate_hz > 0.0).then(|| ODOMETRY_TOPIC.to_owned()), ..Topics::default() };
     let info = WorldInfo {
         generator: format!("planloc-sim {}", env!("CARGO_PKG_VERSION")),
         config: config.clone(),
@@ -449,7 +480,7 @@ pub fn simulate(
         effects,
         walkers: walker_count,
         cameras,
-        topics: Topics::default(),
+        topics,
         trajectories,
         foreground_share: foreground as f64 / labelled.max(1) as f64,
         mean_rgb: rgb_sum.map(|s| s / pixels.max(1) as f64),

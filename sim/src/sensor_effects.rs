@@ -1,9 +1,9 @@
 //! The realism effects on the robot's sensors and its surroundings while it drives: cameras
-//! mounted off their calibration, auto-exposure and white balance that wander, and people
-//! walking through the building.
+//! mounted off their calibration, auto-exposure and white balance that wander, people walking
+//! through the building, and the wheel odometry a robot's base publishes.
 
 use crate::building::{Building, ROBOT_RADIUS_M};
-use crate::realism::{CalibrationEffects, CameraEffects, PeopleEffects, stream_seed};
+use crate::realism::{CalibrationEffects, CameraEffects, OdometryEffects, PeopleEffects, stream_seed};
 use crate::render::{CameraFrame, Walker};
 use crate::rig::CameraMount;
 use crate::style::{Material, Texture};
@@ -135,5 +135,118 @@ impl CameraDrift {
             blur_px: turn_px_per_s * e.exposure_time_ms / 1e3,
             walkers,
         }
+    }
+}
+
+/// Wheel odometry along a drive: `(seconds after the first scan, odom_from_lidar)` at
+/// `effects.rate_hz` from the first scan to the last, empty at rate 0. Each sample's true planar
+/// step (the poses interpolated between scans, as the sweep moves) is integrated with the
+/// drive's scale error and heading drift and a random error per step, so the odometry frame
+/// drifts from the map as a real robot's does. Height, roll and pitch are not measured: the
+/// odometry is planar, starting at the origin.
+pub fn wheel_odometry(
+    poses: &[Isometry3<f64>],
+    scan_period_s: f64,
+    effects: &OdometryEffects,
+    seed: u64,
+) -> Vec<(f64, Isometry3<f64>)> {
+    if effects.rate_hz <= 0.0 || poses.is_empty() {
+        return Vec::new();
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(seed, "odometry"));
+    let scale = 1.0 + rng.random_range(-1.0..=1.0) * effects.scale_error_max;
+    let drift_rad_per_m = rng.random_range(-1.0..=1.0) * effects.heading_drift_max_deg_per_m.to_radians();
+    let planar = |pose: &Isometry3<f64>| (pose.translation.vector.xy(), pose.rotation.euler_angles().2);
+    let duration_s = (poses.len() - 1) as f64 * scan_period_s;
+    let samples = (duration_s * effects.rate_hz).floor() as usize + 1;
+    let true_at = |t_s: f64| {
+        let at = (t_s / scan_period_s).max(0.0);
+        let k = (at.floor() as usize).min(poses.len() - 1);
+        let (p0, yaw0) = planar(&poses[k]);
+        let Some(next) = poses.get(k + 1) else { return (p0, yaw0) };
+        let (p1, yaw1) = planar(next);
+        let f = at - k as f64;
+        (p0.lerp(&p1, f), yaw0 + wrap_angle(yaw1 - yaw0) * f)
+    };
+    let (mut x, mut y, mut yaw) = (0.0f64, 0.0f64, 0.0f64);
+    let mut out = Vec::with_capacity(samples);
+    let mut before = true_at(0.0);
+    for i in 0..samples {
+        let t_s = i as f64 / effects.rate_hz;
+        let now = true_at(t_s);
+        // The true step in the robot's frame of the sample before.
+        let world_step = now.0 - before.0;
+        let (sin, cos) = before.1.sin_cos();
+        let forward = cos * world_step.x + sin * world_step.y;
+        let left = -sin * world_step.x + cos * world_step.y;
+        let turn = wrap_angle(now.1 - before.1);
+        let length = world_step.norm();
+        let noise = |rng: &mut ChaCha8Rng| crate::texture::gaussian(rng.random()) * effects.noise_per_step;
+        let forward = forward * scale + noise(&mut rng) * length;
+        let left = left * scale + noise(&mut rng) * length;
+        let turn = turn + drift_rad_per_m * length + noise(&mut rng) * (turn.abs() + length);
+        let (sin, cos) = yaw.sin_cos();
+        x += cos * forward - sin * left;
+        y += sin * forward + cos * left;
+        yaw += turn;
+        out.push((t_s, Isometry3::new(Vector3::new(x, y, 0.0), Vector3::new(0.0, 0.0, yaw))));
+        before = now;
+    }
+    out
+}
+
+/// `angle` in (-pi, pi].
+fn wrap_angle(angle: f64) -> f64 {
+    let a = angle.rem_euclid(std::f64::consts::TAU);
+    if a > std::f64::consts::PI { a - std::f64::consts::TAU } else { a }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::realism::Realism;
+
+    /// A drive forward and round a bend at 5 Hz.
+    fn bend() -> Vec<Isometry3<f64>> {
+        (0..50)
+            .map(|k| {
+                let yaw = (k as f64 * 0.05).min(1.5);
+                Isometry3::new(Vector3::new(0.2 * k as f64, 0.05 * k as f64, 1.0), Vector3::new(0.01, 0.0, yaw))
+            })
+            .collect()
+    }
+
+    /// The motion of the planar pose between two scans, as (forward, left, turn).
+    fn step(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64, f64) {
+        let (ya, yb) = (a.rotation.euler_angles().2, b.rotation.euler_angles().2);
+        let d = b.translation.vector.xy() - a.translation.vector.xy();
+        let (sin, cos) = ya.sin_cos();
+        (cos * d.x + sin * d.y, -sin * d.x + cos * d.y, wrap_angle(yb - ya))
+    }
+
+    #[test]
+    fn perfect_odometry_moves_as_the_robot_and_real_odometry_drifts_slowly() {
+        let poses = bend();
+        let perfect = OdometryEffects { rate_hz: 50.0, ..OdometryEffects::default() };
+        let samples = wheel_odometry(&poses, 0.2, &perfect, 7);
+        // 49 scan periods of 10 samples, and the last scan's stamp.
+        assert_eq!(samples.len(), 491);
+        for k in 0..poses.len() - 1 {
+            let (t0, odom0) = samples[10 * k];
+            assert!((t0 - 0.2 * k as f64).abs() < 1e-9);
+            let (a, b) = (step(&poses[k], &poses[k + 1]), step(&odom0, &samples[10 * k + 10].1));
+            assert!((a.0 - b.0).abs() < 1e-9 && (a.1 - b.1).abs() < 1e-9 && (a.2 - b.2).abs() < 1e-9, "{a:?} {b:?}");
+        }
+        // Paper odometry: each scan's step a few millimetres off, the whole drive drifting.
+        let paper = Realism::Paper.effects().odometry;
+        let samples = wheel_odometry(&poses, 0.2, &paper, 7);
+        let mut worst_step_m: f64 = 0.0;
+        for k in 0..poses.len() - 1 {
+            let (a, b) = (step(&poses[k], &poses[k + 1]), step(&samples[10 * k].1, &samples[10 * k + 10].1));
+            worst_step_m = worst_step_m.max(((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt());
+        }
+        assert!(worst_step_m > 1e-5 && worst_step_m < 0.02, "worst step error {worst_step_m} m");
+        // Without odometry, nothing.
+        assert!(wheel_odometry(&poses, 0.2, &OdometryEffects::default(), 7).is_empty());
     }
 }

@@ -1,6 +1,6 @@
 //! Realism levels: `easy` is the world of before, every effect of `paper` is there and seeded.
 
-use planloc_bag::messages::{Image, PointCloud2};
+use planloc_bag::messages::{Image, PointCloud2, TFMessage};
 use planloc_bag::{BagReader, decode};
 use planloc_sim::{Effects, Realism, SimConfig, Style, WorldInfo};
 use sha2::{Digest, Sha256};
@@ -109,6 +109,32 @@ fn a_paper_world_has_every_effect_and_records_its_knobs() {
     // Images are stamped 20 ms after their scan.
     let offset_ns = images[0].header.stamp.to_ns() as i64 - clouds[0].header.stamp.to_ns() as i64;
     assert_eq!(offset_ns, 20_000_000);
+    // Wheel odometry on /tf: odom -> lidar at 50 Hz over the drive (5 scan periods of 10
+    // samples and the last scan's), each sample written before the scan it leads up to.
+    assert_eq!(world.topics.odometry.as_deref(), Some("/tf"));
+    let bag = BagReader::open(&dir.path().join("drive-0")).unwrap();
+    let mut odometry_ns = Vec::new();
+    let mut last_scan_ns = 0;
+    for message in bag.messages() {
+        let message = message.unwrap();
+        match message.topic {
+            "/tf" => {
+                let tf = decode::<TFMessage>(&message.data).unwrap();
+                assert_eq!(
+                    (tf.transforms[0].header.frame_id.as_str(), tf.transforms[0].child_frame_id.as_str()),
+                    ("odom", "lidar")
+                );
+                odometry_ns.push(tf.transforms[0].header.stamp.to_ns());
+            }
+            "/lidar/points" => {
+                last_scan_ns = decode::<PointCloud2>(&message.data).unwrap().header.stamp.to_ns();
+                assert!(odometry_ns.iter().any(|t| t.abs_diff(last_scan_ns) < 1000), "no odometry at the scan");
+            }
+            _ => {}
+        }
+    }
+    assert_eq!(odometry_ns.len(), 51);
+    assert!(odometry_ns.windows(2).all(|w| w[1] > w[0]) && odometry_ns.last().unwrap().abs_diff(last_scan_ns) < 1000);
 }
 
 #[test]
@@ -139,4 +165,6 @@ fn each_effect_changes_the_recording_on_its_own() {
     let mounted = record(calibration);
     assert!(mounted.0 == easy_clouds, "calibration effects changed the scans");
     assert!(mounted.1 != easy_images, "cameras off their calibration see the same");
+    let odometry = record(Effects { odometry: paper.odometry.clone(), ..Effects::default() });
+    assert!(odometry == (easy_clouds, easy_images), "odometry changed the scans or the images");
 }

@@ -279,3 +279,51 @@ fn deskewing_lowers_the_error_of_a_fast_drive() {
     let (skewed, deskewed) = (median_mm(false), median_mm(true));
     assert!(deskewed < 0.6 * skewed, "median x-y error {deskewed:.1} mm deskewed, {skewed:.1} mm not");
 }
+
+/// A `paper` office with wheel odometry on /tf (seed 1, 300 scans, ground-truth segmentation).
+/// Its walls stand off the plan and its doors differ from it, and in one corridor the scans
+/// fit the plan about as well some metres back: predicted by constant velocity, one fit that
+/// slides there sets a velocity that carries the next scans further, unnoticed (107 scans
+/// over 0.3 m unflagged when measured). Predicted by the odometry's motion, the robot must not
+/// lose itself unnoticed, and its error tail must be far shorter.
+#[test]
+fn wheel_odometry_keeps_a_paper_drive_from_sliding_away_unnoticed() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = SimConfig {
+        style: Style::Office,
+        seed: 1,
+        trajectories: 1,
+        frames: 300,
+        image_height: 48,
+        image_width: 64,
+        realism: planloc_sim::Realism::Paper,
+        ..SimConfig::default()
+    };
+    config.lidar.steps_per_revolution = 512;
+    let info = planloc_sim::simulate(&config, dir.path(), &|_, _| {}).expect("simulate");
+    assert_eq!(info.topics.odometry.as_deref(), Some("/tf"), "a paper world has wheel odometry");
+    let plan = Floorplan::load(&dir.path().join("floorplan.ply")).unwrap();
+    let sensors = BagSensors::open(&dir.path().join("drive-0"), &SensorTopics::default()).unwrap();
+    assert!(sensors.layout.odometry.is_ok(), "the bag's odometry is found: {:?}", sensors.layout.odometry);
+    let run = |use_odometry: bool| {
+        let options = LocaliseOptions {
+            icp: IcpConfig::default(),
+            tracking: TrackingConfig { use_odometry, ..TrackingConfig::default() },
+            segmentation: Segmentation::GroundTruth,
+            initial: InitialPose::GroundTruth,
+        };
+        let report = localise_bag(&plan, &sensors, &options, |_| {}).unwrap();
+        let t = &report.tracking;
+        eprintln!("odometry {use_odometry}: x-y error {:?}, unnoticed {:?}", t.xy_error_mm, t.unnoticed_losses);
+        (t.xy_error_mm.unwrap(), t.unnoticed_losses.unwrap())
+    };
+    let ((with, unnoticed_with), (without, _)) = (run(true), run(false));
+    assert_eq!(unnoticed_with, 0, "with odometry: {with:?}");
+    assert!(
+        with.p95 < 0.5 * without.p95,
+        "p95 x-y error {:.0} mm with odometry, {:.0} mm without",
+        with.p95,
+        without.p95
+    );
+    assert!(with.median < 60.0, "median x-y error with odometry {:.1} mm", with.median);
+}

@@ -181,6 +181,9 @@ const REFIT_YAW_RAD: f64 = std::f64::consts::FRAC_PI_4;
 /// What a bad scan adds to a hypothesis's deficit while it coasts.
 const COASTING_DEFICIT: f64 = 0.15;
 
+/// Odometry is not trusted across a longer gap between scans (a dropped stretch of the bag).
+const MAX_ODOMETRY_GAP_S: f64 = 1.0;
+
 /// Hypotheses closer than this (and this much yaw) are one.
 const SAME_HYPOTHESIS_M: f64 = 0.5;
 const SAME_HYPOTHESIS_RAD: f64 = 0.2;
@@ -210,6 +213,8 @@ pub struct Localiser {
     previous: Option<Isometry3<f64>>,
     /// The last scan's stamp.
     previous_stamp_ns: Option<u64>,
+    /// The last scan's odometry (`odom_from_lidar`), where the input has it.
+    previous_odometry: Option<Isometry3<f64>>,
     /// The last good pose and the scans since it.
     last_good: Option<Isometry3<f64>>,
     /// Every hypothesis at the last good scan: a lost robot searches around each.
@@ -261,6 +266,7 @@ impl Localiser {
             hypotheses: Vec::new(),
             previous: None,
             previous_stamp_ns: None,
+            previous_odometry: None,
             last_good: None,
             anchors: Vec::new(),
             scans_since_good: 0,
@@ -292,11 +298,13 @@ impl Localiser {
     }
 
     /// Localises one scan (stamped `stamp_ns`) from the points segmentation kept; `raw_lidar`
-    /// is the whole scan, where the floor is measured (`tracking.floor_from_scan`).
+    /// is the whole scan, where the floor is measured (`tracking.floor_from_scan`);
+    /// `odom_from_lidar` is the odometry at the scan's stamp, where the input has it.
     pub fn step(
         &mut self,
         plan: &Floorplan,
         stamp_ns: u64,
+        odom_from_lidar: Option<Isometry3<f64>>,
         points_lidar: &[Point3<f64>],
         raw_lidar: &[Point3<f64>],
     ) -> Result<StepResult, TrackingError> {
@@ -306,7 +314,7 @@ impl Localiser {
             measured = measure_floor(raw_lidar, &level_guess);
             self.update_floor(measured);
         }
-        let result = self.track(plan, stamp_ns, points_lidar)?;
+        let result = self.track(plan, stamp_ns, odom_from_lidar, points_lidar)?;
         if let Some(measured) = measured {
             self.check_floor_agreement(plan, &measured, &result);
         }
@@ -318,14 +326,22 @@ impl Localiser {
         &mut self,
         plan: &Floorplan,
         stamp_ns: u64,
+        odom_from_lidar: Option<Isometry3<f64>>,
         points_lidar: &[Point3<f64>],
     ) -> Result<StepResult, TrackingError> {
         // The scan period bounds the motion model (0.2 s, 5 Hz, until two stamps are seen).
-        let period_s = self
-            .previous_stamp_ns
-            .map_or(0.2, |previous| stamp_ns.saturating_sub(previous) as f64 * 1e-9)
-            .clamp(0.01, 1.0);
+        let gap_s = self.previous_stamp_ns.map(|previous| stamp_ns.saturating_sub(previous) as f64 * 1e-9);
+        let period_s = gap_s.unwrap_or(0.2).clamp(0.01, 1.0);
         self.previous_stamp_ns = Some(stamp_ns);
+        // The odometry's motion since the last scan: wheels do not slide along a corridor as
+        // ICP can, nor run away with one bad fit's velocity. Not across a gap in the scans.
+        let odom_from_lidar = odom_from_lidar.filter(|_| self.tracking.use_odometry);
+        let odometry_motion = match (std::mem::replace(&mut self.previous_odometry, odom_from_lidar), odom_from_lidar) {
+            (Some(before), Some(now)) if gap_s.is_some_and(|g| g <= MAX_ODOMETRY_GAP_S) => {
+                Some(relative(&before, &now))
+            }
+            _ => None,
+        };
         let scan = prepare_scan(points_lidar, &self.icp);
         if self.previous.is_none() {
             return match self.initial_map_from_lidar {
@@ -356,7 +372,10 @@ impl Localiser {
         let predictions: Vec<Isometry3<f64>> = self
             .hypotheses
             .iter()
-            .map(|h| predict(&h.map_from_lidar, &limit_motion(&h.velocity, &self.tracking, period_s)))
+            .map(|h| {
+                let motion = odometry_motion.as_ref().unwrap_or(&h.velocity);
+                predict(&h.map_from_lidar, &limit_motion(motion, &self.tracking, period_s))
+            })
             .collect();
         let fits: Vec<Fit> = predictions
             .iter()
