@@ -1,6 +1,12 @@
-//! Tracking the robot through a mission, scan by scan: ICP from a constant-velocity prediction
-//! in x, y and yaw (the robot stays on its floor), a health score for every scan, and recovery
-//! when the robot is lost.
+//! Tracking the robot through a mission, scan by scan: ICP from a predicted pose in x, y and yaw
+//! (the robot stays on its floor), a health score for every scan, and recovery when the robot
+//! is lost.
+//!
+//! The prediction is the last pose moved by the odometry's motion since the last scan, where
+//! the bag has odometry (`tracking.use_odometry`), as AMCL's motion model does; else by the
+//! last poses' constant velocity. Odometry drifts a few percent, but it does not feed back: a
+//! velocity made from the poses carries one fit's slide along a corridor into the next scans,
+//! and through a stretch of weak scans to an alias metres away, that looks like tracking.
 //!
 //! Health has three parts: the inlier share (scan points within `inlier_distance_m` of the plan
 //! after registration), the residual, and how well the associations constrain the translation
