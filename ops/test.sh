@@ -12,11 +12,13 @@ step() { printf '\n== %s (%s)\n' "$*" "$(date +%H:%M:%S)"; }
 
 step "system packages"
 # openssl: the TLS tests make their certificates with ops/tls/make-certs.sh; ip (iproute2): the
-# fault tests give each node a network namespace; python3 with venv: the foreign-peer tests.
+# fault tests give each node a network namespace; python3 with venv: the foreign-peer tests;
+# Mesa's Vulkan drivers (lavapipe, a GPU in software): the wgpu training test.
 missing=()
 command -v openssl >/dev/null || missing+=(openssl)
 command -v ip >/dev/null || missing+=(iproute2)
 python3 -c 'import venv, ensurepip' 2>/dev/null || missing+=(python3-venv)
+ls /usr/share/vulkan/icd.d/lvp_icd.*.json >/dev/null 2>&1 || missing+=(mesa-vulkan-drivers)
 if [ ${#missing[@]} -gt 0 ]; then
     if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
         apt-get update -qq && apt-get install -y -qq "${missing[@]}"
@@ -55,7 +57,7 @@ cargo clippy --release --workspace --all-targets -- -D warnings
 step "cargo test"
 cargo test --release --workspace
 
-step "the wgpu feature compiles"
-cargo check --release -p planloc-model --features wgpu
+step "the network on wgpu (lavapipe where there is no GPU): matches the CPU, and learns"
+cargo test --release -p planloc-model --features wgpu --test wgpu_device -- --nocapture
 
 step "done"

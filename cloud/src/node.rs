@@ -14,7 +14,7 @@ use crate::replay::memory_for_strategy;
 use crate::samples::{TaskSamples, frame_to_sample};
 use crate::stage::{StageData, StageError, adaptation_config, evaluate_tasks, run_stage};
 use crate::store::{Appended, DatasetStore, FrameKey, StoreError};
-use planloc_config::CloudConfig;
+use planloc_config::{CloudConfig, TrainingDevice};
 use planloc_model::{FastScnn, Module, Sample, evaluate};
 use planloc_protocol::{Ack, FloorplanId, Key, Message, ModelManifest, PseudolabelFrame, decode, encode, keys};
 use std::collections::{BTreeMap, VecDeque};
@@ -47,6 +47,15 @@ pub enum CloudError {
     Stopped,
 }
 
+/// The device `training.device` names: the CPU, or the GPU where this build has the `wgpu`
+/// feature and the machine an adapter (an error that says which is missing, else).
+pub fn training_device(kind: TrainingDevice) -> Result<planloc_model::Device, planloc_model::ModelError> {
+    match kind {
+        TrainingDevice::Cpu => Ok(planloc_model::cpu_device()),
+        TrainingDevice::Wgpu => planloc_model::wgpu_device(),
+    }
+}
+
 fn zenoh_error(e: impl std::fmt::Display) -> CloudError {
     CloudError::Zenoh(e.to_string())
 }
@@ -77,6 +86,8 @@ struct Shared {
     source: Vec<Sample>,
     /// The model rounds start from when the registry is empty.
     initial: Mutex<Option<FastScnn>>,
+    /// Where rounds train (`training.device`).
+    device: planloc_model::Device,
     counters: IngestCounters,
     /// Signs acks (the registry's key).
     ack_signer: CloudKey,
@@ -122,18 +133,15 @@ impl CloudNode {
         let key = CloudKey::for_registry(&config.cloud.signing_key, &registry_dir, false)?;
         let ack_signer = key.clone();
         let registry = Registry::open(registry_dir, key, &config.fleet.name)?;
+        let device = training_device(config.training.device)?;
+        tracing::info!("rounds train on the {}", config.training.device.name());
         let initial = match (initial, &config.cloud.initial_model) {
-            (Some(model), _) => Some(model),
-            (None, Some(path)) => Some(planloc_model::load(path, &planloc_model::cpu_device())?),
+            (Some(model), _) => Some(model.to_device(&device)),
+            (None, Some(path)) => Some(planloc_model::load(path, &device)?),
             (None, None) => {
                 tracing::warn!("no initial model: the first round starts from an untrained network");
                 let (h, w) = (config.training.input_height as usize, config.training.input_width as usize);
-                Some(
-                    planloc_model::FastScnnConfig::new()
-                        .with_input_height(h)
-                        .with_input_width(w)
-                        .init(&planloc_model::cpu_device()),
-                )
+                Some(planloc_model::FastScnnConfig::new().with_input_height(h).with_input_width(w).init(&device))
             }
         };
         let untrained = untrained_frames(&store, registry.latest());
@@ -155,6 +163,7 @@ impl CloudNode {
             new_frames: Mutex::new(untrained),
             source,
             initial: Mutex::new(initial),
+            device,
             counters: IngestCounters::default(),
             ack_signer,
             stop: AtomicBool::new(false),
@@ -534,7 +543,7 @@ fn starting_model(shared: &Shared) -> Result<(FastScnn, Option<ModelManifest>), 
     let model = match &latest {
         Some(manifest) => {
             let bytes = lock(&shared.registry).weights(manifest.version)?;
-            planloc_model::from_bytes(&bytes, &planloc_model::cpu_autodiff_device())?
+            planloc_model::from_bytes(&bytes, &shared.device.clone().autodiff())?
         }
         None => lock(&shared.initial)
             .clone()

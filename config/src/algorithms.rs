@@ -275,6 +275,40 @@ impl PseudolabelConfig {
     }
 }
 
+/// Where the network trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TrainingDevice {
+    /// burn's `flex` CPU backend with planloc's CPU kernels (the default everywhere).
+    #[default]
+    Cpu,
+    /// The GPU through wgpu (Vulkan, Metal, DirectX), burn's own operations. Needs a planloc
+    /// built with the `wgpu` feature and an adapter (a GPU, or Mesa's lavapipe).
+    Wgpu,
+}
+
+impl TrainingDevice {
+    /// The name, as in the config and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            TrainingDevice::Cpu => "cpu",
+            TrainingDevice::Wgpu => "wgpu",
+        }
+    }
+}
+
+impl std::str::FromStr for TrainingDevice {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "cpu" => Ok(TrainingDevice::Cpu),
+            "wgpu" => Ok(TrainingDevice::Wgpu),
+            other => Err(format!("unknown training device {other:?}: cpu or wgpu")),
+        }
+    }
+}
+
 /// Supervised training of the segmentation network (paper appendix, "Segmentation Training").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -304,6 +338,8 @@ pub struct TrainingConfig {
     pub hue_jitter: f64,
     /// Seed for shuffling, hold-out split and augmentation: same seed, same run.
     pub seed: u64,
+    /// Where training runs: the CPU, or the GPU through wgpu.
+    pub device: TrainingDevice,
 }
 
 impl Default for TrainingConfig {
@@ -323,6 +359,7 @@ impl Default for TrainingConfig {
             brightness_jitter: 0.2,
             hue_jitter: 0.05,
             seed: 0,
+            device: TrainingDevice::Cpu,
         }
     }
 }

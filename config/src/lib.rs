@@ -19,6 +19,7 @@ pub mod session;
 
 pub use algorithms::{
     ContinualConfig, Dof, IcpConfig, OnlineLearningConfig, PseudolabelConfig, Strategy, TrackingConfig, TrainingConfig,
+    TrainingDevice,
 };
 pub use defaults::{CLOUD_DEFAULTS_TOML, EDGE_DEFAULTS_TOML, ROUTER_DEFAULTS_TOML};
 pub use fleet::{FleetConfig, TlsConfig, ZenohConfig, ZenohMode};

@@ -64,6 +64,16 @@ fn an_unknown_key_is_an_error_naming_the_key_and_file() {
 }
 
 #[test]
+fn the_training_device_is_cpu_or_wgpu() {
+    assert_eq!(parse_cloud("").unwrap().training.device, TrainingDevice::Cpu);
+    assert_eq!(parse_cloud("[training]\ndevice = \"wgpu\"\n").unwrap().training.device, TrainingDevice::Wgpu);
+    let err = parse_cloud("[training]\ndevice = \"tpu\"\n").unwrap_err().to_string();
+    assert!(err.contains("line 2 in [training]") && err.contains("tpu") && err.contains("wgpu"), "{err}");
+    assert_eq!("wgpu".parse::<TrainingDevice>(), Ok(TrainingDevice::Wgpu));
+    assert!("gpu".parse::<TrainingDevice>().unwrap_err().contains("cpu or wgpu"));
+}
+
+#[test]
 fn a_toml_error_is_one_line_that_names_the_line_the_table_and_the_key() {
     let text = "[robot]\nid = \"r1\"\n\n[icp]\ntrimmed_ratio = 0.8\nnormal_neighbours = \"ten\"\n";
     let err = parse_edge(text).unwrap_err().to_string();

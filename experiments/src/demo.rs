@@ -7,9 +7,9 @@
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use planloc_cloud::node::CloudNode;
+use planloc_cloud::node::{CloudNode, training_device};
 use planloc_config::session::free_loopback_endpoint;
-use planloc_config::{CloudConfig, EdgeConfig, Strategy};
+use planloc_config::{CloudConfig, EdgeConfig, Strategy, TrainingDevice};
 use planloc_data::{ReadOptions, read_dataset};
 use planloc_edge::floorplan::Floorplan;
 use planloc_edge::localise::Stats;
@@ -18,7 +18,7 @@ use planloc_edge::node::EdgeNode;
 use planloc_edge::segmenter::ModelSegmenter;
 use planloc_edge::sensors::BagSensors;
 use planloc_edge::update::Installed;
-use planloc_model::{FastScnn, FastScnnConfig, TrainConfig, cpu_device, no_extra_loss};
+use planloc_model::{Device, FastScnn, FastScnnConfig, Module, TrainConfig, cpu_device, no_extra_loss};
 use planloc_sim::{SimConfig, Style, WorldInfo};
 use serde_json::json;
 use std::ops::ControlFlow;
@@ -45,6 +45,10 @@ pub struct DemoArgs {
     /// Seed of the buildings and of training.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Where pretraining and the cloud's rounds train: cpu, or wgpu (the GPU; a planloc built
+    /// with `--features wgpu`). The robots segment on the CPU either way.
+    #[arg(long, default_value = "cpu", value_name = "cpu|wgpu")]
+    device: TrainingDevice,
 }
 
 /// The sizes of a demo run.
@@ -147,9 +151,9 @@ pub(crate) fn simulate(
     Ok(world)
 }
 
-/// Pretrains on the source building's ground truth, or loads the model a previous run made
-/// with the same settings.
-pub(crate) fn pretrained(out: &Path, source: &Path, size: &Size, seed: u64) -> Result<FastScnn> {
+/// Pretrains on the source building's ground truth on `device`, or loads the model a previous
+/// run made with the same settings. The model comes back on the CPU, where robots run it.
+pub(crate) fn pretrained(out: &Path, source: &Path, size: &Size, seed: u64, device: &Device) -> Result<FastScnn> {
     let path = out.join("pretrained.plnw");
     let settings_path = out.join("pretrained.json");
     let settings = json!({"size": size, "seed": seed}).to_string();
@@ -170,7 +174,7 @@ pub(crate) fn pretrained(out: &Path, source: &Path, size: &Size, seed: u64) -> R
         .with_input_height(size.network.0)
         .with_input_width(size.network.1)
         .with_seed(seed)
-        .init(&cpu_device());
+        .init(device);
     let progress = bar(size.pretrain_epochs as u64, "pretraining on source");
     let (model, report) = planloc_model::train(model, &samples, &config, &no_extra_loss, &mut |stats| {
         progress.set_position(stats.epoch as u64);
@@ -181,7 +185,7 @@ pub(crate) fn pretrained(out: &Path, source: &Path, size: &Size, seed: u64) -> R
     tracing::info!("pretrained on {} source images, best epoch {}", samples.len(), report.best_epoch);
     planloc_model::save(&model, &path)?;
     std::fs::write(&settings_path, settings)?;
-    Ok(model)
+    Ok(model.to_device(&cpu_device()))
 }
 
 pub(crate) fn robot_config(out: &Path, id: &str, building: &Building, endpoint: &str, size: &Size) -> EdgeConfig {
@@ -256,18 +260,16 @@ pub fn run(args: DemoArgs) -> Result<()> {
         let world = simulate(style, args.seed, &size, size.scans_per_mission, 2, &dir)?;
         buildings.push(Building { name, dir, world });
     }
-    let pretrained = pretrained(&args.out, &source_dir, &size, args.seed)?;
+    let device = training_device(args.device).context("--device")?;
+    let pretrained = pretrained(&args.out, &source_dir, &size, args.seed, &device)?;
     let source = read_dataset(&source_dir, &ReadOptions { size: Some(size.network), ..ReadOptions::default() })?;
     let source_samples: Vec<planloc_model::Sample> = source.samples().cloned().collect();
 
     let endpoint = free_loopback_endpoint()?;
-    let cloud = CloudNode::start(
-        cloud_config(&args.out, &endpoint, &size, args.strategy, args.seed),
-        source_samples,
-        Some(pretrained.clone()),
-        false,
-    )
-    .context("starting the cloud")?;
+    let mut cloud_config = cloud_config(&args.out, &endpoint, &size, args.strategy, args.seed);
+    cloud_config.training.device = args.device;
+    let cloud = CloudNode::start(cloud_config, source_samples, Some(pretrained.clone()), false)
+        .context("starting the cloud")?;
     let robots: Vec<EdgeNode> = buildings
         .iter()
         .enumerate()
@@ -382,6 +384,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         "buildings": table,
         "robots": robots_json,
         "strategy": args.strategy.name(),
+        "training_device": args.device.name(),
         "size": size,
         "rounds": rounds.iter().map(|r| {
             let metrics: serde_json::Map<String, serde_json::Value> = r.manifest.metrics.iter()

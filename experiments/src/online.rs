@@ -76,7 +76,7 @@ pub fn run(args: OnlineArgs) -> Result<()> {
     // Drive 0 is the mission, drive 1 the reference every version is scored on.
     let world = simulate(args.style, args.seed, &size, scans, 2, &dir)?;
     let building = Building { name: args.style.name(), dir, world };
-    let pretrained = pretrained(&args.out, &source_dir, &size, args.seed)?;
+    let pretrained = pretrained(&args.out, &source_dir, &size, args.seed, &planloc_model::cpu_device())?;
     let source = read_dataset(&source_dir, &ReadOptions { size: Some(size.network), ..ReadOptions::default() })?;
 
     let endpoint = free_loopback_endpoint()?;

@@ -2,6 +2,7 @@
 //! tensor's backend is its device's, so the network has no backend type parameter and these
 //! functions take the place of backend type aliases.
 
+use crate::ModelError;
 use burn::tensor::Device;
 
 /// Name of the CPU backend [`cpu_device`] returns (the faster one in `model/README.md`).
@@ -63,4 +64,49 @@ pub fn gpu_device() -> Device {
 #[cfg(feature = "wgpu")]
 pub fn gpu_autodiff_device() -> Device {
     gpu_device().autodiff()
+}
+
+/// The GPU device for training, checked: an error, not a panic at the first tensor, where this
+/// build lacks the `wgpu` feature or the machine has no wgpu adapter (a GPU, or Mesa's lavapipe:
+/// `apt-get install mesa-vulkan-drivers`). The autodiff device is `.autodiff()` of it.
+pub fn wgpu_device() -> Result<Device, ModelError> {
+    #[cfg(feature = "wgpu")]
+    {
+        // burn opens the adapter at the first tensor and panics if there is none: try one here,
+        // once per process (the panic hook is process-wide), with the panic's report silenced,
+        // so the caller gets a sentence instead.
+        static OPENED: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
+        let opened = OPENED.get_or_init(|| {
+            let report = std::panic::take_hook();
+            std::panic::set_hook(Box::new(|_| {}));
+            let opened = std::panic::catch_unwind(|| {
+                let one = burn::tensor::Tensor::<1>::from_data(
+                    burn::tensor::TensorData::new(vec![1.0f32], [1]),
+                    &gpu_device(),
+                );
+                one.into_data();
+            });
+            std::panic::set_hook(report);
+            opened.map_err(|panic| {
+                panic
+                    .downcast_ref::<String>()
+                    .cloned()
+                    .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                    .unwrap_or_default()
+            })
+        });
+        match opened {
+            Ok(()) => Ok(gpu_device()),
+            Err(why) => Err(ModelError::NoDevice(format!(
+                "no wgpu adapter on this machine (a GPU driver with Vulkan, Metal or DirectX, or Mesa's \
+                 lavapipe: apt-get install mesa-vulkan-drivers): {why}"
+            ))),
+        }
+    }
+    #[cfg(not(feature = "wgpu"))]
+    Err(ModelError::NoDevice(
+        "training device \"wgpu\": this planloc was built without the wgpu feature (cargo build --release \
+         --features wgpu)"
+            .into(),
+    ))
 }

@@ -34,6 +34,9 @@ pub enum ModelError {
     /// A weight is NaN or infinite.
     #[error("weights {origin}: tensor {tensor} holds {count} non-finite values (NaN or infinity)")]
     NonFinite { origin: String, tensor: String, count: usize },
+    /// The device asked for is not in this build, or the machine has none.
+    #[error("{0}")]
+    NoDevice(String),
     /// Images, labels or a configuration given to the crate are inconsistent.
     #[error("{0}")]
     BadInput(String),

@@ -22,12 +22,10 @@ use burn::nn::conv::Conv2d;
 use burn::nn::{GroupNorm, PaddingConfig2d};
 use burn::prelude::*;
 use burn::tensor::DType;
-use burn::tensor::module::interpolate;
-use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 
 use crate::kernels::conv::{ConvShape, conv_backward, conv_forward};
 use crate::kernels::norm::{GroupNormShape, group_norm_backward, group_norm_forward};
-use crate::kernels::resize::{bilinear_backward, bilinear_forward};
+use crate::kernels::resize::{bilinear_backward, bilinear_forward, interpolation_matrix};
 
 /// The operations with planloc's CPU kernels. Called through [`conv2d`], [`group_norm`] and
 /// [`resize_bilinear`], which check the device and shapes first.
@@ -306,9 +304,29 @@ pub fn group_norm(norm: &GroupNorm, x: Tensor<4>, relu: bool) -> Tensor<4> {
 }
 
 /// Bilinear resize with half-pixel centres (`align_corners = false`) to `size` (height, width).
+/// planloc's kernel on the CPU; elsewhere two matrix products (columns, then rows), because
+/// burn's cubecl backends (wgpu, CUDA) have no backward pass for bilinear interpolation.
 pub fn resize_bilinear(x: Tensor<4>, size: [usize; 2]) -> Tensor<4> {
     if kernels_apply(&x) {
         return Tensor::from_dispatch(burn::backend::Dispatch::planloc_resize_bilinear(x.into_dispatch(), size));
     }
-    interpolate(x, InterpolateOptions::new(InterpolateMode::Bilinear).with_align_corners(false).with_output_size(size))
+    resize_bilinear_by_products(x, size)
+}
+
+/// [`resize_bilinear`] as two matrix products, on any device: what devices without planloc's
+/// kernels run.
+pub fn resize_bilinear_by_products(x: Tensor<4>, size: [usize; 2]) -> Tensor<4> {
+    let [n, c, h, w] = x.dims();
+    let [out_h, out_w] = size;
+    let device = x.device();
+    let matrix = |input: usize, output: usize| {
+        // input x output: the transpose of interpolation_matrix, to multiply from the right.
+        Tensor::<2>::from_data(TensorData::new(interpolation_matrix(input, output), [output, input]), &device)
+            .transpose()
+    };
+    // [n c h, w] x [w, out_w], then the rows the same way with the planes transposed.
+    let columns = x.reshape([n * c * h, w]).matmul(matrix(w, out_w)).reshape([n * c, h, out_w]);
+    let transposed = columns.swap_dims(1, 2).reshape([n * c * out_w, h]);
+    let rows = transposed.matmul(matrix(h, out_h)).reshape([n, c, out_w, out_h]);
+    rows.swap_dims(2, 3)
 }

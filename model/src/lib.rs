@@ -22,7 +22,8 @@
 //! ```
 //!
 //! burn 0.22 has no backend type parameter: a tensor's backend is its [`Device`]'s, chosen at
-//! run time ([`cpu_device`], [`cpu_autodiff_device`], `gpu_device` with the `wgpu` feature).
+//! run time ([`cpu_device`], [`cpu_autodiff_device`], [`wgpu_device`]: the GPU, where the build has the
+//! `wgpu` feature and the machine an adapter).
 
 pub mod backend;
 pub mod error;
@@ -36,7 +37,9 @@ mod rng;
 pub mod train;
 pub mod weights;
 
-pub use backend::{CPU_BACKEND, cpu_autodiff_device, cpu_device, release_freed_memory, retain_freed_memory};
+pub use backend::{
+    CPU_BACKEND, cpu_autodiff_device, cpu_device, release_freed_memory, retain_freed_memory, wgpu_device,
+};
 #[cfg(feature = "wgpu")]
 pub use backend::{gpu_autodiff_device, gpu_device};
 /// burn itself, so dependants need no burn dependency of their own (and cannot pick another version).

@@ -10,7 +10,7 @@ use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 use burn::tensor::{Distribution, Gradients, TensorData};
 use planloc_model::burn;
-use planloc_model::fast_ops::{conv2d, group_norm, resize_bilinear, uses_cpu_kernels};
+use planloc_model::fast_ops::{conv2d, group_norm, resize_bilinear, resize_bilinear_by_products, uses_cpu_kernels};
 use planloc_model::{Tensor, cpu_autodiff_device, cpu_device};
 
 fn assert_close(actual: Tensor<1>, expected: Tensor<1>, what: &str) {
@@ -141,6 +141,18 @@ fn bilinear_resizing_gives_burns_outputs_and_gradients() {
             flat(x.grad(&ours_grads).unwrap()),
             flat(x.grad(&burns_grads).unwrap()),
             &format!("{what}: gradient"),
+        );
+        // The matrix-product form other devices run (their interpolation has no backward).
+        let products = resize_bilinear_by_products(x.clone(), output);
+        let options =
+            InterpolateOptions::new(InterpolateMode::Bilinear).with_align_corners(false).with_output_size(output);
+        let burns = interpolate(x.clone(), options);
+        assert_close(flat(products.clone()), flat(burns.clone()), &format!("{what}: output by products"));
+        let (products_grads, burns_grads) = backward_both(products, burns);
+        assert_close(
+            flat(x.grad(&products_grads).unwrap()),
+            flat(x.grad(&burns_grads).unwrap()),
+            &format!("{what}: gradient by products"),
         );
     }
 }

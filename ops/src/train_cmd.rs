@@ -7,11 +7,11 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
-use planloc_config::TrainingConfig;
+use planloc_config::{TrainingConfig, TrainingDevice};
 use planloc_data::{Dataset, LabelChoice, ReadOptions, read_dataset};
 use planloc_experiments::sequence::{SequenceArgs, TrainOverrides};
 pub use planloc_experiments::{parse_size, save_atomic, write_json};
-use planloc_model::{EpochStats, FastScnn, FastScnnConfig, StopReason, TrainConfig, cpu_device, no_extra_loss};
+use planloc_model::{EpochStats, FastScnn, FastScnnConfig, StopReason, TrainConfig, no_extra_loss};
 use serde_json::json;
 
 /// Which labels of a pseudolabel folder to use.
@@ -145,6 +145,10 @@ pub struct TrainArgs {
     /// Seed of the initial weights, the hold-out split, shuffling and augmentation.
     #[arg(long)]
     seed: Option<u64>,
+    /// Train on the CPU or on the GPU through wgpu (a planloc built with `--features wgpu`)
+    /// (default: the config's training.device, cpu). Plain training only.
+    #[arg(long, value_name = "cpu|wgpu", conflicts_with = "sequence")]
+    device: Option<TrainingDevice>,
     /// Stop after this many epochs without a lower validation loss (default 20).
     #[arg(long)]
     patience: Option<usize>,
@@ -193,8 +197,9 @@ impl TrainArgs {
     }
 }
 
-/// The training recipe from the config file (or defaults) and the flags.
-fn train_config(args: &TrainArgs) -> Result<(TrainConfig, (usize, usize))> {
+/// The training recipe from the config file (or defaults) and the flags, its input size and
+/// where it runs.
+fn train_config(args: &TrainArgs) -> Result<(TrainConfig, (usize, usize), TrainingDevice)> {
     let training = match &args.config {
         Some(path) => planloc_config::load_cloud(path)?.training,
         None => TrainingConfig::default(),
@@ -215,7 +220,7 @@ fn train_config(args: &TrainArgs) -> Result<(TrainConfig, (usize, usize))> {
         .with_brightness_jitter(if augment { training.brightness_jitter } else { 0.0 })
         .with_hue_jitter(if augment { training.hue_jitter } else { 0.0 });
     config.check()?;
-    Ok((config, size))
+    Ok((config, size, args.device.unwrap_or(training.device)))
 }
 
 fn stop_name(stop: StopReason) -> &'static str {
@@ -243,7 +248,9 @@ pub fn run(args: TrainArgs) -> Result<()> {
     }
     let Some(out) = args.out.clone() else { bail!("--out is required with --data") };
     let start = Instant::now();
-    let (config, (mut height, mut width)) = train_config(&args)?;
+    let (config, (mut height, mut width), device_kind) = train_config(&args)?;
+    let device = planloc_cloud::node::training_device(device_kind).context("--device")?;
+    tracing::info!("training on the {}", device_kind.name());
     if let Some(dir) = &args.checkpoint_dir {
         std::fs::create_dir_all(dir).with_context(|| format!("creating --checkpoint-dir {}", dir.display()))?;
     }
@@ -252,19 +259,17 @@ pub fn run(args: TrainArgs) -> Result<()> {
     }
     let model = match &args.init {
         Some(path) => {
-            let model = planloc_model::load(path, &cpu_device())
-                .with_context(|| format!("loading --init {}", path.display()))?;
+            let model =
+                planloc_model::load(path, &device).with_context(|| format!("loading --init {}", path.display()))?;
             if args.size.is_none() {
                 // Adapting keeps the size the weights were trained at.
                 (height, width) = (model.config().input_height, model.config().input_width);
             }
             model.with_input_size(height, width)
         }
-        None => FastScnnConfig::new()
-            .with_input_height(height)
-            .with_input_width(width)
-            .with_seed(config.seed)
-            .init(&cpu_device()),
+        None => {
+            FastScnnConfig::new().with_input_height(height).with_input_width(width).with_seed(config.seed).init(&device)
+        }
     };
     let datasets = read_datasets(&args.data_args(), (height, width), args.labels.into())?;
     let samples: Vec<&planloc_model::Sample> = datasets.iter().flat_map(|d| d.samples()).collect();

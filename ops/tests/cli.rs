@@ -108,6 +108,22 @@ fn sim_refuses_bad_flags_with_exit_code_2() {
     }
 }
 
+/// A CPU-only build asked to train on the GPU says how to get one, before reading any data.
+#[cfg(not(feature = "wgpu"))]
+#[test]
+fn train_on_wgpu_in_a_cpu_build_says_which_feature_is_missing() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("w.plnw");
+    let args = ["train", "--data", "/no/such/data", "--out", out.to_str().unwrap(), "--device", "wgpu"];
+    let result = planloc(&args);
+    assert_eq!(result.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert!(stderr.contains("--device") && stderr.contains("--features wgpu"), "{stderr}");
+    let result = planloc(&["train", "--data", "/no/such/data", "--out", out.to_str().unwrap(), "--device", "tpu"]);
+    assert_eq!(result.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&result.stderr).contains("cpu or wgpu"));
+}
+
 #[test]
 fn sim_writes_a_floorplan_world_and_bags() {
     let dir = tempfile::tempdir().unwrap();

@@ -19,6 +19,20 @@ fn taps(input: usize, output: usize) -> Vec<(usize, usize, f32)> {
         .collect()
 }
 
+/// The resize along one axis as an `output x input` matrix (row-major): row `o` holds the two
+/// taps' weights. For devices that resize by matrix products.
+pub fn interpolation_matrix(input: usize, output: usize) -> Vec<f32> {
+    let mut matrix = vec![0.0f32; output * input];
+    if input == 0 {
+        return matrix;
+    }
+    for (row, (low, high, weight)) in matrix.chunks_mut(input).zip(taps(input, output)) {
+        row[low] += 1.0 - weight;
+        row[high] += weight;
+    }
+    matrix
+}
+
 /// `x` (`planes` planes of `input[0] x input[1]`) resized to `output`.
 pub fn bilinear_forward(x: &[f32], planes: usize, input: [usize; 2], output: [usize; 2]) -> Vec<f32> {
     let [h, w] = input;
