@@ -250,7 +250,6 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let start = Instant::now();
     let (config, (mut height, mut width), device_kind) = train_config(&args)?;
     let device = planloc_cloud::node::training_device(device_kind).context("--device")?;
-    tracing::info!("training on the {}", device_kind.name());
     if let Some(dir) = &args.checkpoint_dir {
         std::fs::create_dir_all(dir).with_context(|| format!("creating --checkpoint-dir {}", dir.display()))?;
     }
@@ -277,8 +276,9 @@ pub fn run(args: TrainArgs) -> Result<()> {
         bail!("no frames to train on");
     }
     tracing::info!(
-        "training on {} frames at {height}x{width}: batch {}, lr {:e}, up to {} epochs, seed {}",
+        "training on {} frames at {height}x{width} on the {}: batch {}, lr {:e}, up to {} epochs, seed {}",
         samples.len(),
+        device_kind.name(),
         config.batch_size,
         config.learning_rate,
         config.max_epochs,
