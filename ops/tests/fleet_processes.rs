@@ -56,6 +56,18 @@ fn runs_as_root(why: &str) -> bool {
 }
 
 /// Drives through the office of seed 5 (the same building whatever the drives), small images.
+/// A drive's first true pose as `tracking.initial_pose` takes it (`[x_m, y_m, z_m, yaw_deg]`),
+/// from the world.json `planloc sim` wrote.
+fn initial_pose(world: &Path, drive: usize) -> String {
+    let info: serde_json::Value = serde_json::from_str(&fs::read_to_string(world.join("world.json")).unwrap()).unwrap();
+    let pose = &info["trajectories"][drive]["initial_pose"];
+    let t: Vec<f64> = (0..3).map(|i| pose["translation_m"][i].as_f64().unwrap()).collect();
+    let q: Vec<f64> = (0..4).map(|i| pose["rotation_xyzw"][i].as_f64().unwrap()).collect();
+    let (x, y, z, w) = (q[0], q[1], q[2], q[3]);
+    let yaw_deg = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z)).to_degrees();
+    format!("[{}, {}, {}, {yaw_deg}]", t[0], t[1], t[2])
+}
+
 fn sim_office(out: &Path, trajectories: usize, frames: usize) {
     let (trajectories, frames) = (trajectories.to_string(), frames.to_string());
     let out = out.to_str().unwrap();
@@ -577,7 +589,12 @@ fn a_full_disk_holds_frames_back_a_lost_key_stops_the_cloud_and_a_poison_frame_i
              [robot]\nid = \"robot-1\"\ndata_dir = \"robot-1\"\nfloorplan = \"office/floorplan.ply\"\n\
              cloud_public_key = \"keys/signing.key.pub\"\n\
              [segmentation]\ninput_height = 64\ninput_width = 64\n\
-             [pseudolabel]\nevery_nth_frame = 1\n[outbox]\nresend_after_secs = 0.5\n"
+             [pseudolabel]\nevery_nth_frame = 1\n[outbox]\nresend_after_secs = 0.5\n\
+             [tracking]\ninitial_pose = {}\n",
+            // From the true start: searched for, the office's alike rooms can leave every scan
+            // ambiguous (no pseudolabels, nothing to hold back) with a model from one epoch on
+            // however many frames had arrived.
+            initial_pose(&d.join("office"), 0)
         ),
     )
     .unwrap();
