@@ -42,7 +42,9 @@ fn localise(plan: &Floorplan, bag: &Path, sensors: &SensorTopics) -> BTreeMap<us
     assert!(opened.layout.missing_cameras.is_empty(), "{}: {:?}", bag.display(), opened.layout.missing_cameras);
     let options = LocaliseOptions {
         icp: IcpConfig::default(),
-        tracking: TrackingConfig::default(),
+        // The real layout's bag has odometry (/tf odom -> base_link), the easy sim bag none:
+        // predicted alike, both bags must give the same poses.
+        tracking: TrackingConfig { use_odometry: false, ..TrackingConfig::default() },
         segmentation: Segmentation::None,
         initial: InitialPose::Search,
     };
