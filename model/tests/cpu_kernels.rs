@@ -130,30 +130,23 @@ fn bilinear_resizing_gives_burns_outputs_and_gradients() {
     for (input, output) in [([3, 4], [24, 32]), ([6, 8], [24, 32]), ([5, 7], [5, 7]), ([8, 8], [3, 5])] {
         let x =
             Tensor::<4>::random([2, 3, input[0], input[1]], Distribution::Uniform(-1.0, 1.0), &device).require_grad();
-        let ours = resize_bilinear(x.clone(), output);
-        let options =
-            InterpolateOptions::new(InterpolateMode::Bilinear).with_align_corners(false).with_output_size(output);
-        let burns = interpolate(x.clone(), options);
         let what = format!("{input:?} to {output:?}");
-        assert_close(flat(ours.clone()), flat(burns.clone()), &format!("{what}: output"));
-        let (ours_grads, burns_grads) = backward_both(ours, burns);
-        assert_close(
-            flat(x.grad(&ours_grads).unwrap()),
-            flat(x.grad(&burns_grads).unwrap()),
-            &format!("{what}: gradient"),
-        );
-        // The matrix-product form other devices run (their interpolation has no backward).
-        let products = resize_bilinear_by_products(x.clone(), output);
-        let options =
-            InterpolateOptions::new(InterpolateMode::Bilinear).with_align_corners(false).with_output_size(output);
-        let burns = interpolate(x.clone(), options);
-        assert_close(flat(products.clone()), flat(burns.clone()), &format!("{what}: output by products"));
-        let (products_grads, burns_grads) = backward_both(products, burns);
-        assert_close(
-            flat(x.grad(&products_grads).unwrap()),
-            flat(x.grad(&burns_grads).unwrap()),
-            &format!("{what}: gradient by products"),
-        );
+        // planloc's CPU kernel, and the matrix-product form other devices run (their
+        // interpolation has no backward).
+        for (form, resize) in [("kernel", resize_bilinear as fn(_, _) -> _), ("products", resize_bilinear_by_products)]
+        {
+            let ours = resize(x.clone(), output);
+            let options =
+                InterpolateOptions::new(InterpolateMode::Bilinear).with_align_corners(false).with_output_size(output);
+            let burns = interpolate(x.clone(), options);
+            assert_close(flat(ours.clone()), flat(burns.clone()), &format!("{what}, {form}: output"));
+            let (ours_grads, burns_grads) = backward_both(ours, burns);
+            assert_close(
+                flat(x.grad(&ours_grads).unwrap()),
+                flat(x.grad(&burns_grads).unwrap()),
+                &format!("{what}, {form}: gradient"),
+            );
+        }
     }
 }
 

@@ -59,13 +59,11 @@ fn runs_as_root(why: &str) -> bool {
 /// A drive's first true pose as `tracking.initial_pose` takes it (`[x_m, y_m, z_m, yaw_deg]`),
 /// from the world.json `planloc sim` wrote.
 fn initial_pose(world: &Path, drive: usize) -> String {
-    let info: serde_json::Value = serde_json::from_str(&fs::read_to_string(world.join("world.json")).unwrap()).unwrap();
-    let pose = &info["trajectories"][drive]["initial_pose"];
-    let t: Vec<f64> = (0..3).map(|i| pose["translation_m"][i].as_f64().unwrap()).collect();
-    let q: Vec<f64> = (0..4).map(|i| pose["rotation_xyzw"][i].as_f64().unwrap()).collect();
-    let (x, y, z, w) = (q[0], q[1], q[2], q[3]);
-    let yaw_deg = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z)).to_degrees();
-    format!("[{}, {}, {}, {yaw_deg}]", t[0], t[1], t[2])
+    let info: planloc_sim::WorldInfo =
+        serde_json::from_str(&fs::read_to_string(world.join("world.json")).unwrap()).unwrap();
+    let pose = info.trajectories[drive].initial_pose.to_isometry().unwrap();
+    let t = pose.translation.vector;
+    format!("[{}, {}, {}, {}]", t.x, t.y, t.z, pose.rotation.euler_angles().2.to_degrees())
 }
 
 fn sim_office(out: &Path, trajectories: usize, frames: usize) {
