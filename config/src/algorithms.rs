@@ -129,8 +129,16 @@ pub struct TrackingConfig {
     pub recovery_radii_m: Vec<f64>,
     /// ... and the yaw half-ranges that go with them, degrees.
     pub recovery_yaw_deg: Vec<f64>,
-    /// How far a robot may move in one scan period, for widening the windows, metres.
+    /// How far a robot may move in one scan period, for widening the windows, metres ...
     pub recovery_growth_m_per_scan: f64,
+    /// ... or, where odometry carries the last good pose along while the robot is lost, the
+    /// share of the odometry's distance since that pose the windows grow by (its drift).
+    pub recovery_growth_share_of_odometry: f64,
+    /// A lost robot searches the whole plan at the first lost scan, then after 1, 3, 7, ...
+    /// scans, doubling, at most this many scans apart: a search of an office's plan can take
+    /// seconds on two cores, and the windows near the last pose are searched at every scan.
+    /// 0 searches the plan at every lost scan.
+    pub max_global_search_interval_scans: usize,
     /// The motion model's limits: a step between two scans faster than these is cut to them
     /// before it predicts the next scan (a slide along a corridor must not snowball), m/s ...
     pub max_speed_mps: f64,
@@ -171,6 +179,8 @@ impl Default for TrackingConfig {
             recovery_radii_m: vec![1.5, 5.0],
             recovery_yaw_deg: vec![45.0, 180.0],
             recovery_growth_m_per_scan: 0.4,
+            recovery_growth_share_of_odometry: 0.2,
+            max_global_search_interval_scans: 16,
             max_speed_mps: 3.0,
             max_turn_rate_deg_s: 180.0,
             search_candidates: 32,
@@ -208,6 +218,10 @@ impl TrackingConfig {
             require_range("tracking.recovery_yaw_deg", *y, 0.0..=180.0)?;
         }
         require_range("tracking.recovery_growth_m_per_scan", self.recovery_growth_m_per_scan, 0.0..=10.0)?;
+        require_range("tracking.recovery_growth_share_of_odometry", self.recovery_growth_share_of_odometry, 0.0..=10.0)?;
+        if self.max_global_search_interval_scans > 10_000 {
+            return Err(Problem::new("tracking.max_global_search_interval_scans", "must be 0 to 10000"));
+        }
         require_positive("tracking.max_speed_mps", self.max_speed_mps)?;
         require_positive("tracking.max_turn_rate_deg_s", self.max_turn_rate_deg_s)?;
         if !(1..=100).contains(&self.search_candidates) {

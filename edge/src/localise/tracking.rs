@@ -14,7 +14,12 @@
 //! bad when ICP fails or its inlier share drops below an absolute floor or well below the recent
 //! good scans' median, and `suspect` when it sags; `lost_after_bad_scans` bad scans in a row make
 //! the robot lost. A lost robot searches for itself ([`crate::localise::relocalise`]): in windows around
-//! its last poses, widening, and over the whole plan. Every candidate is checked by ICP, and
+//! its last poses, widening, and over the whole plan. The odometry carries those poses along
+//! while the robot is lost, and the windows widen by its drift; without odometry they widen by
+//! how far the robot may have driven. The windows are searched at every lost scan; the whole
+//! plan (seconds on two cores in an office) at the first, then after 1, 3, 7, ... scans, at
+//! most `tracking.max_global_search_interval_scans` apart. The back-off counts scans, not
+//! milliseconds, so a replayed mission searches where the robot did. Every candidate is checked by ICP, and
 //! every place that fits about as well as the best becomes a hypothesis: in a building of
 //! repeated rooms one scan fits several, so the pose is `ambiguous` (flagged) until the drive
 //! leaves one. With no initial pose the first scan is found the same way, as a real robot must.
@@ -30,7 +35,9 @@
 use crate::floorplan::Floorplan;
 use crate::localise::floor::{FloorUnder, measure_floor};
 use crate::localise::icp::{Constraint, IcpFailure, IcpResult, PreparedScan, prepare_scan, register};
-use crate::localise::relocalise::{Candidate, SearchScan, SearchWindow, candidate_pose, search};
+use crate::localise::relocalise::{
+    Candidate, SearchScan, SearchWindow, WALL_MAP_CELL_M, candidate_pose, normalise_angle, search,
+};
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion};
 use planloc_config::{Dof, IcpConfig, TrackingConfig};
 use planloc_protocol::{compose, relative};
@@ -91,7 +98,7 @@ pub enum SearchKind {
 /// One search for the robot's pose.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Relocalisation {
-    /// Where the best fit came from (every kind is searched), or `global` when none fits.
+    /// Where the best fit came from, or the widest kind searched when none fits.
     pub kind: SearchKind,
     pub found: bool,
     /// Wall time of every search and check of this scan, milliseconds.
@@ -184,6 +191,13 @@ const OFF_FLOOR_M: f64 = 0.25;
 const REFIT_RADIUS_M: f64 = 1.0;
 const REFIT_YAW_RAD: f64 = std::f64::consts::FRAC_PI_4;
 
+/// A lost robot's windows around its last poses widen to at most this half-width, metres;
+/// wider, they cost what the plan-wide search costs, which backs off instead.
+const MAX_LOCAL_RADIUS_M: f64 = 10.0;
+
+/// A lost robot says so again every this many scans (failed local searches log at debug).
+const LOST_REMINDER_SCANS: usize = 50;
+
 /// What a bad scan adds to a hypothesis's deficit while it coasts.
 const COASTING_DEFICIT: f64 = 0.15;
 
@@ -223,9 +237,17 @@ pub struct Localiser {
     previous_odometry: Option<Isometry3<f64>>,
     /// The last good pose and the scans since it.
     last_good: Option<Isometry3<f64>>,
-    /// Every hypothesis at the last good scan: a lost robot searches around each.
+    /// Every hypothesis at the last good scan, carried along by the odometry since (where the
+    /// input has it): a lost robot searches around each.
     anchors: Vec<Isometry3<f64>>,
     scans_since_good: usize,
+    /// How much wider than configured the windows around the anchors are: what the robot may
+    /// have moved, or the odometry drifted, since the last good scan, metres.
+    recovery_slack_m: f64,
+    /// Plan-wide searches that found nothing since the last good scan, and the lost scans to
+    /// wait before the next one (`tracking.max_global_search_interval_scans`).
+    global_searches_failed: u32,
+    scans_to_next_global: usize,
     bad_in_row: usize,
     /// The best hypothesis's last motion, for hypotheses a search makes.
     last_velocity: Isometry3<f64>,
@@ -276,6 +298,9 @@ impl Localiser {
             last_good: None,
             anchors: Vec::new(),
             scans_since_good: 0,
+            recovery_slack_m: 0.0,
+            global_searches_failed: 0,
+            scans_to_next_global: 0,
             bad_in_row: 0,
             last_velocity: Isometry3::identity(),
             uncertain_scans: 0,
@@ -348,6 +373,7 @@ impl Localiser {
             }
             _ => None,
         };
+        self.carry_anchors(odometry_motion.as_ref());
         let scan = prepare_scan(points_lidar, &self.icp);
         if self.previous.is_none() {
             return match self.initial_map_from_lidar {
@@ -751,6 +777,8 @@ impl Localiser {
         self.previous = Some(best.map_from_lidar);
         self.last_good = Some(best.map_from_lidar);
         self.scans_since_good = 0;
+        self.recovery_slack_m = 0.0;
+        (self.global_searches_failed, self.scans_to_next_global) = (0, 0);
         self.bad_in_row = 0;
         let confident = self.grade(&fit) == Grade::Confident;
         if !ambiguous && confident {
@@ -774,8 +802,25 @@ impl Localiser {
         }
     }
 
-    /// Searches for the robot: windows around the last good pose (if any), then the plan.
-    /// Every candidate that fits about as well as the best becomes a hypothesis.
+    /// Carries the anchors to this scan by the odometry's motion since the last one and widens
+    /// the windows around them by what that motion may have drifted; without odometry the
+    /// anchors stay and the windows widen by how far the robot may have moved in a scan.
+    fn carry_anchors(&mut self, odometry_motion: Option<&Isometry3<f64>>) {
+        match odometry_motion {
+            Some(motion) => {
+                for anchor in &mut self.anchors {
+                    *anchor = predict(anchor, motion);
+                }
+                self.recovery_slack_m +=
+                    self.tracking.recovery_growth_share_of_odometry * motion.translation.vector.norm();
+            }
+            None => self.recovery_slack_m += self.tracking.recovery_growth_m_per_scan,
+        }
+    }
+
+    /// Searches for the robot: windows around the last good pose (if any), then the plan (at
+    /// the first lost scan, then backing off). Every candidate that fits about as well as the
+    /// best becomes a hypothesis.
     fn recover(
         &mut self,
         plan: &Floorplan,
@@ -794,9 +839,9 @@ impl Localiser {
         let level = self.last_good.map_or(UnitQuaternion::identity(), |pose| level_from_lidar(&pose));
         let search_scan = SearchScan::new(scan, &level);
         let fallback_z = self.last_good.map_or(walls.floor_z_m + 1.0, |p| p.translation.z);
-        // Widening levels of windows, one window per anchor, then the whole plan.
+        // Widening levels of windows, one window per anchor, then the whole plan. A window
+        // stops widening at MAX_LOCAL_RADIUS_M: beyond, it costs what the plan-wide search costs.
         let mut levels: Vec<(SearchKind, Vec<SearchWindow>)> = Vec::new();
-        let grown = self.tracking.recovery_growth_m_per_scan * self.scans_since_good as f64;
         let local_kind = if first == SearchKind::Initial { first } else { SearchKind::Local };
         for (radius, yaw_deg) in self.tracking.recovery_radii_m.iter().zip(&self.tracking.recovery_yaw_deg) {
             let windows = self
@@ -804,23 +849,45 @@ impl Localiser {
                 .iter()
                 .map(|anchor| SearchWindow {
                     center_xy: Point2::new(anchor.translation.x, anchor.translation.y),
-                    radius_m: radius + grown,
+                    radius_m: (radius + self.recovery_slack_m).min(MAX_LOCAL_RADIUS_M.max(*radius)),
                     yaw_rad: anchor.rotation.euler_angles().2,
                     yaw_half_range_rad: yaw_deg.to_radians(),
                 })
                 .collect();
             levels.push((local_kind, windows));
         }
-        if self.tracking.global_search {
+        // The plan-wide search backs off while it finds nothing: 1, 3, 7, ... scans apart.
+        let global = self.tracking.global_search && self.scans_to_next_global == 0;
+        if global {
             levels.push((SearchKind::Global, vec![SearchWindow::GLOBAL]));
+        } else {
+            self.scans_to_next_global = self.scans_to_next_global.saturating_sub(1);
         }
         let checked = match self.search_levels(plan, scan, &search_scan, &levels, started) {
             Ok(found) => return Ok(found),
             Err(checked) => checked,
         };
         let ms = started.elapsed().as_secs_f64() * 1e3;
-        let relocalisation = Relocalisation { kind: SearchKind::Global, found: false, ms, candidates_checked: checked };
-        let guess = self.previous.or(self.last_good).unwrap_or_else(|| {
+        let kind = if global { SearchKind::Global } else { local_kind };
+        if global {
+            self.global_searches_failed += 1;
+            let doubling = (1usize << self.global_searches_failed.min(20)) - 1;
+            self.scans_to_next_global = doubling.min(self.tracking.max_global_search_interval_scans);
+            tracing::info!(
+                "not found: {} candidates checked in {ms:.0} ms, the plan searched; searching it again in {} scans",
+                checked,
+                self.scans_to_next_global
+            );
+        } else {
+            tracing::debug!("not found near the last pose: {checked} candidates checked in {ms:.0} ms");
+        }
+        if self.scans_since_good > 0 && self.scans_since_good.is_multiple_of(LOST_REMINDER_SCANS) {
+            tracing::warn!("still lost, {} scans since the last good one", self.scans_since_good);
+        }
+        let relocalisation = Relocalisation { kind, found: false, ms, candidates_checked: checked };
+        // With odometry the best anchor is where the robot went since its last good scan.
+        let carried = self.anchors.first().copied().filter(|_| self.previous_odometry.is_some());
+        let guess = carried.or(self.previous).or(self.last_good).unwrap_or_else(|| {
             Isometry3::from_parts(Translation3::new(0.0, 0.0, fallback_z), UnitQuaternion::identity())
         });
         Ok(self.stay_lost(guess, scan, Some(relocalisation)))
@@ -843,15 +910,17 @@ impl Localiser {
         let fallback_z = self.last_good.map_or(walls.floor_z_m + 1.0, |p| p.translation.z);
         // The robot keeps moving as it did (in its own frame) while it is searched for.
         let velocity = self.last_velocity;
-        let candidates: Vec<(SearchKind, Candidate)> = levels
-            .iter()
-            .flat_map(|(kind, windows)| {
-                windows
-                    .iter()
-                    .flat_map(|window| search(walls, search_scan, window, self.tracking.search_candidates, 0.1))
-                    .map(|c| (*kind, c))
-            })
-            .collect();
+        let mut candidates: Vec<(SearchKind, Candidate)> = Vec::new();
+        for (kind, windows) in levels {
+            for window in windows {
+                for c in search(walls, search_scan, window, self.tracking.search_candidates, 0.1) {
+                    // Windows overlap (the plan's holds the others): ICP from one start once.
+                    if !candidates.iter().any(|(_, seen)| same_start(seen, &c)) {
+                        candidates.push((*kind, c));
+                    }
+                }
+            }
+        }
         let checked = candidates.len();
         // Check every candidate by ICP: the best search score need not be the best 3D fit
         // (clutter, doors), and repeated rooms score alike.
@@ -1006,6 +1075,12 @@ fn health_of(fit: &Fit, state: TrackingState, relocalisation: Option<Relocalisat
     }
 }
 
+/// Whether ICP from candidates `a` and `b` starts in one place: two cells and a yaw step of
+/// the search's grid apart at most.
+fn same_start(a: &Candidate, b: &Candidate) -> bool {
+    (a.xy - b.xy).norm() <= 2.0 * WALL_MAP_CELL_M && normalise_angle(a.yaw_rad - b.yaw_rad).abs() < 0.05
+}
+
 /// The roll and pitch of `map_from_lidar`: what levels its scan for the search.
 fn level_from_lidar(map_from_lidar: &Isometry3<f64>) -> UnitQuaternion<f64> {
     let (roll, pitch, _) = map_from_lidar.rotation.euler_angles();
@@ -1053,4 +1128,79 @@ fn limit_motion(motion: &Isometry3<f64>, tracking: &TrackingConfig, period_s: f6
 /// `[x_m, y_m, z_m, yaw_deg]` as a level pose.
 pub fn pose_from_xyz_yaw([x, y, z, yaw_deg]: [f64; 4]) -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_deg.to_radians()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::floorplan::{PLAN_GRID_CELL_M, PLAN_GRID_REACH_M};
+    use crate::localise::icp::tests::{office_plan, scan_of};
+    use crate::localise::relocalise::WallMap;
+
+    fn office() -> Floorplan {
+        let index = office_plan();
+        Floorplan {
+            path: "office.ply".into(),
+            id: planloc_protocol::FloorplanId::from_mesh_bytes(b"office"),
+            walls: WallMap::new(index.mesh()),
+            index: index.with_closest_point_grid(PLAN_GRID_CELL_M, PLAN_GRID_REACH_M),
+            degenerate_dropped: 0,
+        }
+    }
+
+    const PERIOD_NS: u64 = 200_000_000;
+
+    /// Scans that fit nowhere (the LiDAR sees nothing): the robot is lost from the first. The
+    /// windows around the initial pose are searched at every scan, the whole plan at scans 0,
+    /// 2, 6, 14, 30 and then every 17th (16 scans between), as the back-off says.
+    #[test]
+    fn a_lost_robot_searches_the_plan_less_and_less_often() {
+        let plan = office();
+        let start = pose_from_xyz_yaw([6.0, 7.0, 1.0, 20.0]);
+        let mut localiser = Localiser::new(IcpConfig::default(), TrackingConfig::default(), Some(start));
+        let mut plan_searched = Vec::new();
+        for index in 0..70u64 {
+            let step = localiser.step(&plan, index * PERIOD_NS, None, &[], &[]).unwrap();
+            assert_eq!(step.health.state, TrackingState::Lost, "scan {index}");
+            let search = step.health.relocalisation.expect("a lost robot searches at every scan");
+            assert!(!search.found);
+            if search.kind == SearchKind::Global {
+                plan_searched.push(index);
+            }
+        }
+        assert_eq!(plan_searched, [0, 2, 6, 14, 30, 47, 64]);
+    }
+
+    /// Lost with odometry, the robot's pose is the last good one carried along by the odometry
+    /// (not frozen where it was lost), and it is found again around that pose when the scans
+    /// fit again, with no plan-wide search.
+    #[test]
+    fn odometry_carries_a_lost_robot_and_its_search_along() {
+        let plan = office();
+        let start = pose_from_xyz_yaw([6.0, 7.0, 1.0, 20.0]);
+        let tracking = TrackingConfig { global_search: false, ..TrackingConfig::default() };
+        let mut localiser = Localiser::new(IcpConfig::default(), tracking, Some(start));
+        let first = localiser.step(&plan, 0, Some(Isometry3::identity()), &scan_of(&plan.index, &start), &[]);
+        assert_eq!(first.unwrap().health.state, TrackingState::Tracking);
+        // The odometry goes 2 m forward and back again, seeing nothing on the way.
+        let odometry_at = |i: u64| {
+            let x = 0.25 * if i <= 8 { i as f64 } else { 16.0 - i as f64 };
+            Isometry3::translation(x, 0.0, 0.0)
+        };
+        for i in 1..16u64 {
+            let step = localiser.step(&plan, i * PERIOD_NS, Some(odometry_at(i)), &[], &[]).unwrap();
+            assert!(step.health.state.flagged(), "scan {i}");
+            let carried = start * odometry_at(i);
+            let off_m = (step.map_from_lidar.translation.vector - carried.translation.vector).norm();
+            if step.health.state == TrackingState::Lost {
+                assert!(off_m < 1e-9, "scan {i}: the lost pose is {off_m} m from the odometry's");
+            }
+        }
+        let back = localiser.step(&plan, 16 * PERIOD_NS, Some(odometry_at(16)), &scan_of(&plan.index, &start), &[]);
+        let back = back.unwrap();
+        let search = back.health.relocalisation.expect("found by a search");
+        assert!(search.found && search.kind == SearchKind::Local, "{search:?}");
+        let off_m = (back.map_from_lidar.translation.vector - start.translation.vector).xy().norm();
+        assert!(off_m < 0.05, "found {off_m} m from the truth in x-y ({:?})", back.map_from_lidar.translation);
+    }
 }
