@@ -132,7 +132,9 @@ pub struct TrackingConfig {
     /// How far a robot may move in one scan period, for widening the windows, metres ...
     pub recovery_growth_m_per_scan: f64,
     /// ... or, where odometry carries the last good pose along while the robot is lost, the
-    /// share of the odometry's distance since that pose the windows grow by (its drift).
+    /// share of the odometry's distance since that pose the windows grow by (its drift). Their
+    /// yaw range is then 0.25 rad plus 0.05 rad per metre driven (at most `recovery_yaw_deg`):
+    /// odometry keeps the heading well.
     pub recovery_growth_share_of_odometry: f64,
     /// A lost robot searches the whole plan at the first lost scan, then after 1, 3, 7, ...
     /// scans, doubling, at most this many scans apart: a search of an office's plan can take
@@ -144,7 +146,8 @@ pub struct TrackingConfig {
     pub max_speed_mps: f64,
     /// ... and degrees per second.
     pub max_turn_rate_deg_s: f64,
-    /// Candidates of a search checked by ICP (the best-scoring distinct poses).
+    /// Candidates checked by ICP (the best-scoring distinct poses) from each level of a search:
+    /// the nearest windows around every hypothesis, the wider ones, the plan.
     pub search_candidates: usize,
     /// The first scan's pose in the plan, `[x_m, y_m, z_m, yaw_deg]`; without it the robot
     /// localises globally (as after a loss). A wrong one is detected and searched around.
@@ -218,7 +221,11 @@ impl TrackingConfig {
             require_range("tracking.recovery_yaw_deg", *y, 0.0..=180.0)?;
         }
         require_range("tracking.recovery_growth_m_per_scan", self.recovery_growth_m_per_scan, 0.0..=10.0)?;
-        require_range("tracking.recovery_growth_share_of_odometry", self.recovery_growth_share_of_odometry, 0.0..=10.0)?;
+        require_range(
+            "tracking.recovery_growth_share_of_odometry",
+            self.recovery_growth_share_of_odometry,
+            0.0..=10.0,
+        )?;
         if self.max_global_search_interval_scans > 10_000 {
             return Err(Problem::new("tracking.max_global_search_interval_scans", "must be 0 to 10000"));
         }

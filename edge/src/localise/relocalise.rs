@@ -308,47 +308,66 @@ const DISTINCT_RAD: f64 = 0.35;
 /// The `keep` best distinct poses of `scan` in `window` scoring at least `min_score`, best
 /// first.
 pub fn search(map: &WallMap, scan: &SearchScan, window: &SearchWindow, keep: usize, min_score: f64) -> Vec<Candidate> {
+    search_windows(map, scan, std::slice::from_ref(window), keep, min_score)
+}
+
+/// The `keep` best distinct poses of `scan` in any of `windows` scoring at least `min_score`,
+/// best first. One search over all of them shares one pruning bound: a lost robot with ten
+/// hypotheses searches ten windows at about the cost of the widest, not ten times it.
+pub fn search_windows(
+    map: &WallMap,
+    scan: &SearchScan,
+    windows: &[SearchWindow],
+    keep: usize,
+    min_score: f64,
+) -> Vec<Candidate> {
     let n = scan.points_xy.len();
-    if n == 0 || keep == 0 {
+    if n == 0 || keep == 0 || windows.is_empty() {
         return Vec::new();
     }
     // Yaw steps that move the farthest point by at most one cell (Hess et al., eq. 7).
     let range = scan.max_range_m.clamp(2.0 * WALL_MAP_CELL_M, 15.0);
     let yaw_step = (1.0 - WALL_MAP_CELL_M.powi(2) / (2.0 * range * range)).acos();
-    let half = window.yaw_half_range_rad.clamp(0.0, std::f64::consts::PI);
-    let yaw_count = if half >= std::f64::consts::PI {
-        (std::f64::consts::TAU / yaw_step).ceil() as i64
-    } else {
-        2 * (half / yaw_step).ceil() as i64 + 1
-    };
-    let first_yaw = if half >= std::f64::consts::PI { 0.0 } else { window.yaw_rad - (yaw_count / 2) as f64 * yaw_step };
-    // The window in cells (candidate positions are cell centres).
-    let cell_of = |v: f64, origin: f64| ((v - origin) / WALL_MAP_CELL_M).floor() as i64;
     let (lo, hi) = map.bounds();
-    let clamp_x = |v: f64| v.clamp(lo.x, hi.x - 1e-9);
-    let clamp_y = |v: f64| v.clamp(lo.y, hi.y - 1e-9);
-    let r = window.radius_m;
-    let x_range = (
-        cell_of(clamp_x(window.center_xy.x - r), map.origin.x),
-        cell_of(clamp_x(window.center_xy.x + r), map.origin.x),
-    );
-    let y_range = (
-        cell_of(clamp_y(window.center_xy.y - r), map.origin.y),
-        cell_of(clamp_y(window.center_xy.y + r), map.origin.y),
-    );
+    // Each window in cells (candidate positions are cell centres) and yaw steps.
+    let cell_of = |v: f64, origin: f64| ((v - origin) / WALL_MAP_CELL_M).floor() as i64;
+    let spans: Vec<WindowSpan> = windows
+        .iter()
+        .map(|window| {
+            let half = window.yaw_half_range_rad.clamp(0.0, std::f64::consts::PI);
+            let (yaw_count, first_yaw) = if half >= std::f64::consts::PI {
+                ((std::f64::consts::TAU / yaw_step).ceil() as i64, 0.0)
+            } else {
+                let count = 2 * (half / yaw_step).ceil() as i64 + 1;
+                (count, window.yaw_rad - (count / 2) as f64 * yaw_step)
+            };
+            let (c, r) = (window.center_xy, window.radius_m);
+            let clamp_x = |v: f64| v.clamp(lo.x, hi.x - 1e-9);
+            let clamp_y = |v: f64| v.clamp(lo.y, hi.y - 1e-9);
+            WindowSpan {
+                yaw_count,
+                first_yaw,
+                x_range: (cell_of(clamp_x(c.x - r), map.origin.x), cell_of(clamp_x(c.x + r), map.origin.x)),
+                y_range: (cell_of(clamp_y(c.y - r), map.origin.y), cell_of(clamp_y(c.y + r), map.origin.y)),
+            }
+        })
+        .collect();
+    let yaws: Vec<(usize, i64)> =
+        spans.iter().enumerate().flat_map(|(w, span)| (0..span.yaw_count).map(move |k| (w, k))).collect();
 
     // The answer is defined without regard to the order the threads meet the leaves: all
-    // leaves sorted by (score, yaw, x, y), each kept unless it is the same place as a better kept
-    // one, the first `keep`. Threads share a pruning threshold, the worst score of `keep` leaves
-    // that are pairwise at least twice the same-place distance apart: each answer leaf is the
-    // same place as at most one of them, so the answer's `keep`th leaf scores at least the
-    // threshold, and pruning only bounds strictly below it loses no leaf of the answer.
+    // leaves sorted by (score, window, yaw, x, y), each kept unless it is the same place as a
+    // better kept one, the first `keep`. Threads share a pruning threshold, the worst score of
+    // `keep` leaves that are pairwise at least twice the same-place distance apart: each answer
+    // leaf is the same place as at most one of them, so the answer's `keep`th leaf scores at
+    // least the threshold, and pruning only bounds strictly below it loses no leaf of the answer.
     let threshold = AtomicU64::new((min_score * n as f64).to_bits());
     let spread: Mutex<Vec<Candidate>> = Mutex::new(Vec::new());
     let top = 1i64 << TOP_LEVEL;
-    let mut leaves: Vec<(f32, i64, i64, i64)> = (0..yaw_count)
+    let mut leaves: Vec<(f32, usize, i64, i64, i64)> = yaws
         .into_par_iter()
-        .flat_map_iter(|k| {
+        .flat_map_iter(|(w, k)| {
+            let WindowSpan { first_yaw, x_range, y_range, .. } = spans[w];
             let yaw = first_yaw + k as f64 * yaw_step;
             let rotation = nalgebra::Rotation2::new(yaw);
             let offsets: Vec<(i64, i64)> = scan
@@ -360,7 +379,7 @@ pub fn search(map: &WallMap, scan: &SearchScan, window: &SearchWindow, keep: usi
                 })
                 .collect();
             let below_threshold = |bound: f32| f64::from(bound) < f64::from_bits(threshold.load(Ordering::Relaxed));
-            let mut found: Vec<(f32, i64, i64, i64)> = Vec::new();
+            let mut found: Vec<(f32, usize, i64, i64, i64)> = Vec::new();
             let mut tidy_at = 4096;
             // Depth first, best child first (Hess et al., algorithm 3).
             let mut stack: Vec<(usize, i64, i64, f32)> = Vec::new();
@@ -379,7 +398,7 @@ pub fn search(map: &WallMap, scan: &SearchScan, window: &SearchWindow, keep: usi
                     continue;
                 }
                 if level == 0 {
-                    found.push((bound, k, x, y));
+                    found.push((bound, w, k, x, y));
                     let mut spread = spread.lock().expect("invariant: no panic while holding the lock");
                     insert_apart(&mut spread, leaf_candidate(map, bound, n, yaw, x, y), keep);
                     if spread.len() == keep {
@@ -407,10 +426,10 @@ pub fn search(map: &WallMap, scan: &SearchScan, window: &SearchWindow, keep: usi
             found
         })
         .collect();
-    leaves.sort_by(|a, b| b.0.total_cmp(&a.0).then((a.1, a.2, a.3).cmp(&(b.1, b.2, b.3))));
+    leaves.sort_by(|a, b| b.0.total_cmp(&a.0).then((a.1, a.2, a.3, a.4).cmp(&(b.1, b.2, b.3, b.4))));
     let mut best: Vec<Candidate> = Vec::new();
-    for &(bound, k, x, y) in &leaves {
-        let candidate = leaf_candidate(map, bound, n, first_yaw + k as f64 * yaw_step, x, y);
+    for &(bound, w, k, x, y) in &leaves {
+        let candidate = leaf_candidate(map, bound, n, spans[w].first_yaw + k as f64 * yaw_step, x, y);
         if !best.iter().any(|c| same_place(c, &candidate, 1.0)) {
             best.push(candidate);
             if best.len() == keep {
@@ -419,6 +438,16 @@ pub fn search(map: &WallMap, scan: &SearchScan, window: &SearchWindow, keep: usi
         }
     }
     best
+}
+
+/// One window of a search in the map's cells and the scan's yaw steps.
+#[derive(Clone, Copy)]
+struct WindowSpan {
+    yaw_count: i64,
+    first_yaw: f64,
+    /// Candidate cells, inclusive.
+    x_range: (i64, i64),
+    y_range: (i64, i64),
 }
 
 /// The candidate at leaf cell (x, y) and `yaw` whose summed likelihood over `n` points is
@@ -512,7 +541,10 @@ mod tests {
         let offsets: Vec<(i64, i64)> = (0..40).map(|i| ((i * 37 % 90) - 45, (i * 53 % 70) - 35)).collect();
         for level in 1..=TOP_LEVEL {
             let size = 1i64 << level;
-            for (bx, by) in [(-size / 2, -size / 2), (-3, 10), (10, -size + 1), (40, 40), (walls.width as i64 - 2, 5)] {
+            let middle = (walls.width as i64 / 2, walls.height as i64 / 2);
+            for (bx, by) in
+                [(-size / 2, -size / 2), (-3, 10), (10, -size + 1), (40, 40), (walls.width as i64 - 2, 5), middle]
+            {
                 let bound = walls.score(level, bx, by, &offsets);
                 for x in bx..bx + size {
                     for y in by..by + size {
@@ -552,6 +584,34 @@ mod tests {
         for threads in [2, 3, 4, 4] {
             assert_eq!(on_threads(threads), one, "{threads} threads");
         }
+    }
+
+    /// Windows searched together share one bound: the answer's best is the best of either
+    /// window's alone, and the truth in one of them is found whatever the other holds.
+    #[test]
+    fn windows_searched_together_find_the_best_of_each() {
+        use crate::localise::icp::tests::{office_plan, scan_of};
+        use nalgebra::{Isometry3, Translation3};
+        let plan = office_plan();
+        let walls = WallMap::new(plan.mesh()).expect("an office has walls");
+        let truth =
+            Isometry3::from_parts(Translation3::new(6.0, 7.0, 1.0), UnitQuaternion::from_euler_angles(0.0, 0.0, 0.4));
+        let scan = crate::localise::icp::prepare_scan(&scan_of(&plan, &truth), &planloc_config::IcpConfig::default());
+        let search_scan = SearchScan::new(&scan, &UnitQuaternion::identity());
+        let near_truth =
+            SearchWindow { center_xy: Point2::new(6.4, 6.7), radius_m: 1.0, yaw_rad: 0.2, yaw_half_range_rad: 0.5 };
+        let elsewhere =
+            SearchWindow { center_xy: Point2::new(15.0, 3.0), radius_m: 3.0, yaw_rad: 0.0, yaw_half_range_rad: 3.2 };
+        let together = search_windows(&walls, &search_scan, &[elsewhere, near_truth], 8, 0.1);
+        let best_alone = [elsewhere, near_truth]
+            .iter()
+            .filter_map(|w| search(&walls, &search_scan, w, 8, 0.1).first().map(|c| c.score))
+            .fold(f64::NEG_INFINITY, f64::max);
+        assert_eq!(together[0].score, best_alone);
+        let found = together.iter().any(|c| {
+            (c.xy.coords - truth.translation.vector.xy()).norm() < 0.15 && normalise_angle(c.yaw_rad - 0.4).abs() < 0.05
+        });
+        assert!(found, "the true pose is not among {together:?}");
     }
 
     #[test]

@@ -36,7 +36,7 @@ use crate::floorplan::Floorplan;
 use crate::localise::floor::{FloorUnder, measure_floor};
 use crate::localise::icp::{Constraint, IcpFailure, IcpResult, PreparedScan, prepare_scan, register};
 use crate::localise::relocalise::{
-    Candidate, SearchScan, SearchWindow, WALL_MAP_CELL_M, candidate_pose, normalise_angle, search,
+    Candidate, SearchScan, SearchWindow, WALL_MAP_CELL_M, candidate_pose, normalise_angle, search, search_windows,
 };
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion};
 use planloc_config::{Dof, IcpConfig, TrackingConfig};
@@ -191,6 +191,12 @@ const OFF_FLOOR_M: f64 = 0.25;
 const REFIT_RADIUS_M: f64 = 1.0;
 const REFIT_YAW_RAD: f64 = std::f64::consts::FRAC_PI_4;
 
+/// The yaw half-range of the windows around poses the odometry carried, radians, and how much
+/// it widens per metre driven: wheel odometry drifts 1-2 degrees a metre (the simulator's
+/// `hard` odometry 2), and a window of every heading costs some 900 yaw steps.
+const ODOMETRY_YAW_SLACK_RAD: f64 = 0.25;
+const ODOMETRY_YAW_DRIFT_RAD_PER_M: f64 = 0.05;
+
 /// A lost robot's windows around its last poses widen to at most this half-width, metres;
 /// wider, they cost what the plan-wide search costs, which backs off instead.
 const MAX_LOCAL_RADIUS_M: f64 = 10.0;
@@ -244,6 +250,9 @@ pub struct Localiser {
     /// How much wider than configured the windows around the anchors are: what the robot may
     /// have moved, or the odometry drifted, since the last good scan, metres.
     recovery_slack_m: f64,
+    /// The odometry's distance since the last good scan; `None` once a scan came without it,
+    /// and before the first good scan.
+    odometry_since_good_m: Option<f64>,
     /// Plan-wide searches that found nothing since the last good scan, and the lost scans to
     /// wait before the next one (`tracking.max_global_search_interval_scans`).
     global_searches_failed: u32,
@@ -299,6 +308,8 @@ impl Localiser {
             anchors: Vec::new(),
             scans_since_good: 0,
             recovery_slack_m: 0.0,
+            // No good scan yet: an initial pose's heading is an operator's guess.
+            odometry_since_good_m: None,
             global_searches_failed: 0,
             scans_to_next_global: 0,
             bad_in_row: 0,
@@ -778,6 +789,7 @@ impl Localiser {
         self.last_good = Some(best.map_from_lidar);
         self.scans_since_good = 0;
         self.recovery_slack_m = 0.0;
+        self.odometry_since_good_m = Some(0.0);
         (self.global_searches_failed, self.scans_to_next_global) = (0, 0);
         self.bad_in_row = 0;
         let confident = self.grade(&fit) == Grade::Confident;
@@ -811,10 +823,14 @@ impl Localiser {
                 for anchor in &mut self.anchors {
                     *anchor = predict(anchor, motion);
                 }
-                self.recovery_slack_m +=
-                    self.tracking.recovery_growth_share_of_odometry * motion.translation.vector.norm();
+                let distance_m = motion.translation.vector.norm();
+                self.recovery_slack_m += self.tracking.recovery_growth_share_of_odometry * distance_m;
+                self.odometry_since_good_m = self.odometry_since_good_m.map(|d| d + distance_m);
             }
-            None => self.recovery_slack_m += self.tracking.recovery_growth_m_per_scan,
+            None => {
+                self.recovery_slack_m += self.tracking.recovery_growth_m_per_scan;
+                self.odometry_since_good_m = None;
+            }
         }
     }
 
@@ -844,6 +860,15 @@ impl Localiser {
         let mut levels: Vec<(SearchKind, Vec<SearchWindow>)> = Vec::new();
         let local_kind = if first == SearchKind::Initial { first } else { SearchKind::Local };
         for (radius, yaw_deg) in self.tracking.recovery_radii_m.iter().zip(&self.tracking.recovery_yaw_deg) {
+            // Odometry keeps the heading to a few degrees: the windows search near it, and
+            // widen in yaw as in x-y with the distance driven (a window of every heading costs
+            // as many searches as it has yaw steps, some 900).
+            let yaw_half_range_rad = match self.odometry_since_good_m {
+                Some(distance_m) => {
+                    yaw_deg.to_radians().min(ODOMETRY_YAW_SLACK_RAD + ODOMETRY_YAW_DRIFT_RAD_PER_M * distance_m)
+                }
+                None => yaw_deg.to_radians(),
+            };
             let windows = self
                 .anchors
                 .iter()
@@ -851,7 +876,7 @@ impl Localiser {
                     center_xy: Point2::new(anchor.translation.x, anchor.translation.y),
                     radius_m: (radius + self.recovery_slack_m).min(MAX_LOCAL_RADIUS_M.max(*radius)),
                     yaw_rad: anchor.rotation.euler_angles().2,
-                    yaw_half_range_rad: yaw_deg.to_radians(),
+                    yaw_half_range_rad,
                 })
                 .collect();
             levels.push((local_kind, windows));
@@ -911,24 +936,22 @@ impl Localiser {
         // The robot keeps moving as it did (in its own frame) while it is searched for.
         let velocity = self.last_velocity;
         let mut candidates: Vec<(SearchKind, Candidate)> = Vec::new();
+        // One search per level: the windows around every hypothesis share its candidates.
         for (kind, windows) in levels {
-            for window in windows {
-                for c in search(walls, search_scan, window, self.tracking.search_candidates, 0.1) {
-                    // Windows overlap (the plan's holds the others): ICP from one start once.
-                    if !candidates.iter().any(|(_, seen)| same_start(seen, &c)) {
-                        candidates.push((*kind, c));
-                    }
+            for c in search_windows(walls, search_scan, windows, self.tracking.search_candidates, 0.1) {
+                // Levels overlap (the plan's holds the others): ICP from one start once.
+                if !candidates.iter().any(|(_, seen)| same_start(seen, &c)) {
+                    candidates.push((*kind, c));
                 }
             }
         }
         let checked = candidates.len();
         // Check every candidate by ICP: the best search score need not be the best 3D fit
         // (clutter, doors), and repeated rooms score alike.
-        let fits: Vec<(SearchKind, Fit)> = candidates
-            .par_iter()
-            .map(|(kind, c)| (*kind, self.fit(plan, scan, &candidate_pose(walls, search_scan, c, fallback_z))))
-            .collect();
-        for ((kind, c), (_, fit)) in candidates.iter().zip(&fits) {
+        let starts: Vec<Isometry3<f64>> =
+            candidates.iter().map(|(_, c)| candidate_pose(walls, search_scan, c, fallback_z)).collect();
+        let fits: Vec<Fit> = starts.par_iter().map(|start| self.fit(plan, scan, start)).collect();
+        for ((kind, c), fit) in candidates.iter().zip(&fits) {
             let p = fit.icp.map_from_lidar.translation;
             tracing::debug!(
                 "{kind:?} candidate ({:.2}, {:.2}, {:.1} deg) score {:.3} -> ICP ({:.2}, {:.2}) inliers {:.3} through {:.3} {:?}",
@@ -943,7 +966,8 @@ impl Localiser {
                 fit.icp.failure
             );
         }
-        let good: Vec<(SearchKind, Fit)> = fits.into_iter().filter(|(_, fit)| self.is_good(fit)).collect();
+        let good: Vec<(SearchKind, Fit)> =
+            candidates.iter().map(|(kind, _)| *kind).zip(fits).filter(|(_, fit)| self.is_good(fit)).collect();
         let Some((kind, best_share)) =
             good.iter().map(|(k, f)| (*k, f.inlier_share)).max_by(|a, b| a.1.total_cmp(&b.1))
         else {
