@@ -313,7 +313,8 @@ pub fn search(map: &WallMap, scan: &SearchScan, window: &SearchWindow, keep: usi
 
 /// The `keep` best distinct poses of `scan` in any of `windows` scoring at least `min_score`,
 /// best first. One search over all of them shares one pruning bound: a lost robot with ten
-/// hypotheses searches ten windows at about the cost of the widest, not ten times it.
+/// hypotheses prunes its ten windows by the best places of all, where ten searches would each
+/// keep `keep` of their own.
 pub fn search_windows(
     map: &WallMap,
     scan: &SearchScan,

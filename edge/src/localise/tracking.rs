@@ -13,16 +13,17 @@
 //! ([`Constraint`]: a corridor leaves its length free, and the pose is then `weak`). A scan is
 //! bad when ICP fails or its inlier share drops below an absolute floor or well below the recent
 //! good scans' median, and `suspect` when it sags; `lost_after_bad_scans` bad scans in a row make
-//! the robot lost. A lost robot searches for itself ([`crate::localise::relocalise`]): in windows around
-//! its last poses, widening, and over the whole plan. The odometry carries those poses along
-//! while the robot is lost, and the windows widen by its drift; without odometry they widen by
-//! how far the robot may have driven. The windows are searched at every lost scan; the whole
-//! plan (seconds on two cores in an office) at the first, then after 1, 3, 7, ... scans, at
-//! most `tracking.max_global_search_interval_scans` apart. The back-off counts scans, not
-//! milliseconds, so a replayed mission searches where the robot did. Every candidate is checked by ICP, and
-//! every place that fits about as well as the best becomes a hypothesis: in a building of
-//! repeated rooms one scan fits several, so the pose is `ambiguous` (flagged) until the drive
-//! leaves one. With no initial pose the first scan is found the same way, as a real robot must.
+//! the robot lost. A lost robot searches for itself ([`crate::localise::relocalise`]): in windows
+//! around its last poses, widening, and over the whole plan. The odometry carries those poses along
+//! while the robot is lost, and the windows widen by its drift (in yaw too); without odometry they
+//! widen by how far the robot may have driven, in the yaw of `tracking.recovery_yaw_deg`. The
+//! windows, one search for all of them, are searched at every lost scan; the whole plan (seconds on
+//! two cores in an office) at the first, then after 1, 3, 7, ... scans, at most
+//! `tracking.max_global_search_interval_scans` apart. The back-off counts scans, not milliseconds,
+//! so a replayed mission searches where the robot did. Every candidate is checked by ICP, and every
+//! place that fits about as well as the best becomes a hypothesis: in a building of repeated rooms
+//! one scan fits several, so the pose is `ambiguous` (flagged) until the drive leaves one. With no
+//! initial pose the first scan is found the same way, as a real robot must.
 //! A run of suspect scans searches the plan once too: a robot carried to a place that looks
 //! alike (a garage's bays) fits there passably and would otherwise never call itself lost. A
 //! badly fitting or doubtful scan is first re-seeded by a small search around its prediction
