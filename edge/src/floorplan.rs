@@ -1,7 +1,7 @@
 //! The building plan a robot localises in: the mesh, its BVH and its floorplan ID.
 
 use crate::localise::relocalise::WallMap;
-use planloc_mesh::{MeshError, MeshIndex, load_mesh};
+use planloc_mesh::{MeshError, MeshIndex, TriangleMesh, load_mesh};
 use planloc_protocol::FloorplanId;
 use std::path::{Path, PathBuf};
 
@@ -41,13 +41,21 @@ impl Floorplan {
         if loaded.degenerate_dropped > 0 {
             tracing::warn!("{}: dropped {} degenerate triangles", path.display(), loaded.degenerate_dropped);
         }
-        let walls = WallMap::new(&loaded.mesh);
+        let mut plan = Floorplan::from_mesh(path, FloorplanId::from_mesh_bytes(&bytes), loaded.mesh)?;
+        plan.degenerate_dropped = loaded.degenerate_dropped;
+        Ok(plan)
+    }
+
+    /// The plan of a mesh already in memory, known as `path` with floorplan ID `id`: its BVH,
+    /// closest-point grid and wall map.
+    pub fn from_mesh(path: &Path, id: FloorplanId, mesh: TriangleMesh) -> Result<Floorplan, FloorplanError> {
+        let walls = WallMap::new(&mesh);
         Ok(Floorplan {
             path: path.into(),
             walls,
-            id: FloorplanId::from_mesh_bytes(&bytes),
-            index: MeshIndex::from_mesh(loaded.mesh)?.with_closest_point_grid(PLAN_GRID_CELL_M, PLAN_GRID_REACH_M),
-            degenerate_dropped: loaded.degenerate_dropped,
+            id,
+            index: MeshIndex::from_mesh(mesh)?.with_closest_point_grid(PLAN_GRID_CELL_M, PLAN_GRID_REACH_M),
+            degenerate_dropped: 0,
         })
     }
 }

@@ -34,6 +34,22 @@ fn backward_both(ours: Tensor<4>, burns: Tensor<4>) -> (Gradients, Gradients) {
     ((ours * weights.clone()).sum().backward(), (burns * weights).sum().backward())
 }
 
+/// Asserts that our output and burn's, and the gradients of input `x` through each, are close;
+/// gives both gradients for the layer's parameters.
+fn assert_output_and_input_gradient(
+    ours: Tensor<4>,
+    burns: Tensor<4>,
+    x: &Tensor<4>,
+    what: &str,
+) -> (Gradients, Gradients) {
+    assert_eq!(ours.dims(), burns.dims(), "{what}: output shape");
+    assert_close(flat(ours.clone()), flat(burns.clone()), &format!("{what}: output"));
+    let (ours_grads, burns_grads) = backward_both(ours, burns);
+    let grad = |grads: &Gradients| x.grad(grads).expect("a gradient");
+    assert_close(flat(grad(&ours_grads)), flat(grad(&burns_grads)), &format!("{what}: input gradient"));
+    (ours_grads, burns_grads)
+}
+
 fn conv(channels: [usize; 2], kernel: usize, stride: usize, dilation: usize, groups: usize, bias: bool) -> Conv2d {
     let pad = dilation * (kernel - 1) / 2;
     Conv2dConfig::new(channels, [kernel, kernel])
@@ -66,14 +82,10 @@ fn convolutions_give_burns_outputs_and_gradients() {
         let x = Tensor::<4>::random(dims, Distribution::Uniform(-1.0, 1.0), &device).require_grad();
         let ours = conv2d(&layer, x.clone());
         let burns = layer.forward(x.clone());
-        assert_eq!(ours.dims(), burns.dims(), "{name}: output shape");
-        assert_close(flat(ours.clone()), flat(burns.clone()), &format!("{name}: output"));
-
-        let (ours_grads, burns_grads) = backward_both(ours, burns);
-        let grad = |grads: &Gradients, t: &Tensor<4>| t.grad(grads).expect("a gradient");
-        assert_close(flat(grad(&ours_grads, &x)), flat(grad(&burns_grads, &x)), &format!("{name}: input gradient"));
+        let (ours_grads, burns_grads) = assert_output_and_input_gradient(ours, burns, &x, name);
         let w = layer.weight.val();
-        assert_close(flat(grad(&ours_grads, &w)), flat(grad(&burns_grads, &w)), &format!("{name}: weight gradient"));
+        let (o, e) = (w.grad(&ours_grads).unwrap(), w.grad(&burns_grads).unwrap());
+        assert_close(flat(o), flat(e), &format!("{name}: weight gradient"));
         if let Some(bias) = &layer.bias {
             let b = bias.val();
             let (o, e) = (b.grad(&ours_grads).unwrap(), b.grad(&burns_grads).unwrap());
@@ -105,14 +117,7 @@ fn group_norm_with_and_without_relu_gives_burns_outputs_and_gradients() {
         let ours = group_norm(&norm, x.clone(), relu_after);
         let burns = if relu_after { relu(norm.forward(x.clone())) } else { norm.forward(x.clone()) };
         let what = format!("{groups} groups of {channels}, relu {relu_after}");
-        assert_close(flat(ours.clone()), flat(burns.clone()), &format!("{what}: output"));
-
-        let (ours_grads, burns_grads) = backward_both(ours, burns);
-        assert_close(
-            flat(x.grad(&ours_grads).unwrap()),
-            flat(x.grad(&burns_grads).unwrap()),
-            &format!("{what}: input gradient"),
-        );
+        let (ours_grads, burns_grads) = assert_output_and_input_gradient(ours, burns, &x, &what);
         for (name, param) in [("gamma", norm.gamma.as_ref().unwrap()), ("beta", norm.beta.as_ref().unwrap())] {
             let p = param.val();
             assert_close(
@@ -139,13 +144,7 @@ fn bilinear_resizing_gives_burns_outputs_and_gradients() {
             let options =
                 InterpolateOptions::new(InterpolateMode::Bilinear).with_align_corners(false).with_output_size(output);
             let burns = interpolate(x.clone(), options);
-            assert_close(flat(ours.clone()), flat(burns.clone()), &format!("{what}, {form}: output"));
-            let (ours_grads, burns_grads) = backward_both(ours, burns);
-            assert_close(
-                flat(x.grad(&ours_grads).unwrap()),
-                flat(x.grad(&burns_grads).unwrap()),
-                &format!("{what}, {form}: gradient"),
-            );
+            assert_output_and_input_gradient(ours, burns, &x, &format!("{what}, {form}"));
         }
     }
 }

@@ -466,7 +466,20 @@ fn leaf_candidate(map: &WallMap, bound: f32, n: usize, yaw: f64, x: i64, y: i64)
 
 /// Whether `a` and `b` are closer than `scale` times the same-place distance and yaw.
 fn same_place(a: &Candidate, b: &Candidate, scale: f64) -> bool {
-    (a.xy - b.xy).norm() < scale * DISTINCT_M && normalise_angle(a.yaw_rad - b.yaw_rad).abs() < scale * DISTINCT_RAD
+    let (m, rad) = apart(a, b);
+    m < scale * DISTINCT_M && rad < scale * DISTINCT_RAD
+}
+
+/// Whether ICP from candidates `a` and `b` starts in one place: two cells and a yaw step of
+/// the search's grid apart at most (the same peak found by two searches).
+pub fn same_start(a: &Candidate, b: &Candidate) -> bool {
+    let (m, rad) = apart(a, b);
+    m <= 2.0 * WALL_MAP_CELL_M && rad < 0.05
+}
+
+/// How far apart two candidates are: metres, and radians of yaw.
+fn apart(a: &Candidate, b: &Candidate) -> (f64, f64) {
+    ((a.xy - b.xy).norm(), normalise_angle(a.yaw_rad - b.yaw_rad).abs())
 }
 
 /// Adds `candidate` to at most `keep` leaves kept pairwise twice the same-place distance apart
@@ -560,28 +573,43 @@ mod tests {
         }
     }
 
-    /// The threads share a pruning bound and meet the leaves in any order; the answer must not
-    /// depend on it (a robot's relocalisation and a replayed mission must be reproducible).
-    #[test]
-    fn the_search_gives_the_same_candidates_on_any_number_of_threads() {
+    /// Where [`office_scan_at_truth`] scans from: x, y and yaw.
+    const TRUTH: (f64, f64, f64) = (6.0, 7.0, 0.4);
+
+    /// The generated office's wall map, and the part of a clean scan from [`TRUTH`] that the
+    /// search scores.
+    fn office_scan_at_truth() -> (WallMap, SearchScan) {
         use crate::localise::icp::tests::{office_plan, scan_of};
         use nalgebra::{Isometry3, Translation3};
         let plan = office_plan();
         let walls = WallMap::new(plan.mesh()).expect("an office has walls");
+        let (x, y, yaw) = TRUTH;
         let truth =
-            Isometry3::from_parts(Translation3::new(6.0, 7.0, 1.0), UnitQuaternion::from_euler_angles(0.0, 0.0, 0.4));
+            Isometry3::from_parts(Translation3::new(x, y, 1.0), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw));
         let scan = crate::localise::icp::prepare_scan(&scan_of(&plan, &truth), &planloc_config::IcpConfig::default());
-        let search_scan = SearchScan::new(&scan, &UnitQuaternion::identity());
+        (walls, SearchScan::new(&scan, &UnitQuaternion::identity()))
+    }
+
+    /// Whether a candidate lies within 0.15 m and 0.05 rad of [`TRUTH`].
+    fn holds_truth(candidates: &[Candidate]) -> bool {
+        let (x, y, yaw) = TRUTH;
+        candidates
+            .iter()
+            .any(|c| (c.xy - Point2::new(x, y)).norm() < 0.15 && normalise_angle(c.yaw_rad - yaw).abs() < 0.05)
+    }
+
+    /// The threads share a pruning bound and meet the leaves in any order; the answer must not
+    /// depend on it (a robot's relocalisation and a replayed mission must be reproducible).
+    #[test]
+    fn the_search_gives_the_same_candidates_on_any_number_of_threads() {
+        let (walls, search_scan) = office_scan_at_truth();
         let on_threads = |threads: usize| {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             pool.install(|| search(&walls, &search_scan, &SearchWindow::GLOBAL, 16, 0.1))
         };
         let one = on_threads(1);
         assert_eq!(one.len(), 16);
-        let found = one.iter().any(|c| {
-            (c.xy.coords - truth.translation.vector.xy()).norm() < 0.15 && normalise_angle(c.yaw_rad - 0.4).abs() < 0.05
-        });
-        assert!(found, "the true pose is not among {one:?}");
+        assert!(holds_truth(&one), "the true pose is not among {one:?}");
         for threads in [2, 3, 4, 4] {
             assert_eq!(on_threads(threads), one, "{threads} threads");
         }
@@ -591,14 +619,7 @@ mod tests {
     /// window's alone, and the truth in one of them is found whatever the other holds.
     #[test]
     fn windows_searched_together_find_the_best_of_each() {
-        use crate::localise::icp::tests::{office_plan, scan_of};
-        use nalgebra::{Isometry3, Translation3};
-        let plan = office_plan();
-        let walls = WallMap::new(plan.mesh()).expect("an office has walls");
-        let truth =
-            Isometry3::from_parts(Translation3::new(6.0, 7.0, 1.0), UnitQuaternion::from_euler_angles(0.0, 0.0, 0.4));
-        let scan = crate::localise::icp::prepare_scan(&scan_of(&plan, &truth), &planloc_config::IcpConfig::default());
-        let search_scan = SearchScan::new(&scan, &UnitQuaternion::identity());
+        let (walls, search_scan) = office_scan_at_truth();
         let near_truth =
             SearchWindow { center_xy: Point2::new(6.4, 6.7), radius_m: 1.0, yaw_rad: 0.2, yaw_half_range_rad: 0.5 };
         let elsewhere =
@@ -609,10 +630,7 @@ mod tests {
             .filter_map(|w| search(&walls, &search_scan, w, 8, 0.1).first().map(|c| c.score))
             .fold(f64::NEG_INFINITY, f64::max);
         assert_eq!(together[0].score, best_alone);
-        let found = together.iter().any(|c| {
-            (c.xy.coords - truth.translation.vector.xy()).norm() < 0.15 && normalise_angle(c.yaw_rad - 0.4).abs() < 0.05
-        });
-        assert!(found, "the true pose is not among {together:?}");
+        assert!(holds_truth(&together), "the true pose is not among {together:?}");
     }
 
     #[test]

@@ -37,7 +37,7 @@ use crate::floorplan::Floorplan;
 use crate::localise::floor::{FloorUnder, measure_floor};
 use crate::localise::icp::{Constraint, IcpFailure, IcpResult, PreparedScan, prepare_scan, register};
 use crate::localise::relocalise::{
-    Candidate, SearchScan, SearchWindow, WALL_MAP_CELL_M, candidate_pose, normalise_angle, search, search_windows,
+    Candidate, SearchScan, SearchWindow, candidate_pose, same_start, search, search_windows,
 };
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion};
 use planloc_config::{Dof, IcpConfig, TrackingConfig};
@@ -1100,12 +1100,6 @@ fn health_of(fit: &Fit, state: TrackingState, relocalisation: Option<Relocalisat
     }
 }
 
-/// Whether ICP from candidates `a` and `b` starts in one place: two cells and a yaw step of
-/// the search's grid apart at most.
-fn same_start(a: &Candidate, b: &Candidate) -> bool {
-    (a.xy - b.xy).norm() <= 2.0 * WALL_MAP_CELL_M && normalise_angle(a.yaw_rad - b.yaw_rad).abs() < 0.05
-}
-
 /// The roll and pitch of `map_from_lidar`: what levels its scan for the search.
 fn level_from_lidar(map_from_lidar: &Isometry3<f64>) -> UnitQuaternion<f64> {
     let (roll, pitch, _) = map_from_lidar.rotation.euler_angles();
@@ -1158,19 +1152,11 @@ pub fn pose_from_xyz_yaw([x, y, z, yaw_deg]: [f64; 4]) -> Isometry3<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::floorplan::{PLAN_GRID_CELL_M, PLAN_GRID_REACH_M};
     use crate::localise::icp::tests::{office_plan, scan_of};
-    use crate::localise::relocalise::WallMap;
 
     fn office() -> Floorplan {
-        let index = office_plan();
-        Floorplan {
-            path: "office.ply".into(),
-            id: planloc_protocol::FloorplanId::from_mesh_bytes(b"office"),
-            walls: WallMap::new(index.mesh()),
-            index: index.with_closest_point_grid(PLAN_GRID_CELL_M, PLAN_GRID_REACH_M),
-            degenerate_dropped: 0,
-        }
+        let id = planloc_protocol::FloorplanId::from_mesh_bytes(b"office");
+        Floorplan::from_mesh("office.ply".as_ref(), id, office_plan().mesh().clone()).expect("an office plan")
     }
 
     const PERIOD_NS: u64 = 200_000_000;
