@@ -184,20 +184,23 @@ pub struct BodyBox {
 }
 
 /// Which points go into ICP.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SegmentationConfig {
-    /// Network input size, pixels (multiples of 32); camera images are resized to it.
-    pub input_height: u32,
-    pub input_width: u32,
+    /// Run the network at this input size, pixels (multiples of 32; both or neither), instead
+    /// of the size its weights were trained at. Camera images are resized to it and the masks
+    /// back. Smaller is faster and coarser (BENCHMARKS.md, "The network's input size").
+    pub input_height: Option<u32>,
+    pub input_width: Option<u32>,
     /// Weights to start with (a pretrained model); without it the robot uses every point until
     /// the cloud sends a model.
     pub initial_model: Option<PathBuf>,
 }
 
-impl Default for SegmentationConfig {
-    fn default() -> Self {
-        SegmentationConfig { input_height: 480, input_width: 640, initial_model: None }
+impl SegmentationConfig {
+    /// The input size the network should run at, if the config sets one.
+    pub fn input_size(&self) -> Option<(usize, usize)> {
+        Some((self.input_height? as usize, self.input_width? as usize))
     }
 }
 
@@ -403,9 +406,18 @@ impl Validate for EdgeConfig {
         let s = &self.segmentation;
         for (key, size) in [("segmentation.input_height", s.input_height), ("segmentation.input_width", s.input_width)]
         {
-            if size == 0 || size % 32 != 0 {
-                return Err(Problem::new(key, format!("is {size}, must be a positive multiple of 32")));
+            match size {
+                Some(size) if size == 0 || size % 32 != 0 || size > 4096 => {
+                    return Err(Problem::new(key, format!("is {size}, must be a multiple of 32 from 32 to 4096")));
+                }
+                _ => {}
             }
+        }
+        if s.input_height.is_some() != s.input_width.is_some() {
+            return Err(Problem::new(
+                "segmentation.input_height",
+                "and segmentation.input_width are set together or not at all",
+            ));
         }
         if let Some(model) = &s.initial_model {
             require_file("segmentation.initial_model", model)?;

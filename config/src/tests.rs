@@ -95,7 +95,8 @@ fn invalid_values_say_what_is_wrong() {
         ("[fleet.zenoh]\nmode = \"client\"\n", "fleet.zenoh.connect"),
         ("[fleet.zenoh]\nconnect = [\"udp/1.2.3.4:1\"]\n", "fleet.zenoh.connect"),
         ("[fleet.zenoh]\nconnect = [\"tls/127.0.0.1:7447\"]\n", "fleet.zenoh.tls"),
-        ("[segmentation]\ninput_height = 100\n", "segmentation.input_height"),
+        ("[segmentation]\ninput_height = 100\ninput_width = 128\n", "segmentation.input_height"),
+        ("[segmentation]\ninput_width = 128\n", "segmentation.input_height"),
         ("[icp]\nnormal_neighbours = 1000000000\n", "icp.normal_neighbours"),
         ("[icp]\nmax_iterations = 18446744073709551615\n", "icp.max_iterations"),
         (

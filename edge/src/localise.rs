@@ -21,7 +21,7 @@ pub mod tracking;
 use crate::floorplan::Floorplan;
 use crate::segmenter::ModelSegmenter;
 use crate::sensors::{BagSensors, SensorFrame};
-use filter::{MaskView, keep_background};
+use filter::{MaskView, cameras_seeing_points, keep_background};
 use nalgebra::Isometry3;
 use planloc_config::{IcpConfig, TrackingConfig};
 use serde::Serialize;
@@ -406,7 +406,9 @@ pub fn segment_points(
         Segmentation::GroundTruth => {
             frame.images.iter().map(|image| image.as_ref().and_then(|image| image.gt_labels.clone())).collect()
         }
-        Segmentation::Model(segmenter) => segmenter.segment(&frame.images)?,
+        Segmentation::Model(segmenter) => {
+            segmenter.segment_cameras(&frame.images, &cameras_seeing_points(&frame.points_lidar, sensors.cameras()))?
+        }
     };
     Ok(Segmented { points: keep_background_by_masks(frame, sensors.cameras(), &masks), masks })
 }

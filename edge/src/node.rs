@@ -87,6 +87,8 @@ struct Shared {
     models: ModelSlot,
     events: Mutex<Vec<ModelEvent>>,
     gate: ModelGateConfig,
+    /// `segmentation.input_height/width`: every model runs at this size where set.
+    input_size: Option<(usize, usize)>,
     /// The last `gate.frames` pseudolabelled images, when the gate is on.
     recent: Mutex<VecDeque<GateFrame>>,
     /// When unacked frames go out again.
@@ -200,7 +202,8 @@ impl EdgeNode {
                 version: None,
                 segmenter: Arc::new(
                     ModelSegmenter::load(path)
-                        .map_err(|source| EdgeError::InitialModel { path: path.clone(), source })?,
+                        .map_err(|source| EdgeError::InitialModel { path: path.clone(), source })?
+                        .at_input_size(config.segmentation.input_size()),
                 ),
             }),
             None => None,
@@ -217,6 +220,7 @@ impl EdgeNode {
             models: ModelSlot::new(initial),
             events: Mutex::new(Vec::new()),
             gate: config.model_gate.clone(),
+            input_size: config.segmentation.input_size(),
             recent: Mutex::new(VecDeque::new()),
             resend: Mutex::new(ResendPacer::new(config.outbox.resend_after_secs)),
             highest_version: Mutex::new(HighestVersion::open(&config.robot.data_dir.join("highest_model_version"))?),
@@ -462,7 +466,7 @@ impl EdgeNode {
         let mut show = |scan: &ScanDone<'_>| observer(scan, &layout);
         let mut hooks = LiveHooks { node: NodeHooks { node: self, observer: Some(&mut show) }, outputs, operator };
         let frames = sensors.frames().take(max_scans.unwrap_or(usize::MAX));
-        let report = run_mission_on(&self.plan, layout.cameras(), frames, &self.config, Pace::Fastest, &mut hooks)?;
+        let report = run_mission_on(&self.plan, layout.cameras(), frames, &self.config, &mut hooks)?;
         let dropped = dropped.load(Ordering::Relaxed);
         if dropped > 0 {
             tracing::warn!("{dropped} messages were dropped: the pipeline fell behind the robot's topics");
@@ -795,7 +799,9 @@ fn run_updater(shared: &Shared, cloud_key: Option<VerifyingKey>, manifests: mpsc
             check_manifest(&manifest, key, &shared.fleet).map_err(|e| e.to_string())?;
             let weights =
                 fetch_weights(&shared.session, &shared.fleet, &manifest).inspect_err(|_| fetch_failed = true)?;
-            let segmenter = load_bundle(&manifest, &weights).map_err(|e: Refused| e.to_string())?;
+            // Sized before the gate, which scores the model as it will run.
+            let segmenter =
+                load_bundle(&manifest, &weights).map_err(|e: Refused| e.to_string())?.at_input_size(shared.input_size);
             if shared.gate.enabled {
                 let recent: Vec<GateFrame> = lock(&shared.recent).iter().cloned().collect();
                 let current = shared.models.current();

@@ -45,11 +45,36 @@ impl ModelSegmenter {
         (self.input_height, self.input_width)
     }
 
+    /// The same network run at `size` (height, width; multiples of 32) instead, where given:
+    /// Fast-SCNN is fully convolutional, so any such size works, and the robot's configuration
+    /// (`segmentation.input_height/width`) trades accuracy for time with it.
+    pub fn at_input_size(self, size: Option<(usize, usize)>) -> ModelSegmenter {
+        match size {
+            Some((input_height, input_width)) => ModelSegmenter { input_height, input_width, ..self },
+            None => self,
+        }
+    }
+
     /// One mask per camera image (`None` stays `None`), at the image's own size: the images run
     /// through the network as one batch at its input size and the labels are resized back.
     pub fn segment(&self, images: &[Option<CameraImage>]) -> Result<Vec<Option<Vec<u8>>>, ModelError> {
+        self.segment_cameras(images, &vec![true; images.len()])
+    }
+
+    /// Like [`segment`](Self::segment), for the cameras where `wanted` is true only (the rest
+    /// get `None`).
+    pub fn segment_cameras(
+        &self,
+        images: &[Option<CameraImage>],
+        wanted: &[bool],
+    ) -> Result<Vec<Option<Vec<u8>>>, ModelError> {
         let (h, w) = (self.input_height, self.input_width);
-        let present: Vec<&CameraImage> = images.iter().flatten().collect();
+        let images: Vec<Option<&CameraImage>> = images
+            .iter()
+            .zip(wanted.iter().chain(std::iter::repeat(&true)))
+            .map(|(i, &w)| i.as_ref().filter(|_| w))
+            .collect();
+        let present: Vec<&CameraImage> = images.iter().flatten().copied().collect();
         if present.is_empty() {
             return Ok(vec![None; images.len()]);
         }

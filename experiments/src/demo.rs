@@ -197,8 +197,8 @@ pub(crate) fn robot_config(out: &Path, id: &str, building: &Building, endpoint: 
     config.robot.data_dir = out.join(id);
     config.robot.floorplan = Some(building.floorplan());
     config.robot.cloud_public_key = Some(out.join("cloud").join("signing.key.pub"));
-    config.segmentation.input_height = size.network.0 as u32;
-    config.segmentation.input_width = size.network.1 as u32;
+    config.segmentation.input_height = Some(size.network.0 as u32);
+    config.segmentation.input_width = Some(size.network.1 as u32);
     config.segmentation.initial_model = Some(out.join("pretrained.plnw"));
     config.outbox.resend_after_secs = 1.0;
     config

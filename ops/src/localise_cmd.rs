@@ -133,7 +133,9 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
         SegmentationArg::None => Segmentation::None,
         SegmentationArg::Gt => Segmentation::GroundTruth,
         SegmentationArg::Model(path) => Segmentation::Model(Arc::new(
-            ModelSegmenter::load(path).with_context(|| format!("loading the segmentation model {}", path.display()))?,
+            ModelSegmenter::load(path)
+                .with_context(|| format!("loading the segmentation model {}", path.display()))?
+                .at_input_size(config.segmentation.input_size()),
         )),
     };
     if args.initial_pose == Some(InitialPose::GroundTruth) && !sensors.has_ground_truth_pose {

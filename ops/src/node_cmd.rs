@@ -3,16 +3,17 @@
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand, ValueEnum};
 use planloc_cloud::node::CloudNode;
-use planloc_edge::mission::Pace;
+use planloc_edge::mission::{MissionReport, Pace};
 use planloc_edge::node::EdgeNode;
 use std::path::PathBuf;
 use std::time::Duration;
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum PaceArg {
-    /// At the rate the bag was recorded, as a live robot.
+    /// At the rate the bag was recorded, as a live robot: a scan that comes while the robot is
+    /// still busy replaces the one waiting (dropped and counted in the report).
     Recorded,
-    /// As fast as the robot can process it.
+    /// Every scan, as fast as the robot can process it.
     Fastest,
 }
 
@@ -138,19 +139,10 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
             report.frames_dropped,
             report.operator_poses
         );
-        missions.push(serde_json::json!({
-            "live": true,
-            "scans": report.scans,
-            "failures": report.failures,
-            "skipped": report.skipped,
-            "tracking": report.tracking,
-            "frames_queued": report.frames_queued,
-            "frames_dropped": report.frames_dropped,
-            "operator_poses": report.operator_poses,
-            "model_versions": report.model_versions,
-            "duration_secs": report.duration_secs,
-            "live_heap_mb_after": crate::heap::live_heap_mb(),
-        }));
+        let mut mission = mission_json(&report);
+        mission["live"] = true.into();
+        mission["operator_poses"] = report.operator_poses.into();
+        missions.push(mission);
     }
     // Each bag once, or round and round until `--until-secs`.
     let missions_to_run = if args.until_secs.is_some() && !args.live { usize::MAX } else { args.bags.len() };
@@ -174,18 +166,10 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
             report.frames_dropped,
             robot.model_version()
         );
-        missions.push(serde_json::json!({
-            "bag": bag.display().to_string(),
-            "scans": report.scans,
-            "failures": report.failures,
-            "skipped": report.skipped,
-            "tracking": report.tracking,
-            "frames_queued": report.frames_queued,
-            "frames_dropped": report.frames_dropped,
-            "model_versions": report.model_versions,
-            "duration_secs": report.duration_secs,
-            "live_heap_mb_after": crate::heap::live_heap_mb(),
-        }));
+        tracing::info!("{}: {}", bag.display(), describe_step(&report));
+        let mut mission = mission_json(&report);
+        mission["bag"] = bag.display().to_string().into();
+        missions.push(mission);
     }
     let flushed = robot.flush(Duration::from_secs_f64(args.flush_secs));
     if flushed {
@@ -450,4 +434,49 @@ fn stats(config_path: &std::path::Path) -> Result<()> {
         serde_json::json!({"frames": store.len(), "buildings": buildings, "robots": robots, "versions": versions});
     println!("{}", serde_json::to_string_pretty(&stats)?);
     Ok(())
+}
+
+/// What `--report` says of one mission.
+fn mission_json(report: &MissionReport) -> serde_json::Value {
+    serde_json::json!({
+        "scans": report.scans,
+        "scans_dropped": report.scans_dropped,
+        "scans_not_labelled": report.scans_not_labelled,
+        "failures": report.failures,
+        "skipped": report.skipped,
+        "tracking": report.tracking,
+        "step": report.step,
+        "cpu_cores_busy": report.cpu_cores_busy,
+        "miou_fov": report.miou_fov,
+        "pseudolabel_miou": report.pseudolabel_miou,
+        "frames_queued": report.frames_queued,
+        "frames_dropped": report.frames_dropped,
+        "model_versions": report.model_versions,
+        "duration_secs": report.duration_secs,
+        "live_heap_mb_after": crate::heap::live_heap_mb(),
+    })
+}
+
+/// One line on where a mission's time went: the latency to each pose and its parts.
+fn describe_step(report: &MissionReport) -> String {
+    let stat = |name: &str, s: &Option<planloc_edge::localise::Stats>| {
+        s.map(|s| format!("{name} {:.0}/{:.0}/{:.0}", s.median, s.p95, s.max))
+    };
+    let step = &report.step;
+    let parts: Vec<String> = [
+        stat("latency", &step.latency_ms),
+        stat("segment", &step.segment_ms),
+        stat("localise", &step.localise_ms),
+        stat("label", &step.label_ms),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
+    format!(
+        "ms a scan (median/p95/max): {}; {} scans dropped, {} not labelled (labeller busy), {} cores busy",
+        parts.join(", "),
+        report.scans_dropped,
+        report.scans_not_labelled,
+        report.cpu_cores_busy.map_or("-".into(), |c| format!("{c:.2}"))
+    )
 }

@@ -39,8 +39,8 @@ fn robot_config(dir: &Path, id: &str, floorplan: &Path, endpoint: &str, cloud_ke
     config.robot.data_dir = dir.join(id);
     config.robot.floorplan = Some(floorplan.into());
     config.robot.cloud_public_key = Some(cloud_key.into());
-    config.segmentation.input_height = INPUT.0;
-    config.segmentation.input_width = INPUT.1;
+    config.segmentation.input_height = Some(INPUT.0);
+    config.segmentation.input_width = Some(INPUT.1);
     config.pseudolabel.every_nth_frame = 1;
     config.outbox.resend_after_secs = 0.5;
     // The operator places the robot where its drive starts: these short drives in symmetric

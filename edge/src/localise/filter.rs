@@ -38,6 +38,18 @@ pub fn keep_background(
         .collect()
 }
 
+/// For each camera, whether any of `points_lidar` projects into its image. A camera that sees
+/// none decides nothing in [`keep_background`], so its image need not be segmented.
+pub fn cameras_seeing_points(points_lidar: &[Point3<f64>], cameras: &[CameraCalibration]) -> Vec<bool> {
+    cameras
+        .iter()
+        .map(|camera| {
+            let projector = LidarToCamera::new(camera);
+            points_lidar.iter().any(|p| projector.pixel_of(p).is_some())
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -65,6 +77,27 @@ mod tests {
         let behind = Point3::new(-5.0, 0.0, 0.0);
         let kept = keep_background(&[left, right, behind], &[camera], &[Some(mask)]);
         assert_eq!(kept, vec![left]);
+    }
+
+    /// A camera looking along the LiDAR's -x axis.
+    fn backward_camera() -> CameraCalibration {
+        let mut camera = forward_camera();
+        let turn = UnitQuaternion::from_euler_angles(0.0, 0.0, std::f64::consts::PI);
+        camera.lidar_from_camera = Isometry3::from_parts(Default::default(), turn) * camera.lidar_from_camera;
+        camera
+    }
+
+    #[test]
+    fn a_camera_that_no_point_reaches_is_not_needed() {
+        let cameras = [forward_camera(), backward_camera()];
+        let ahead = [Point3::new(5.0, 1.0, 0.0), Point3::new(5.0, -1.0, 0.0)];
+        assert_eq!(cameras_seeing_points(&ahead, &cameras), vec![true, false]);
+        assert_eq!(cameras_seeing_points(&[Point3::new(-5.0, 0.0, 0.0)], &cameras), vec![false, true]);
+        // Without the unseen camera's mask the same points are kept.
+        let labels = [0u8; 8];
+        let mask = || Some(MaskView { width: 4, height: 2, labels: &labels });
+        assert_eq!(keep_background(&ahead, &cameras, &[mask(), mask()]), ahead.to_vec());
+        assert_eq!(keep_background(&ahead, &cameras, &[mask(), None]), ahead.to_vec());
     }
 
     #[test]

@@ -240,6 +240,8 @@ pub struct Localiser {
     previous: Option<Isometry3<f64>>,
     /// The last scan's stamp.
     previous_stamp_ns: Option<u64>,
+    /// The gap before the last scan, seconds: the hypotheses' velocities span it.
+    previous_gap_s: Option<f64>,
     /// The last scan's odometry (`odom_from_lidar`), where the input has it.
     previous_odometry: Option<Isometry3<f64>>,
     /// The last good pose and the scans since it.
@@ -304,6 +306,7 @@ impl Localiser {
             hypotheses: Vec::new(),
             previous: None,
             previous_stamp_ns: None,
+            previous_gap_s: None,
             previous_odometry: None,
             last_good: None,
             anchors: Vec::new(),
@@ -376,6 +379,12 @@ impl Localiser {
         let gap_s = self.previous_stamp_ns.map(|previous| stamp_ns.saturating_sub(previous) as f64 * 1e-9);
         let period_s = gap_s.unwrap_or(0.2).clamp(0.01, 1.0);
         self.previous_stamp_ns = Some(stamp_ns);
+        // A velocity is one scan's motion: after a dropped scan (a robot that fell behind) the
+        // gap is two periods, and so is the motion to predict.
+        let velocity_scale = match (gap_s, std::mem::replace(&mut self.previous_gap_s, gap_s)) {
+            (Some(gap), Some(before)) if before > 0.0 => (gap / before).clamp(0.25, 4.0),
+            _ => 1.0,
+        };
         // The odometry's motion since the last scan: wheels do not slide along a corridor as
         // ICP can, nor run away with one bad fit's velocity. Not across a gap in the scans.
         let odom_from_lidar = odom_from_lidar.filter(|_| self.tracking.use_odometry);
@@ -417,8 +426,8 @@ impl Localiser {
             .hypotheses
             .iter()
             .map(|h| {
-                let motion = odometry_motion.as_ref().unwrap_or(&h.velocity);
-                predict(&h.map_from_lidar, &limit_motion(motion, &self.tracking, period_s))
+                let motion = odometry_motion.unwrap_or_else(|| scale_motion(&h.velocity, velocity_scale));
+                predict(&h.map_from_lidar, &limit_motion(&motion, &self.tracking, period_s))
             })
             .collect();
         let fits: Vec<Fit> = predictions
@@ -1142,6 +1151,18 @@ fn limit_motion(motion: &Isometry3<f64>, tracking: &TrackingConfig, period_s: f6
         _ => motion.rotation,
     };
     Isometry3::from_parts(Translation3::from(translation), rotation)
+}
+
+/// `motion` carried on for `times` its duration (a fraction shortens it): the translation and
+/// the rotation angle scaled alike.
+fn scale_motion(motion: &Isometry3<f64>, times: f64) -> Isometry3<f64> {
+    if times == 1.0 {
+        return *motion;
+    }
+    Isometry3::from_parts(
+        Translation3::from(motion.translation.vector * times),
+        UnitQuaternion::from_scaled_axis(motion.rotation.scaled_axis() * times),
+    )
 }
 
 /// `[x_m, y_m, z_m, yaw_deg]` as a level pose.
