@@ -1,5 +1,5 @@
 //! The robot's whole step at full size, beside its parts: a 16x1024 LiDAR and three 480x640
-//! cameras in an office, the network at three input sizes. Each iteration runs the mission
+//! cameras in an office, the network at four input sizes. Each iteration runs the mission
 //! pipeline (`planloc_edge::mission::run_mission`, as `planloc edge` does) over a 12-scan drive
 //! from its true first pose, pseudolabelling every third scan on the labeller's thread.
 //!
@@ -31,7 +31,10 @@ fn bench_step(c: &mut Criterion) {
         seed: 7,
         trajectories: 1,
         frames: SCANS,
-        realism: planloc_sim::Realism::Paper,
+        // Easy walls, so that the drive is tracked at every size: an untrained network's masks
+        // lose the robot among a paper-realism office's clutter, and then the bench would time
+        // searches (issue 14's), not the step.
+        realism: planloc_sim::Realism::Easy,
         ..planloc_sim::SimConfig::default()
     };
     let world = planloc_sim::simulate(&sim, dir.path(), &|_, _| {}).expect("simulate");
@@ -53,8 +56,10 @@ fn bench_step(c: &mut Criterion) {
         let show =
             |s: Option<Stats>| s.map_or("-".into(), |s| format!("{:.0} / {:.0} / {:.0}", s.median, s.p95, s.max));
         println!(
-            "network {height}x{width}, {} scans: latency {} ms; segment {}, localise {}, label {} (labeller thread); {:.2} cores busy",
+            "network {height}x{width}, {} scans ({} unnoticed losses, {} searches): latency {} ms; segment {}, localise {}, label {} (labeller thread); {:.2} cores busy",
             report.scans,
+            report.tracking.unnoticed_losses.unwrap_or(0),
+            report.tracking.relocalisations.len(),
             show(report.step.latency_ms),
             show(report.step.segment_ms),
             show(report.step.localise_ms),

@@ -499,6 +499,15 @@ impl Labeller {
         let (jobs, queued) = sync_channel::<LabelJob>(1);
         let (finished, done) = channel();
         scope.spawn(move || {
+            // Its own thread at a lower priority, not the shared pool: labels fill the time the
+            // next scans leave, and never slow their segmentation and ICP.
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(1)
+                .thread_name(|_| "planloc-labeller".into())
+                .start_handler(|_| lower_this_threads_priority())
+                .build()
+                .inspect_err(|e| tracing::warn!("labelling in the shared thread pool: {e}"))
+                .ok();
             for job in queued {
                 let started = Instant::now();
                 let images: Vec<Option<RgbImage>> = job
@@ -507,15 +516,21 @@ impl Labeller {
                     .iter()
                     .map(|i| i.as_ref().map(|i| RgbImage { rgb: &i.rgb, width: i.width, height: i.height }))
                     .collect();
-                let labelled = pseudolabel_frame(
-                    &plan.index,
-                    cameras,
-                    &images,
-                    &job.frame.points_lidar,
-                    &job.pose.map_from_lidar,
-                    &job.resolution,
-                    config,
-                );
+                let label = || {
+                    pseudolabel_frame(
+                        &plan.index,
+                        cameras,
+                        &images,
+                        &job.frame.points_lidar,
+                        &job.pose.map_from_lidar,
+                        &job.resolution,
+                        config,
+                    )
+                };
+                let labelled = match &pool {
+                    Some(pool) => pool.install(label),
+                    None => label(),
+                };
                 drop(images);
                 if finished.send(LabelDone { job, labelled, ms: ms_since(started) }).is_err() {
                     return;
@@ -540,6 +555,22 @@ impl Labeller {
     fn finish(mut self) -> impl Iterator<Item = LabelDone> {
         self.jobs = None;
         self.done.into_iter()
+    }
+}
+
+/// How much lower than the pipeline's the labeller runs: nice 10 weighs a tenth of nice 0 in
+/// Linux's scheduler, so the labeller takes the cores only when the scan path leaves them.
+const LABELLER_NICE: libc::c_int = 10;
+
+fn lower_this_threads_priority() {
+    // On Linux a thread's nice value is its own: PRIO_PROCESS with the thread's id.
+    // SAFETY: both calls take plain integers and touch no memory of ours.
+    let changed = unsafe {
+        let thread = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS, thread, LABELLER_NICE)
+    };
+    if changed != 0 {
+        tracing::debug!("the labeller runs at the pipeline's priority: {}", std::io::Error::last_os_error());
     }
 }
 

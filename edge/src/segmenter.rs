@@ -72,7 +72,7 @@ impl ModelSegmenter {
         let images: Vec<Option<&CameraImage>> = images
             .iter()
             .zip(wanted.iter().chain(std::iter::repeat(&true)))
-            .map(|(i, &w)| i.as_ref().filter(|_| w))
+            .map(|(image, &wanted)| image.as_ref().filter(|_| wanted))
             .collect();
         let present: Vec<&CameraImage> = images.iter().flatten().copied().collect();
         if present.is_empty() {

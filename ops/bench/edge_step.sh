@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The robot's whole step at full size (issue 19): one paper-realism office drive of SCANS scans
+# The robot's whole step at full size (issue 19): one office drive (REALISM, default easy) of SCANS scans
 # (default 150: 30 s at 5 Hz) with a 16x1024 LiDAR and three 480x640 cameras, run by
 # `planloc edge --pace recorded` from its true first pose, the network at each input size of
 # SIZES (default 480x640 384x512 288x384 192x256), pseudolabels every third scan. At the recorded pace a
@@ -8,7 +8,10 @@
 # search, labels on their own thread), the scans dropped and the cores busy. The reports stay
 # in OUT.
 #
-#   [SIZES="480x640 288x384"] [PACE=fastest] ops/bench/edge_step.sh MODEL.plnw [SCANS] [OUT]
+#   [SIZES="480x640 288x384"] [PACE=fastest] [REALISM=paper] ops/bench/edge_step.sh MODEL.plnw [SCANS] [OUT]
+#
+# The default world is `easy` so that the drive is tracked throughout: the figure is the
+# tracked step. A robot lost in a paper-realism office searches for seconds a scan (issue 14).
 #
 # Where the bag has ground truth (sim) each run also gives the network's mIoU inside the
 # LiDAR's field of view on the pseudolabelled scans, at the images' own size. With PACE=fastest
@@ -23,12 +26,13 @@ scans="${2:-150}"
 out="${3:-target/edge-step}"
 sizes="${SIZES:-480x640 384x512 288x384 192x256}"
 pace="${PACE:-recorded}"
+realism="${REALISM:-easy}"
 planloc="${CARGO_TARGET_DIR:-target}/release/planloc"
 cargo build --release -p planloc-ops --quiet
 mkdir -p "$out"
 out="$(realpath "$out")"
 if [ ! -f "$out/office/world.json" ]; then
-    /usr/bin/time -f "sim: %e s" "$planloc" sim --realism paper --style office --seed 1 --trajectories 1 \
+    /usr/bin/time -f "sim: %e s" "$planloc" sim --realism "$realism" --style office --seed 1 --trajectories 1 \
         --frames "$scans" --image-size 480x640 --lidar 16x1024 --out "$out/office"
 fi
 initial_pose="$(python3 - "$out/office/world.json" <<'PY'
