@@ -189,7 +189,7 @@ pub struct BodyBox {
 pub struct SegmentationConfig {
     /// Run the network at this input size, pixels (multiples of 32; both or neither), instead
     /// of the size its weights were trained at. Camera images are resized to it and the masks
-    /// back. Smaller is faster and coarser (BENCHMARKS.md, "The network's input size").
+    /// back. Smaller is faster and coarser (BENCHMARKS.md, "The whole edge step at full size").
     pub input_height: Option<u32>,
     pub input_width: Option<u32>,
     /// Weights to start with (a pretrained model); without it the robot uses every point until

@@ -1,21 +1,20 @@
 #!/usr/bin/env bash
-# The robot's whole step at full size (issue 19): one office drive (REALISM, default easy) of SCANS scans
-# (default 150: 30 s at 5 Hz) with a 16x1024 LiDAR and three 480x640 cameras, run by
-# `planloc edge --pace recorded` from its true first pose, the network at each input size of
-# SIZES (default 480x640 384x512 288x384 192x256), pseudolabels every third scan. At the recorded pace a
-# scan that comes while the robot is still busy replaces the one waiting, so each run gives the
-# latency from a scan's arrival to its pose (p50 / p95 / max), the parts (segmentation, ICP and
-# search, labels on their own thread), the scans dropped and the cores busy. The reports stay
-# in OUT.
+# The robot's whole step at full size (issue 19): an office drive of SCANS scans (default 150:
+# 30 s at 5 Hz) with a 16x1024 LiDAR and three 480x640 cameras, run by `planloc edge --pace
+# recorded` from its true first pose, the network at each input size of SIZES (default 480x640
+# 384x512 288x384 192x256), pseudolabels every third scan. At the recorded pace a scan that
+# comes while the robot is still busy replaces the one waiting, so each run gives the latency
+# from a scan's arrival to its pose (median / p95 / max), its parts (segmentation, ICP and any
+# search, labels on their own thread), the scans dropped and the cores busy. Reports stay in OUT.
 #
-#   [SIZES="480x640 288x384"] [PACE=fastest] [REALISM=paper] ops/bench/edge_step.sh MODEL.plnw [SCANS] [OUT]
+#   [SIZES="480x640 288x384"] [PACE=fastest] [REALISM=paper] \
+#       ops/bench/edge_step.sh MODEL.plnw [SCANS] [OUT]
 #
-# The default world is `easy` so that the drive is tracked throughout: the figure is the
-# tracked step. A robot lost in a paper-realism office searches for seconds a scan (issue 14).
-#
-# Where the bag has ground truth (sim) each run also gives the network's mIoU inside the
-# LiDAR's field of view on the pseudolabelled scans, at the images' own size. With PACE=fastest
-# no scan is dropped, so every size is scored on the same scans.
+# The world is `easy` unless REALISM says otherwise, so that the drive is tracked throughout
+# and the figure is the tracked step: a robot lost in a paper-realism office searches for
+# seconds a scan (issue 14). Where the bag has ground truth each run also gives the network's
+# mIoU inside the LiDAR's field of view on the pseudolabelled scans; those differ from run to
+# run wherever tracking does (ops/bench/input_size.sh scores sizes on the same images).
 #
 # MODEL is any planloc weight file: its input size is overridden (segmentation.input_height /
 # input_width), and a network's time does not depend on what it learnt.
