@@ -111,6 +111,31 @@ pub struct MissionReport {
     pub duration_secs: f64,
 }
 
+/// A mission with nothing done yet.
+impl Default for MissionReport {
+    fn default() -> MissionReport {
+        MissionReport {
+            scans: 0,
+            xy_errors_mm: Vec::new(),
+            xy_error_mm: None,
+            tracking: TrackingSummary::of(&[]),
+            failures: 0,
+            skipped: 0,
+            scans_dropped: 0,
+            scans_not_labelled: 0,
+            step: StepTimes::default(),
+            cpu_cores_busy: None,
+            model_versions: Vec::new(),
+            miou_fov: None,
+            pseudolabel_miou: None,
+            frames_queued: 0,
+            frames_dropped: 0,
+            operator_poses: 0,
+            duration_secs: 0.0,
+        }
+    }
+}
+
 /// Runs the pipeline over every scan of a recording, at `pace`.
 pub fn run_mission(
     plan: &Floorplan,
@@ -192,25 +217,7 @@ fn run_scans(
     let every = config.pseudolabel.every_nth_frame.max(1);
     let mut tally = TrackingTally::default();
     let mut times = StepTimeLog::default();
-    let mut report = MissionReport {
-        scans: 0,
-        xy_errors_mm: Vec::new(),
-        xy_error_mm: None,
-        tracking: TrackingSummary::of(&[]),
-        failures: 0,
-        skipped: 0,
-        scans_dropped: 0,
-        scans_not_labelled: 0,
-        step: StepTimes::default(),
-        cpu_cores_busy: None,
-        model_versions: Vec::new(),
-        miou_fov: None,
-        pseudolabel_miou: None,
-        frames_queued: 0,
-        frames_dropped: 0,
-        operator_poses: 0,
-        duration_secs: 0.0,
-    };
+    let mut report = MissionReport::default();
     let mut scores = LabelScores { network: IouAccumulator::new(2), labels: IouAccumulator::new(2) };
     let mut resolution: Option<LidarResolution> = None;
     let mut health = LocalisationHealth::default();

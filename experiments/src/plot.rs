@@ -349,24 +349,9 @@ pub fn write_bars(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use planloc_edge::localise::TrackingSummary;
 
     fn report(xy_errors_mm: Vec<f64>, miou_fov: Option<f64>) -> MissionReport {
-        MissionReport {
-            scans: xy_errors_mm.len(),
-            xy_errors_mm,
-            xy_error_mm: None,
-            tracking: TrackingSummary::of(&[]),
-            failures: 0,
-            skipped: 0,
-            model_versions: Vec::new(),
-            miou_fov,
-            pseudolabel_miou: None,
-            frames_queued: 0,
-            frames_dropped: 0,
-            operator_poses: 0,
-            duration_secs: 0.0,
-        }
+        MissionReport { scans: xy_errors_mm.len(), xy_errors_mm, miou_fov, ..MissionReport::default() }
     }
 
     /// Near-black pixels (text, axes, ticks) in the rectangle `x` by `y`.

@@ -139,6 +139,7 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
             report.frames_dropped,
             report.operator_poses
         );
+        tracing::info!("live: {}", describe_step(&report));
         let mut mission = mission_json(&report);
         mission["live"] = true.into();
         mission["operator_poses"] = report.operator_poses.into();
