@@ -2,6 +2,10 @@
 //! that moment, filtered, localised, and every n-th one pseudolabelled. What happens to the
 //! labels (the outbox, a folder, nothing) and where the model comes from are the caller's, so
 //! the node and offline evaluation share one pipeline.
+//!
+//! A scan's pose comes first. It goes to `hooks.after_scan` (a live robot publishes it) as soon
+//! as ICP has it, and the scan's pseudolabels are made on a thread of their own, at a lower
+//! priority, while the next scans are localised (`Labeller`).
 
 use crate::floorplan::Floorplan;
 use crate::localise::filter::cameras_seeing_points;
@@ -25,9 +29,13 @@ use std::time::{Duration, Instant};
 /// How fast a mission plays its recording.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Pace {
-    /// At the rate it was recorded, as a live robot gets it: a scan that arrives while the robot
-    /// is still busy replaces the one waiting, which is dropped and counted.
+    /// Every scan, each at its recorded time or, when the robot is slower than the recording,
+    /// as soon as it can (it falls behind, and the latency shows it).
     Recorded,
+    /// At the recorded times, as a robot on the clock gets them: a scan that arrives while the
+    /// robot is still busy replaces the one waiting, which is dropped and counted. The robot
+    /// never falls behind.
+    Realtime,
     /// Every scan, as fast as the robot can process it (offline evaluation).
     Fastest,
 }
@@ -87,10 +95,10 @@ pub struct MissionReport {
     /// Scans that could not be read.
     pub skipped: usize,
     /// Scans that arrived while the robot was still busy with an older one and were replaced
-    /// by a newer one before it took them (only at the recorded pace).
+    /// by a newer one before it took them (only in real time).
     pub scans_dropped: u64,
-    /// Trusted n-th scans left unlabelled because the labeller was still busy (only at the
-    /// recorded pace).
+    /// Trusted n-th scans left unlabelled because the labeller was still busy (only in real
+    /// time).
     pub scans_not_labelled: u64,
     /// Where each scan's time went.
     pub step: StepTimes,
@@ -144,15 +152,36 @@ pub fn run_mission(
     pace: Pace,
     hooks: &mut dyn MissionHooks,
 ) -> Result<MissionReport, LocaliseError> {
+    let (cameras, frames) = (sensors.cameras(), sensors.frames());
     match pace {
-        Pace::Fastest => run_mission_on(plan, sensors.cameras(), sensors.frames(), config, hooks),
-        Pace::Recorded => run_mission_at_recorded_pace(plan, sensors.cameras(), sensors.frames(), config, hooks),
+        Pace::Fastest => run_mission_on(plan, cameras, frames, config, hooks),
+        Pace::Recorded => std::thread::scope(|scope| {
+            let labeller = Labeller::start(scope, plan, cameras, &config.pseudolabel, true);
+            run_scans(plan, cameras, at_recorded_times(frames), config, hooks, labeller, None)
+        }),
+        Pace::Realtime => run_mission_in_real_time(plan, cameras, frames, config, hooks),
     }
 }
 
-// How the pipeline runs: a scan's pose comes first. It goes to `hooks.after_scan` (a live robot
-// publishes it) as soon as ICP has it, and the scan's pseudolabels are made on a thread of
-// their own while the next scans are localised ([`Labeller`]).
+/// Each frame when its recorded time comes (its stamp after the first), or at once when that
+/// time has passed; a late frame's arrival is its recorded time, so its latency counts the wait.
+fn at_recorded_times(frames: impl Iterator<Item = Result<SensorFrame, SensorError>>) -> impl Iterator<Item = Arrival> {
+    let started = Instant::now();
+    let mut due = Duration::ZERO;
+    let mut previous_stamp_ns: Option<u64> = None;
+    frames.map(move |frame| {
+        if let Ok(frame) = &frame {
+            if let Some(previous) = previous_stamp_ns {
+                due += Duration::from_nanos(frame.stamp_ns.saturating_sub(previous)).min(MAX_RECORDED_GAP);
+            }
+            previous_stamp_ns = Some(frame.stamp_ns);
+        }
+        if let Some(wait) = due.checked_sub(started.elapsed()) {
+            std::thread::sleep(wait);
+        }
+        Arrival { frame, at: started + due }
+    })
+}
 
 /// Runs the pipeline over every scan of `frames` as it comes: a recording read flat out, or a
 /// live robot's topics (whose transport drops what a slow subscriber cannot take).
@@ -175,7 +204,7 @@ pub fn run_mission_on(
 /// scans over: into a one-scan slot ([`LatestScan`]), where a scan still waiting when the next
 /// one arrives is dropped and counted. The robot always works on the newest scan and never
 /// falls behind; a scan's labels are skipped (and counted) if the labeller is still busy.
-pub fn run_mission_at_recorded_pace(
+pub fn run_mission_in_real_time(
     plan: &Floorplan,
     cameras: &[CameraCalibration],
     frames: impl Iterator<Item = Result<SensorFrame, SensorError>> + Send,
@@ -222,6 +251,7 @@ fn run_scans(
     let mut resolution: Option<LidarResolution> = None;
     let mut health = LocalisationHealth::default();
     let mut deskewer = crate::localise::deskew::Deskewer::new(config.sensors.lidar.deskew);
+    let mut progress_lines = 0;
     for arrival in arrivals {
         let mut frame = match arrival.frame {
             Ok(frame) => frame,
@@ -293,6 +323,8 @@ fn run_scans(
             masks: masks.as_deref(),
         });
         tally.add(&pose);
+        // The mission's scans so far: localised, dropped or unreadable.
+        let seen = health.frames + slot.map_or(0, LatestScan::dropped) + report.skipped as u64;
         // Only a pose the tracker trusts labels images: a wrong pose makes wrong labels.
         let trusted = pose.failure.is_none() && pose.health.state == TrackingState::Tracking;
         if let Some(resolution) = resolution.filter(|_| trusted && frame.index % every == 0) {
@@ -304,14 +336,17 @@ fn run_scans(
         for done in labeller.finished() {
             deliver_labels(done, cameras, &mut scores, &mut times, &mut report, hooks);
         }
-        if health.frames.is_multiple_of(PROGRESS_EVERY_SCANS) {
+        // Progress in the mission's scans, dropped ones included: a robot that falls behind
+        // still says where it is in the recording.
+        if seen / PROGRESS_EVERY_SCANS > progress_lines {
+            progress_lines = seen / PROGRESS_EVERY_SCANS;
             tracing::info!(
-                "{} scans: {}, {} labelled images queued ({} dropped), {} scans dropped, model {:?}",
-                health.frames,
+                "{seen} scans: {}, {} localised ({} dropped), {} labelled images queued ({} dropped), model {:?}",
                 health.state.as_deref().unwrap_or("-"),
+                health.frames,
+                slot.map_or(0, LatestScan::dropped),
                 report.frames_queued,
                 report.frames_dropped,
-                slot.map_or(0, LatestScan::dropped),
                 version
             );
         }
@@ -354,9 +389,9 @@ fn process_cpu_secs() -> Option<f64> {
 /// How long each part of a scan took, milliseconds.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct StepTimes {
-    /// From the scan's arrival (read from the bag, or handed over at its recorded time) to its
-    /// pose: what a robot waits for. At the recorded pace it includes time spent waiting for
-    /// the pipeline to finish the scan before.
+    /// From the scan's arrival (read from the bag, or its recorded time) to its pose: what a
+    /// robot waits for. At the recorded or real-time pace it includes the time the scan waited
+    /// for the robot to finish the ones before.
     pub latency_ms: Option<Stats>,
     /// The network on the scan's images (when a model ran).
     pub segment_ms: Option<Stats>,

@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # The robot's whole step at full size (issue 19): an office drive of SCANS scans (default 150:
 # 30 s at 5 Hz) with a 16x1024 LiDAR and three 480x640 cameras, run by `planloc edge --pace
-# recorded` from its true first pose, the network at each input size of SIZES (default 480x640
-# 384x512 288x384 192x256), pseudolabels every third scan. At the recorded pace a scan that
-# comes while the robot is still busy replaces the one waiting, so each run gives the latency
+# realtime` from its true first pose, the network at each input size of SIZES (default 480x640
+# 384x512 288x384 192x256), pseudolabels every third scan. In real time a scan that comes
+# while the robot is still busy replaces the one waiting, so each run gives the latency
 # from a scan's arrival to its pose (median / p95 / max), its parts (segmentation, ICP and any
 # search, labels on their own thread), the scans dropped and the cores busy. Reports stay in OUT.
 #
@@ -24,7 +24,7 @@ model="$(realpath "${1:?usage: ops/bench/edge_step.sh MODEL.plnw [SCANS] [OUT]}"
 scans="${2:-150}"
 out="${3:-target/edge-step}"
 sizes="${SIZES:-480x640 384x512 288x384 192x256}"
-pace="${PACE:-recorded}"
+pace="${PACE:-realtime}"
 realism="${REALISM:-easy}"
 planloc="${CARGO_TARGET_DIR:-target}/release/planloc"
 cargo build --release -p planloc-ops --quiet

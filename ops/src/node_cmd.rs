@@ -10,9 +10,12 @@ use std::time::Duration;
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum PaceArg {
-    /// At the rate the bag was recorded, as a live robot: a scan that comes while the robot is
-    /// still busy replaces the one waiting (dropped and counted in the report).
+    /// At the rate the bag was recorded, every scan: a robot slower than its recording falls
+    /// behind (the report's latency shows by how much).
     Recorded,
+    /// At the rate the bag was recorded, as a robot on the clock: a scan that comes while the
+    /// robot is still busy replaces the one waiting (dropped, and counted in the report).
+    Realtime,
     /// Every scan, as fast as the robot can process it.
     Fastest,
 }
@@ -110,6 +113,7 @@ pub fn run_edge(args: EdgeArgs) -> Result<()> {
     let robot = EdgeNode::start(config).context("starting the robot node")?;
     let pace = match args.pace {
         PaceArg::Recorded => Pace::Recorded,
+        PaceArg::Realtime => Pace::Realtime,
         PaceArg::Fastest => Pace::Fastest,
     };
     if args.wait_for_model_secs > 0.0

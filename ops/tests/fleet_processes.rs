@@ -41,6 +41,9 @@ const FLEET: &str = "netns";
 const SCANS: usize = 400;
 const PARTITION: Duration = Duration::from_secs(60);
 
+/// What a robot's progress line says (`edge/src/mission.rs`), every 100 scans of its mission.
+const PROGRESS: &str = " localised (";
+
 /// Whether the test can go on: it needs root. Not root is a failure, unless ops/test.sh said
 /// to skip (`PLANLOC_SKIP_ROOT_TESTS`, when a normal user runs it), which the test says.
 fn runs_as_root(why: &str) -> bool {
@@ -202,7 +205,12 @@ impl Node {
             if let Ok(Some(status)) = self.child.try_wait() {
                 panic!("{} exited ({status}) before logging {needle:?}:\n{}", self.log.display(), self.log_text());
             }
-            assert!(Instant::now() < deadline, "{} did not log {needle:?} in {timeout:?}", self.log.display());
+            assert!(
+                Instant::now() < deadline,
+                "{} did not log {needle:?} in {timeout:?}:\n{}",
+                self.log.display(),
+                self.log_text()
+            );
             std::thread::sleep(Duration::from_millis(100));
         }
     }
@@ -404,8 +412,10 @@ fn a_fleet_across_namespaces_survives_a_partition_router_and_cloud_kills_and_att
     };
     let mut robot_1 = edge("r1", "robot-1.toml", "robot-1", "office/drive-0", "recorded", "120", "0");
     let mut robot_2 = edge("r2", "robot-2.toml", "robot-2a", "office/drive-1", "recorded", "120", "0");
-    robot_1.wait_for("100 scans:", Duration::from_secs(60));
-    robot_2.wait_for("100 scans:", Duration::from_secs(60));
+    // The first progress line: 100 or more of the mission's scans have come (at the recorded
+    // pace a robot that falls behind drops scans, so fewer may have been localised).
+    robot_1.wait_for(PROGRESS, Duration::from_secs(60));
+    robot_2.wait_for(PROGRESS, Duration::from_secs(60));
 
     // 1. robot-1 cut off for 60 s; 2. meanwhile the router, then the cloud, die and come back.
     let robot_1_dir = d.join("robot-1-robot-1");
@@ -455,7 +465,7 @@ fn a_fleet_across_namespaces_survives_a_partition_router_and_cloud_kills_and_att
 
     // 4. robot-2 SIGKILLed mid-mission, then run again with the same data.
     let mut robot_2 = edge("r2", "robot-2.toml", "robot-2b", "office/drive-1", "fastest", "60", "0");
-    robot_2.wait_for("100 scans:", Duration::from_secs(120));
+    robot_2.wait_for(PROGRESS, Duration::from_secs(120));
     robot_2.sigkill();
     let robot_2 = edge("r2", "robot-2.toml", "robot-2c", "short/drive-0", "fastest", "120", "0");
     robot_2.finish(Duration::from_secs(300));

@@ -1,5 +1,5 @@
-//! A robot that cannot keep up with its LiDAR: at the recorded pace it works on the newest scan,
-//! drops the ones it had no time for, and says how many.
+//! A robot that cannot keep up with its LiDAR: in real time it works on the newest scan, drops
+//! the ones it had no time for, and says how many.
 
 use planloc_config::EdgeConfig;
 use planloc_edge::floorplan::Floorplan;
@@ -69,10 +69,10 @@ fn a_robot_slower_than_its_lidar_drops_whole_scans_counts_them_and_keeps_trackin
     assert_eq!((fastest.scans, fastest.scans_dropped, fastest.scans_not_labelled), (scans, 0, 0));
     assert!(fastest.step.latency_ms.is_some() && fastest.step.localise_ms.is_some() && fastest.step.label_ms.is_some());
 
-    // At the recorded pace a robot busy for 300 ms a scan, against a scan every 200 ms, can
+    // In real time a robot busy for 300 ms a scan, against a scan every 200 ms, can
     // take at most one scan in 300 ms: over the 12 s of the drive at most 41 of the 60. The rest
     // are dropped, and every scan is one or the other.
-    let (recorded, labelled) = mission(dir.path(), Pace::Recorded, Duration::from_millis(300));
+    let (recorded, labelled) = mission(dir.path(), Pace::Realtime, Duration::from_millis(300));
     assert_eq!(recorded.scans + recorded.scans_dropped as usize + recorded.skipped, scans, "{recorded:?}");
     assert!(recorded.scans_dropped >= 15, "dropped only {} of {scans}", recorded.scans_dropped);
     assert!(recorded.scans >= 2);
