@@ -5,15 +5,17 @@
 //! `cargo bench -p planloc-edge --bench pseudolabel`
 //!
 //! Before criterion's wall times it prints the CPU time (all threads) per call of the whole step
-//! and of SLIC alone, from `/proc/self/stat`: unlike wall time this barely moves when other jobs
-//! share the cores, and half of it is what the step costs on two free cores at best.
+//! and of SLIC alone (`planloc_edge::mission::process_cpu_secs`): unlike wall time this barely
+//! moves when other jobs share the cores, and half of it is what the step costs on two free
+//! cores at best.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use planloc_config::{PseudolabelConfig, SensorTopics};
 use planloc_edge::floorplan::Floorplan;
 use planloc_edge::localise::projection::LidarToCamera;
+use planloc_edge::mission::process_cpu_secs;
 use planloc_edge::pseudolabel::{
-    LidarResolution, RgbImage, label_points_by_distance, project_points, pseudolabel_frame, slic_params,
+    LidarResolution, label_points_by_distance, project_points, pseudolabel_frame, rgb_images, slic_params,
 };
 use planloc_edge::sensors::{BagSensors, SensorFrame};
 use planloc_edge::slic::slic;
@@ -34,11 +36,7 @@ fn bench_pseudolabel(c: &mut Criterion) {
     let sensors = BagSensors::open(&dir.path().join("drive-0"), &SensorTopics::default()).expect("bag");
     let frame: SensorFrame = sensors.frames().next().expect("a frame").expect("readable");
     let map_from_lidar = frame.gt_map_from_lidar.expect("ground truth");
-    let images: Vec<Option<RgbImage>> = frame
-        .images
-        .iter()
-        .map(|i| i.as_ref().map(|i| RgbImage { rgb: &i.rgb, width: i.width, height: i.height }))
-        .collect();
+    let images = rgb_images(&frame.images);
     assert!(images.iter().all(|i| i.is_some_and(|i| (i.width, i.height) == (640, 480))));
     let cameras = sensors.cameras();
     let config = PseudolabelConfig::default();
@@ -96,21 +94,14 @@ fn bench_pseudolabel(c: &mut Criterion) {
 }
 
 /// CPU time of this process (user + system, all threads) per call of `f`, milliseconds; `None`
-/// where `/proc/self/stat` cannot be read.
+/// where the process's CPU time cannot be read.
 fn cpu_ms_per_call(calls: usize, mut f: impl FnMut()) -> Option<f64> {
-    let cpu_ticks = || -> Option<u64> {
-        let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
-        // Fields after the command name (which is in parentheses and may hold spaces).
-        let fields: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
-        Some(fields.get(11)?.parse::<u64>().ok()? + fields.get(12)?.parse::<u64>().ok()?)
-    };
     f();
-    let before = cpu_ticks()?;
+    let before = process_cpu_secs()?;
     for _ in 0..calls {
         f();
     }
-    // Linux reports in USER_HZ, 100 ticks a second.
-    Some((cpu_ticks()? - before) as f64 * 10.0 / calls as f64)
+    Some((process_cpu_secs()? - before) * 1e3 / calls as f64)
 }
 
 criterion_group!(benches, bench_pseudolabel);

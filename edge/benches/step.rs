@@ -14,6 +14,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use planloc_config::EdgeConfig;
 use planloc_edge::floorplan::Floorplan;
 use planloc_edge::localise::Stats;
+use planloc_edge::localise::tracking::xyz_yaw_of;
 use planloc_edge::mission::{FixedModel, Pace, run_mission};
 use planloc_edge::segmenter::ModelSegmenter;
 use planloc_edge::sensors::BagSensors;
@@ -43,8 +44,7 @@ fn bench_step(c: &mut Criterion) {
     let mut config = EdgeConfig::default();
     let sensors = BagSensors::open(&bag, &config.sensors).expect("bag");
     let first = sensors.frames().next().expect("a scan").expect("readable").gt_map_from_lidar.expect("truth");
-    let t = first.translation.vector;
-    config.tracking.initial_pose = Some([t.x, t.y, t.z, first.rotation.euler_angles().2.to_degrees()]);
+    config.tracking.initial_pose = Some(xyz_yaw_of(&first));
 
     let mut group = c.benchmark_group("edge_step");
     group.sample_size(10).measurement_time(Duration::from_secs(20));

@@ -14,7 +14,7 @@ use crate::localise::{
     FramePose, LocaliseError, Localiser, Stats, TrackingSummary, TrackingTally, keep_background_by_masks,
     localise_frame,
 };
-use crate::pseudolabel::{CameraPseudolabel, RgbImage, pseudolabel_frame, resolution::LidarResolution};
+use crate::pseudolabel::{CameraPseudolabel, pseudolabel_frame, resolution::LidarResolution, rgb_images};
 use crate::sensors::{BagSensors, CameraCalibration, CameraImage, SensorError, SensorFrame};
 use crate::update::Installed;
 use nalgebra::Isometry3;
@@ -166,21 +166,37 @@ pub fn run_mission(
 /// Each frame when its recorded time comes (its stamp after the first), or at once when that
 /// time has passed; a late frame's arrival is its recorded time, so its latency counts the wait.
 fn at_recorded_times(frames: impl Iterator<Item = Result<SensorFrame, SensorError>>) -> impl Iterator<Item = Arrival> {
-    let started = Instant::now();
-    let mut due = Duration::ZERO;
-    let mut previous_stamp_ns: Option<u64> = None;
+    let mut clock = RecordedClock::start();
     frames.map(move |frame| {
-        if let Ok(frame) = &frame {
-            if let Some(previous) = previous_stamp_ns {
-                due += Duration::from_nanos(frame.stamp_ns.saturating_sub(previous)).min(MAX_RECORDED_GAP);
-            }
-            previous_stamp_ns = Some(frame.stamp_ns);
-        }
-        if let Some(wait) = due.checked_sub(started.elapsed()) {
+        let due = clock.due(&frame);
+        if let Some(wait) = due.checked_duration_since(Instant::now()) {
             std::thread::sleep(wait);
         }
-        Arrival { frame, at: started + due }
+        Arrival { frame, at: due }
     })
+}
+
+/// When each frame of a recording is due, played from now: its stamp after the first, with
+/// gaps bounded by [`MAX_RECORDED_GAP`]. An unreadable frame is due with the one before.
+struct RecordedClock {
+    due: Instant,
+    previous_stamp_ns: Option<u64>,
+}
+
+impl RecordedClock {
+    fn start() -> RecordedClock {
+        RecordedClock { due: Instant::now(), previous_stamp_ns: None }
+    }
+
+    fn due(&mut self, frame: &Result<SensorFrame, SensorError>) -> Instant {
+        if let Ok(frame) = frame {
+            if let Some(previous) = self.previous_stamp_ns {
+                self.due += Duration::from_nanos(frame.stamp_ns.saturating_sub(previous)).min(MAX_RECORDED_GAP);
+            }
+            self.previous_stamp_ns = Some(frame.stamp_ns);
+        }
+        self.due
+    }
 }
 
 /// Runs the pipeline over every scan of `frames` as it comes: a recording read flat out, or a
@@ -376,7 +392,7 @@ fn ms_since(instant: Instant) -> f32 {
 }
 
 /// CPU time this process has used (user and system, all threads), seconds.
-fn process_cpu_secs() -> Option<f64> {
+pub fn process_cpu_secs() -> Option<f64> {
     // SAFETY: getrusage writes into the struct it is given and reads nothing else.
     let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
     if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } != 0 {
@@ -454,18 +470,11 @@ impl LatestScan {
     /// Hands each frame over at its stamp's time after the first (the gaps bounded by
     /// [`MAX_RECORDED_GAP`]), until the recording ends or the pipeline closes the slot.
     fn play_at_recorded_times(&self, frames: impl Iterator<Item = Result<SensorFrame, SensorError>>) {
-        let started = Instant::now();
-        let mut due = Duration::ZERO;
-        let mut previous_stamp_ns: Option<u64> = None;
+        let mut clock = RecordedClock::start();
         for frame in frames {
-            if let Ok(frame) = &frame {
-                if let Some(previous) = previous_stamp_ns {
-                    due += Duration::from_nanos(frame.stamp_ns.saturating_sub(previous)).min(MAX_RECORDED_GAP);
-                }
-                previous_stamp_ns = Some(frame.stamp_ns);
-            }
+            let due = clock.due(&frame);
             let mut state = self.lock();
-            while let Some(wait) = due.checked_sub(started.elapsed()).filter(|w| !w.is_zero()) {
+            while let Some(wait) = due.checked_duration_since(Instant::now()).filter(|w| !w.is_zero()) {
                 if state.closed {
                     return;
                 }
@@ -552,12 +561,7 @@ impl Labeller {
                 .ok();
             for job in queued {
                 let started = Instant::now();
-                let images: Vec<Option<RgbImage>> = job
-                    .frame
-                    .images
-                    .iter()
-                    .map(|i| i.as_ref().map(|i| RgbImage { rgb: &i.rgb, width: i.width, height: i.height }))
-                    .collect();
+                let images = rgb_images(&job.frame.images);
                 let label = || {
                     pseudolabel_frame(
                         &plan.index,

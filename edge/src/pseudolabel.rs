@@ -57,6 +57,11 @@ pub struct RgbImage<'a> {
     pub height: u32,
 }
 
+/// A frame's camera images as [`pseudolabel_frame`] reads them (`None` stays `None`).
+pub fn rgb_images(images: &[Option<crate::sensors::CameraImage>]) -> Vec<Option<RgbImage<'_>>> {
+    images.iter().map(|i| i.as_ref().map(|i| RgbImage { rgb: &i.rgb, width: i.width, height: i.height })).collect()
+}
+
 /// The pseudolabels of one camera image.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CameraPseudolabel {

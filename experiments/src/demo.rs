@@ -102,9 +102,7 @@ impl Building {
             .filter_map(|m| m.ok().map(|m| m.message))
             .take(1)
             .collect();
-        let pose = poses.first()?.pose.to_isometry()?;
-        let t = pose.translation.vector;
-        Some([t.x, t.y, t.z, pose.rotation.euler_angles().2.to_degrees()])
+        Some(planloc_edge::localise::tracking::xyz_yaw_of(&poses.first()?.pose.to_isometry()?))
     }
 
     pub(crate) fn bag(&self, mission: usize) -> PathBuf {

@@ -340,9 +340,8 @@ fn evaluate(eval: &Path, edge: &EdgeConfig, weights: Option<&Path>, size: &Size)
     let sensors = BagSensors::open(&bag, &edge.sensors)?;
     let first = sensors.frames().next().context("an empty evaluation drive")??;
     let truth = first.gt_map_from_lidar.context("an evaluation drive without ground truth")?;
-    let t = truth.translation.vector;
     let mut edge = edge.clone();
-    edge.tracking.initial_pose = Some([t.x, t.y, t.z, truth.rotation.euler_angles().2.to_degrees()]);
+    edge.tracking.initial_pose = Some(planloc_edge::localise::tracking::xyz_yaw_of(&truth));
     let model = match weights {
         Some(path) => {
             let model =

@@ -64,9 +64,9 @@ fn runs_as_root(why: &str) -> bool {
 fn initial_pose(world: &Path, drive: usize) -> String {
     let info: planloc_sim::WorldInfo =
         serde_json::from_str(&fs::read_to_string(world.join("world.json")).unwrap()).unwrap();
-    let pose = info.trajectories[drive].initial_pose.to_isometry().unwrap();
-    let t = pose.translation.vector;
-    format!("[{}, {}, {}, {}]", t.x, t.y, t.z, pose.rotation.euler_angles().2.to_degrees())
+    let [x, y, z, yaw] =
+        planloc_edge::localise::tracking::xyz_yaw_of(&info.trajectories[drive].initial_pose.to_isometry().unwrap());
+    format!("[{x}, {y}, {z}, {yaw}]")
 }
 
 fn sim_office(out: &Path, trajectories: usize, frames: usize) {

@@ -46,6 +46,13 @@ pub fn simulate_small(style: planloc_sim::Style, seed: u64, frames: usize, out_d
     planloc_sim::simulate(&config, out_dir, &|_, _| {}).expect("simulate a small building")
 }
 
+/// A bag's first ground-truth pose as `tracking.initial_pose` takes it (`[x_m, y_m, z_m,
+/// yaw_deg]`): an operator placing the robot where its drive starts.
+pub fn first_pose(bag: &Path) -> [f64; 4] {
+    let poses: Vec<planloc_bag::messages::PoseStamped> = read_all(bag, "/ground_truth/pose");
+    planloc_edge::localise::tracking::xyz_yaw_of(&poses[0].pose.to_isometry().expect("a rigid pose"))
+}
+
 /// Every message on a topic of a bag, decoded, in time order.
 pub fn read_all<M: planloc_bag::RosMessage>(bag: &Path, topic: &str) -> Vec<M> {
     let reader = planloc_bag::BagReader::open(bag).expect("open bag");

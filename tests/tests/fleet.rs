@@ -45,16 +45,8 @@ fn robot_config(dir: &Path, id: &str, floorplan: &Path, endpoint: &str, cloud_ke
     config.outbox.resend_after_secs = 0.5;
     // The operator places the robot where its drive starts: these short drives in symmetric
     // garages would leave a search ambiguous, and an ambiguous robot labels nothing.
-    config.tracking.initial_pose = Some(first_pose(&floorplan.with_file_name("drive-0")));
+    config.tracking.initial_pose = Some(planloc_tests::first_pose(&floorplan.with_file_name("drive-0")));
     config
-}
-
-/// The first ground-truth pose of a bag, as `[x_m, y_m, z_m, yaw_deg]`.
-fn first_pose(bag: &Path) -> [f64; 4] {
-    let poses: Vec<planloc_bag::messages::PoseStamped> = planloc_tests::read_all(bag, "/ground_truth/pose");
-    let pose = poses[0].pose.to_isometry().expect("a rigid pose");
-    let t = pose.translation.vector;
-    [t.x, t.y, t.z, pose.rotation.euler_angles().2.to_degrees()]
 }
 
 fn wait_until(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {

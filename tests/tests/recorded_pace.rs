@@ -29,18 +29,11 @@ impl MissionHooks for BusyRobot {
     }
 }
 
-fn first_pose(bag: &Path) -> [f64; 4] {
-    let poses: Vec<planloc_bag::messages::PoseStamped> = planloc_tests::read_all(bag, "/ground_truth/pose");
-    let pose = poses[0].pose.to_isometry().expect("a rigid pose");
-    let t = pose.translation.vector;
-    [t.x, t.y, t.z, pose.rotation.euler_angles().2.to_degrees()]
-}
-
 fn mission(dir: &Path, pace: Pace, busy: Duration) -> (MissionReport, usize) {
     let plan = Floorplan::load(&dir.join("floorplan.ply")).unwrap();
     let bag = dir.join("drive-0");
     let mut config = EdgeConfig::default();
-    config.tracking.initial_pose = Some(first_pose(&bag));
+    config.tracking.initial_pose = Some(planloc_tests::first_pose(&bag));
     config.pseudolabel.every_nth_frame = 1;
     let sensors = BagSensors::open(&bag, &config.sensors).unwrap();
     let mut robot = BusyRobot { busy, labelled: 0 };

@@ -1165,6 +1165,13 @@ fn scale_motion(motion: &Isometry3<f64>, times: f64) -> Isometry3<f64> {
     )
 }
 
+/// A pose as `tracking.initial_pose` takes it, `[x_m, y_m, z_m, yaw_deg]` (roll and pitch
+/// dropped): the inverse of [`pose_from_xyz_yaw`] for a level pose.
+pub fn xyz_yaw_of(pose: &Isometry3<f64>) -> [f64; 4] {
+    let t = pose.translation.vector;
+    [t.x, t.y, t.z, pose.rotation.euler_angles().2.to_degrees()]
+}
+
 /// `[x_m, y_m, z_m, yaw_deg]` as a level pose.
 pub fn pose_from_xyz_yaw([x, y, z, yaw_deg]: [f64; 4]) -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_deg.to_radians()))

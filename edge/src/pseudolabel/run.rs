@@ -1,7 +1,7 @@
 //! Pseudolabels over a recording: [`PseudolabelRun`] yields the labelled frames of a bag, and
 //! [`PseudolabelSummary`] scores them (`planloc pseudolabel`'s report).
 
-use super::{CameraPseudolabel, LidarResolution, PseudolabelError, RgbImage, pseudolabel_frame};
+use super::{CameraPseudolabel, LidarResolution, PseudolabelError, pseudolabel_frame, rgb_images};
 use crate::localise::Timing;
 use crate::sensors::{BagSensors, CameraImage, Frames, SensorError};
 use nalgebra::Isometry3;
@@ -110,11 +110,7 @@ impl Iterator for PseudolabelRun<'_> {
             let Some(resolution) = self.resolution else {
                 return Some(Err(SkippedFrame::NoResolution { index }));
             };
-            let images: Vec<Option<RgbImage>> = frame
-                .images
-                .iter()
-                .map(|i| i.as_ref().map(|i| RgbImage { rgb: &i.rgb, width: i.width, height: i.height }))
-                .collect();
+            let images = rgb_images(&frame.images);
             let cameras = self.sensors.cameras();
             let started = Instant::now();
             let labels = pseudolabel_frame(
