@@ -2,7 +2,9 @@
 //! network's input size, whatever size the cameras have.
 
 use crate::sensors::CameraImage;
-use planloc_model::{FastScnn, ModelError, cpu_device, read_manifest, resize_labels_nearest, resize_rgb_bilinear};
+use planloc_model::{FastScnn, ModelError, cpu_device, read_manifest, resize_rgb_bilinear, segment_to_sizes};
+use rayon::prelude::*;
+use std::borrow::Cow;
 use std::path::Path;
 
 /// A loaded network and the input size it was trained for.
@@ -56,7 +58,8 @@ impl ModelSegmenter {
     }
 
     /// One mask per camera image (`None` stays `None`), at the image's own size: the images run
-    /// through the network as one batch at its input size and the labels are resized back.
+    /// through the network as one batch at its input size, and its coarse scores are resized
+    /// to each image's size ([`segment_to_sizes`]).
     pub fn segment(&self, images: &[Option<CameraImage>]) -> Result<Vec<Option<Vec<u8>>>, ModelError> {
         self.segment_cameras(images, &vec![true; images.len()])
     }
@@ -78,20 +81,53 @@ impl ModelSegmenter {
         if present.is_empty() {
             return Ok(vec![None; images.len()]);
         }
+        // The network's input: an image of its own size as it is, others resized (in parallel:
+        // three full-size images take ~11 ms on one core).
         let inputs = present
-            .iter()
-            .map(|image| resize_rgb_bilinear(&image.rgb, image.height as usize, image.width as usize, h, w))
-            .collect::<Result<Vec<_>, _>>()?;
-        let mut masks = planloc_model::segment(&self.model, &inputs, h, w)?.into_iter();
-        images
-            .iter()
-            .map(|image| match image {
-                None => Ok(None),
-                Some(image) => {
-                    let mask = masks.next().expect("invariant: one mask per present image");
-                    resize_labels_nearest(&mask, h, w, image.height as usize, image.width as usize).map(Some)
+            .par_iter()
+            .map(|image| {
+                let (height, width) = (image.height as usize, image.width as usize);
+                if (height, width) == (h, w) {
+                    Ok(Cow::Borrowed(image.rgb.as_slice()))
+                } else {
+                    resize_rgb_bilinear(&image.rgb, height, width, h, w).map(Cow::Owned)
                 }
             })
-            .collect()
+            .collect::<Result<Vec<_>, _>>()?;
+        let image_sizes: Vec<(usize, usize)> =
+            present.iter().map(|image| (image.height as usize, image.width as usize)).collect();
+        let mut masks = segment_to_sizes(&self.model, &inputs, h, w, &image_sizes)?.into_iter();
+        Ok(images
+            .iter()
+            .map(|image| image.map(|_| masks.next().expect("invariant: one mask per present image")))
+            .collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use planloc_model::FastScnnConfig;
+
+    fn image(height: u32, width: u32, seed: usize) -> CameraImage {
+        let rgb = (0..(height * width * 3) as usize).map(|i| ((i * 31 + seed * 97) % 253) as u8).collect();
+        CameraImage { stamp_ns: 0, width, height, rgb, gt_labels: None }
+    }
+
+    /// Each camera's mask comes back at its own size, in its own slot; a missing image and a
+    /// camera left out stay `None`; an image at the network's size gives the network's labels.
+    #[test]
+    fn masks_come_back_per_camera_at_each_cameras_size() {
+        let model = FastScnnConfig::new().with_seed(3).init(&cpu_device());
+        let segmenter = ModelSegmenter::new(model.clone(), 64, 96);
+        let images = vec![Some(image(64, 96, 1)), None, Some(image(120, 160, 2)), Some(image(64, 96, 3))];
+        let masks = segmenter.segment_cameras(&images, &[true, true, true, false]).unwrap();
+        assert_eq!(masks.len(), 4);
+        assert_eq!(masks[0].as_ref().map(Vec::len), Some(64 * 96));
+        assert!(masks[1].is_none() && masks[3].is_none());
+        assert_eq!(masks[2].as_ref().map(Vec::len), Some(120 * 160));
+        let own = planloc_model::segment(&model, &[&images[0].as_ref().unwrap().rgb], 64, 96).unwrap();
+        assert_eq!(masks[0].as_ref(), own.first());
+        assert_eq!(segmenter.segment_cameras(&images, &[false; 4]).unwrap(), vec![None; 4]);
     }
 }

@@ -6,6 +6,7 @@ use burn::prelude::*;
 use burn::tensor::activation::softmax;
 
 use crate::error::ModelError;
+use crate::kernels::resize::bilinear_forward;
 use crate::model::{FastScnn, INPUT_MULTIPLE};
 
 /// One image's segmentation.
@@ -77,6 +78,74 @@ pub fn segment<I: AsRef<[u8]>>(
     Ok(argmax_masks(logits))
 }
 
+/// The label mask of each image at `out_sizes[i]` (height, width; the camera's own size, say),
+/// row-major.
+///
+/// Like [`segment`] followed by a resize of the labels, without the full-size scores: the
+/// network's 1/8-size class scores are resized bilinearly straight to each output size and the
+/// best class taken there. With two classes only their difference is resized (bilinear
+/// resizing is linear, so its sign is the argmax of the resized scores). At the network's own
+/// size this gives [`segment`]'s labels (up to rounding where the two scores tie); at another
+/// size the labels follow the scores' smooth boundary instead of a nearest-neighbour resize.
+pub fn segment_to_sizes<I: AsRef<[u8]>>(
+    model: &FastScnn,
+    images: &[I],
+    height: usize,
+    width: usize,
+    out_sizes: &[(usize, usize)],
+) -> Result<Vec<Vec<u8>>, ModelError> {
+    if out_sizes.len() != images.len() {
+        return Err(ModelError::input(format!("{} images but {} output sizes", images.len(), out_sizes.len())));
+    }
+    if let Some((h, w)) = out_sizes.iter().find(|&&(h, w)| h == 0 || w == 0 || h * w > MAX_MASK_PIXELS) {
+        return Err(ModelError::input(format!(
+            "output size {h}x{w}: masks must have between 1 and {MAX_MASK_PIXELS} pixels"
+        )));
+    }
+    let device = model.device();
+    let model = if device.is_autodiff() { Cow::Owned(model.valid()) } else { Cow::Borrowed(model) };
+    let input = images_to_tensor(images, height, width, &model.device())?;
+    let coarse = model.forward_coarse(input);
+    let [n, classes, coarse_h, coarse_w] = coarse.dims();
+    let scores: Vec<f32> = coarse.into_data().convert::<f32>().try_into_vec::<f32>().expect("converted to f32");
+    let plane = coarse_h * coarse_w;
+    Ok(scores
+        .chunks_exact(classes * plane)
+        .take(n)
+        .zip(out_sizes)
+        .map(|(scores, &(out_h, out_w))| {
+            let resize = |planes: &[f32], count: usize| {
+                bilinear_forward(planes, count, [coarse_h, coarse_w], [out_h, out_w])
+            };
+            if classes == 2 {
+                let margin: Vec<f32> = scores[plane..].iter().zip(&scores[..plane]).map(|(f, b)| f - b).collect();
+                resize(&margin, 1).iter().map(|&m| u8::from(m > 0.0)).collect()
+            } else {
+                best_class_per_pixel(&resize(scores, classes), classes, out_h * out_w)
+            }
+        })
+        .collect())
+}
+
+/// The largest mask [`segment_to_sizes`] makes (a 16-megapixel camera), so that a wrong size
+/// is an error and not an allocation of any size.
+pub const MAX_MASK_PIXELS: usize = 4096 * 4096;
+
+/// Argmax over `classes` class-major planes of `plane` values: the first class wins ties.
+fn best_class_per_pixel(scores: &[f32], classes: usize, plane: usize) -> Vec<u8> {
+    let mut best = vec![0u8; plane];
+    let mut best_score = scores[..plane].to_vec();
+    for class in 1..classes {
+        for ((b, s), &v) in best.iter_mut().zip(&mut best_score).zip(&scores[class * plane..(class + 1) * plane]) {
+            if v > *s {
+                *s = v;
+                *b = class as u8;
+            }
+        }
+    }
+    best
+}
+
 /// Like [`segment`], with the class probabilities as well.
 pub fn segment_with_probabilities<I: AsRef<[u8]>>(
     model: &FastScnn,
@@ -112,12 +181,12 @@ fn logits_for<I: AsRef<[u8]>>(
     Ok(model.forward(input))
 }
 
-/// Argmax over classes of `[N, C, H, W]` logits: one row-major mask per image.
+/// Argmax over classes of `[N, C, H, W]` logits: one row-major mask per image (the first class
+/// wins ties).
 pub fn argmax_masks(logits: Tensor<4>) -> Vec<Vec<u8>> {
-    let [n, _, h, w] = logits.dims();
-    let labels: Vec<i64> =
-        logits.argmax(1).into_data().convert::<i64>().try_into_vec::<i64>().expect("converted to i64");
-    labels.chunks_exact(h * w).take(n).map(|m| m.iter().map(|&c| c as u8).collect()).collect()
+    let [n, classes, h, w] = logits.dims();
+    let scores: Vec<f32> = logits.into_data().convert::<f32>().try_into_vec::<f32>().expect("converted to f32");
+    scores.chunks_exact(classes * h * w).take(n).map(|image| best_class_per_pixel(image, classes, h * w)).collect()
 }
 
 /// Resizes interleaved 8-bit RGB (bilinear, pixel centres aligned as OpenCV's `INTER_LINEAR`).

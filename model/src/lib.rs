@@ -49,8 +49,8 @@ pub use burn::optim::ModuleOptimizer;
 pub use burn::tensor::{Device, Int, Tensor};
 pub use error::ModelError;
 pub use inference::{
-    Segmentation, argmax_masks, images_to_tensor, resize_labels_nearest, resize_rgb_bilinear, segment,
-    segment_with_probabilities,
+    MAX_MASK_PIXELS, Segmentation, argmax_masks, images_to_tensor, resize_labels_nearest, resize_rgb_bilinear, segment,
+    segment_to_sizes, segment_with_probabilities,
 };
 pub use loss::{IGNORE_LABEL, masked_cross_entropy, masked_cross_entropy_sum};
 pub use metrics::{IouAccumulator, RegionEvaluation, evaluate_regions};

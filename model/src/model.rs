@@ -419,6 +419,20 @@ impl FastScnn {
     /// (the fused features after group norm and ReLU, `[N, 128, H/8, W/8]`), the layer the
     /// paper's feature distillation compares.
     pub fn forward_with_features(&self, images: Tensor<4>) -> (Tensor<4>, Tensor<4>) {
+        let [_, _, height, width] = images.dims();
+        let (scores, features) = self.coarse_scores_and_features(images);
+        (upsample(scores, [height, width]), features)
+    }
+
+    /// Class scores at 1/8 of the input size (`[N, num_classes, H/8, W/8]`): what
+    /// [`forward`](Self::forward) resizes bilinearly to the input size. Inference that wants
+    /// labels at another size (a camera's) resizes these itself and saves the full-size scores
+    /// ([`crate::segment_to_sizes`]).
+    pub fn forward_coarse(&self, images: Tensor<4>) -> Tensor<4> {
+        self.coarse_scores_and_features(images).0
+    }
+
+    fn coarse_scores_and_features(&self, images: Tensor<4>) -> (Tensor<4>, Tensor<4>) {
         let [_, channels, height, width] = images.dims();
         assert_eq!(channels, self.input_channels, "FastScnn takes {} input channels", self.input_channels);
         assert!(
@@ -442,7 +456,7 @@ impl FastScnn {
 
         let c = &self.classifier;
         let scores = c.out.forward(c.dsconv2.forward(c.dsconv1.forward(features.clone())));
-        (upsample(scores, [height, width]), features)
+        (scores, features)
     }
 
     /// Number of output classes.
