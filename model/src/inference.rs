@@ -114,9 +114,8 @@ pub fn segment_to_sizes<I: AsRef<[u8]>>(
         .take(n)
         .zip(out_sizes)
         .map(|(scores, &(out_h, out_w))| {
-            let resize = |planes: &[f32], count: usize| {
-                bilinear_forward(planes, count, [coarse_h, coarse_w], [out_h, out_w])
-            };
+            let resize =
+                |planes: &[f32], count: usize| bilinear_forward(planes, count, [coarse_h, coarse_w], [out_h, out_w]);
             if classes == 2 {
                 let margin: Vec<f32> = scores[plane..].iter().zip(&scores[..plane]).map(|(f, b)| f - b).collect();
                 resize(&margin, 1).iter().map(|&m| u8::from(m > 0.0)).collect()

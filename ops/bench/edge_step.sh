@@ -28,6 +28,8 @@ pace="${PACE:-realtime}"
 realism="${REALISM:-easy}"
 planloc="${CARGO_TARGET_DIR:-target}/release/planloc"
 cargo build --release -p planloc-ops --quiet
+# The figures depend on the host as much as on the code: say which one ran them.
+echo "host: $(nproc) cores, $(lscpu 2>/dev/null | sed -n 's/^Model name: *//p' | head -1), family $(lscpu 2>/dev/null | sed -n 's/^CPU family: *//p' | head -1)"
 mkdir -p "$out"
 out="$(realpath "$out")"
 if [ ! -f "$out/office/world.json" ]; then
