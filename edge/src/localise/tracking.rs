@@ -31,7 +31,10 @@
 //! `icp.dof = "3"` the robot stands on its floor: once fits have agreed with the floor
 //! measured in the raw scans ([`crate::localise::floor`]) on the LiDAR's height, every fit
 //! starts at that height and the measured tilt, and a doubtful fit that left the floor is
-//! redone in x, y and yaw.
+//! redone in x, y and yaw. A tracking fit that tilts the LiDAR away from the floor measured in
+//! the scan is bad however well it scores, and is redone so too; so is a re-seed around the
+//! prediction. A lost or starting robot's search candidates are not checked: rejecting the
+//! tilted ones made a garage's global start settle on its mirror image.
 
 use crate::floorplan::Floorplan;
 use crate::localise::floor::{FloorUnder, measure_floor};
@@ -616,7 +619,11 @@ impl Localiser {
         // from there, one scan unnoticed).
         search(walls, &search_scan, &window, 3, 0.1)
             .iter()
-            .map(|c| self.fit(plan, scan, &candidate_pose(walls, &search_scan, c, prediction.translation.z)))
+            .map(|c| {
+                let fit = self.fit(plan, scan, &candidate_pose(walls, &search_scan, c, prediction.translation.z));
+                // A re-seed of the tracked pose stands on the robot's floor, as tracking does.
+                Fit { tilt_from_floor_rad: self.tilt_from_floor(&fit.icp.map_from_lidar), ..fit }
+            })
             .filter(|fit| self.is_good(fit) && weak_direction(&fit.icp.constraint, &self.icp).is_none())
             .max_by(|a, b| a.inlier_share.total_cmp(&b.inlier_share))
     }
@@ -642,7 +649,7 @@ impl Localiser {
         let on_floor = self.on_floor(plan, prediction);
         let icp = register(&plan.index, scan, &on_floor, &self.icp);
         let left_floor_m = icp.map_from_lidar.translation.z - on_floor.translation.z;
-        let fit = self.score(plan, scan, icp);
+        let fit = Fit { tilt_from_floor_rad: self.tilt_from_floor(&icp.map_from_lidar), ..self.score(plan, scan, icp) };
         if self.icp.dof == Dof::Three {
             return fit;
         }
@@ -672,18 +679,18 @@ impl Localiser {
         self.score(plan, scan, icp)
     }
 
+    /// How far `map_from_lidar` tilts the LiDAR from the floor measured in the scans (the
+    /// map's up in the LiDAR's frame against the floor's normal), where the robot stands on it.
+    fn tilt_from_floor(&self, map_from_lidar: &Isometry3<f64>) -> Option<f64> {
+        let up = nalgebra::Vector3::z();
+        let level_from_lidar = self.floor.map(|floor| floor.level_from_lidar).or(self.measured_level)?;
+        self.uses_floor().then(|| (map_from_lidar.rotation.inverse() * up).angle(&(level_from_lidar.inverse() * up)))
+    }
+
     fn score(&self, plan: &Floorplan, scan: &PreparedScan, icp: IcpResult) -> Fit {
         let inlier_share = inlier_share(plan, scan, &icp.map_from_lidar, self.tracking.inlier_distance_m);
         let see_through_share = see_through_share(plan, scan, &icp.map_from_lidar);
-        // The map's up in the LiDAR's frame, against the floor's normal measured in the scan.
-        let up = nalgebra::Vector3::z();
-        let tilt_from_floor_rad =
-            self.floor.map(|floor| floor.level_from_lidar).or(self.measured_level).filter(|_| self.uses_floor()).map(
-                |level_from_lidar| {
-                    (icp.map_from_lidar.rotation.inverse() * up).angle(&(level_from_lidar.inverse() * up))
-                },
-            );
-        Fit { icp, inlier_share, see_through_share, tilt_from_floor_rad }
+        Fit { icp, inlier_share, see_through_share, tilt_from_floor_rad: None }
     }
 
     /// Whether a fit is good enough to track on.
@@ -1278,8 +1285,13 @@ mod tests {
         let scan = prepare_scan(&raw, &IcpConfig::default());
         // x, y and yaw only, so that ICP keeps each start's tilt.
         let three_dof = IcpConfig { dof: Dof::Three, ..IcpConfig::default() };
-        let fit_from =
-            |start: &Isometry3<f64>| localiser.score(&plan, &scan, register(&plan.index, &scan, start, &three_dof));
+        let fit_from = |start: &Isometry3<f64>| {
+            let icp = register(&plan.index, &scan, start, &three_dof);
+            Fit {
+                tilt_from_floor_rad: localiser.tilt_from_floor(&icp.map_from_lidar),
+                ..localiser.score(&plan, &scan, icp)
+            }
+        };
         let level = fit_from(&truth);
         assert!(level.tilt_from_floor_rad.unwrap() < 0.01, "{:?}", level.tilt_from_floor_rad);
         assert_eq!(localiser.grade(&level), Grade::Confident);
