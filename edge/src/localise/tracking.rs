@@ -201,9 +201,9 @@ const MOUNT_HEIGHT_SCANS: usize = 101;
 const OFF_FLOOR_M: f64 = 0.25;
 
 /// A fit tilted this far from the floor measured in its own scan is bad ([`Fit::tilted`]),
-/// radians. Both are the same LiDAR's tilt in one scan:
-/// over a 1500-scan office drive they agreed within 3.9 degrees on every confident fit (0.06 at
-/// the median), and the drive's one unnoticed loss was a confident fit tilted 12 degrees.
+/// radians. Both are the same LiDAR's tilt in one scan: over a 1500-scan office drive they
+/// agreed within 3.9 degrees on every confident fit (0.06 at the median), and the drive's one
+/// unnoticed loss was a confident fit tilted 12 degrees.
 const MAX_TILT_FROM_FLOOR_RAD: f64 = 6.0 * std::f64::consts::PI / 180.0;
 
 /// The window around a prediction that [`Localiser::refit_by_search`] searches.
@@ -639,12 +639,13 @@ impl Localiser {
     /// `OFF_FLOOR_M`) and is not confident, or that tilts the LiDAR away from the floor in the
     /// scan ([`Fit::tilted`]), is redone in x, y and yaw from the floor: a robot does not fly,
     /// and clutter pulled ICP there (a building site's slab: 0.8 m down in one scan,
-    /// unnoticed; an office drive with a weak network: tilted 12 degrees, 0.6 m off). A confident fit is kept: without segmentation ICP among desks sinks
+    /// unnoticed; an office drive with a weak network: tilted 12 degrees, 0.6 m off). A
+    /// confident fit off the floor's height is kept: without segmentation ICP among desks sinks
     /// the LiDAR so that desk tops lie on the floor and still fits well, while redone on the
     /// floor it turns suspect, and the searches that follow chose lookalike rooms (3,000 office
     /// scans: 150 unnoticed). Only tracking fits: a search's candidates that leave the floor
     /// are wrong places, and refitted on the floor they would linger as lookalikes (a tilted
-    /// candidate is bad).
+    /// re-seed around the prediction is bad instead, [`Localiser::refit_by_search`]).
     fn fit_from_prediction(&self, plan: &Floorplan, scan: &PreparedScan, prediction: &Isometry3<f64>) -> Fit {
         let on_floor = self.on_floor(plan, prediction);
         let icp = register(&plan.index, scan, &on_floor, &self.icp);
