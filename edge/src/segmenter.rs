@@ -83,10 +83,12 @@ impl ModelSegmenter {
         }
         // The network's input: an image of its own size as it is, others resized (in parallel:
         // three full-size images take ~11 ms on one core).
+        let image_sizes: Vec<(usize, usize)> =
+            present.iter().map(|image| (image.height as usize, image.width as usize)).collect();
         let inputs = present
             .par_iter()
-            .map(|image| {
-                let (height, width) = (image.height as usize, image.width as usize);
+            .zip(&image_sizes)
+            .map(|(image, &(height, width))| {
                 if (height, width) == (h, w) {
                     Ok(Cow::Borrowed(image.rgb.as_slice()))
                 } else {
@@ -94,8 +96,6 @@ impl ModelSegmenter {
                 }
             })
             .collect::<Result<Vec<_>, _>>()?;
-        let image_sizes: Vec<(usize, usize)> =
-            present.iter().map(|image| (image.height as usize, image.width as usize)).collect();
         let mut masks = segment_to_sizes(&self.model, &inputs, h, w, &image_sizes)?.into_iter();
         Ok(images
             .iter()

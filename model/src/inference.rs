@@ -102,16 +102,12 @@ pub fn segment_to_sizes<I: AsRef<[u8]>>(
             "output size {h}x{w}: masks must have between 1 and {MAX_MASK_PIXELS} pixels"
         )));
     }
-    let device = model.device();
-    let model = if device.is_autodiff() { Cow::Owned(model.valid()) } else { Cow::Borrowed(model) };
-    let input = images_to_tensor(images, height, width, &model.device())?;
-    let coarse = model.forward_coarse(input);
-    let [n, classes, coarse_h, coarse_w] = coarse.dims();
+    let coarse = run_for_inference(model, images, height, width, FastScnn::forward_coarse)?;
+    let [_, classes, coarse_h, coarse_w] = coarse.dims();
     let scores: Vec<f32> = coarse.into_data().convert::<f32>().try_into_vec::<f32>().expect("converted to f32");
     let plane = coarse_h * coarse_w;
     Ok(scores
         .chunks_exact(classes * plane)
-        .take(n)
         .zip(out_sizes)
         .map(|(scores, &(out_h, out_w))| {
             let resize =
@@ -174,10 +170,21 @@ fn logits_for<I: AsRef<[u8]>>(
     height: usize,
     width: usize,
 ) -> Result<Tensor<4>, ModelError> {
-    let device = model.device();
-    let model = if device.is_autodiff() { Cow::Owned(model.valid()) } else { Cow::Borrowed(model) };
+    run_for_inference(model, images, height, width, FastScnn::forward)
+}
+
+/// `forward` on the images as one batch, by the model's copy without autodiff when it is in
+/// training mode (no gradients are recorded).
+fn run_for_inference<I: AsRef<[u8]>>(
+    model: &FastScnn,
+    images: &[I],
+    height: usize,
+    width: usize,
+    forward: impl FnOnce(&FastScnn, Tensor<4>) -> Tensor<4>,
+) -> Result<Tensor<4>, ModelError> {
+    let model = if model.device().is_autodiff() { Cow::Owned(model.valid()) } else { Cow::Borrowed(model) };
     let input = images_to_tensor(images, height, width, &model.device())?;
-    Ok(model.forward(input))
+    Ok(forward(&model, input))
 }
 
 /// Argmax over classes of `[N, C, H, W]` logits: one row-major mask per image (the first class
