@@ -45,8 +45,9 @@ use std::time::Instant;
 #[derive(Debug, Args)]
 pub struct PaperArgs {
     /// Everything goes here: one folder per level and seed (buildings, models, stage
-    /// reports), report.md, report.json and the plots. Buildings and pretrained models of an
-    /// earlier run with the same settings are reused.
+    /// reports), report.md, report.json and the plots, rewritten after every seed. A seed that
+    /// an earlier run with the same settings finished is taken from its seed-run.json, not run
+    /// again, so a stopped bench goes on where it stopped.
     #[arg(long, default_value = "planloc-paper")]
     out: PathBuf,
     /// Tiny images, 12-scan drives, one epoch per stage, 2 seeds, paper level only: writes
@@ -137,35 +138,75 @@ pub fn run(args: PaperArgs) -> Result<()> {
         (true, false) => vec![Realism::Paper, Realism::Hard],
     };
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let mut runs: Vec<SeedRun> = Vec::new();
+    let mut report = Report { size, seeds, levels: levels.clone(), runs: Vec::new(), duration_secs: 0.0 };
+    // What a finished seed's seed-run.json must match to be taken as it is.
+    let settings = json!({"size": size, "quick": args.quick});
     for (l, &level) in levels.iter().enumerate() {
         for seed in 1..=seeds {
             let first_level = l == 0;
             tracing::info!("{level}, seed {seed} of {seeds}: {:.0} s so far", started.elapsed().as_secs_f64());
             let dir = args.out.join(level.name()).join(format!("seed-{seed}"));
+            let saved = dir.join(SEED_RUN_FILE);
+            if let Some(run) = finished_seed(&saved, &settings) {
+                tracing::info!("{level}, seed {seed}: taken from {} (same settings)", saved.display());
+                report.runs.push(run);
+                continue;
+            }
             // A seed that fails is a finding: the report names it and why, the others go on.
             match run_seed(&dir, level, seed, &size, args.quick, first_level) {
-                Ok(run) => runs.push(run),
+                Ok(run) => {
+                    crate::write_json(&saved, &json!({"settings": settings, "run": run}))?;
+                    report.runs.push(run);
+                }
                 Err(e) => {
                     tracing::warn!("{level}, seed {seed} failed: {e:#}");
-                    runs.push(SeedRun::failed(level, seed, format!("{e:#}")));
+                    report.runs.push(SeedRun::failed(level, seed, format!("{e:#}")));
                 }
             }
+            // The report so far: hours of bench are not lost to a stop before the end.
+            report.duration_secs = started.elapsed().as_secs_f64();
+            write_report(&args.out, &report)?;
         }
     }
-    let report = Report { size, seeds, levels, runs, duration_secs: started.elapsed().as_secs_f64() };
-    let json_path = args.out.join("report.json");
-    crate::write_json(&json_path, &report.to_json())?;
-    let plots = write_plots(&args.out, &report)?;
-    let md_path = args.out.join("report.md");
-    std::fs::write(&md_path, report.markdown(&plots)).with_context(|| format!("writing {}", md_path.display()))?;
+    report.duration_secs = started.elapsed().as_secs_f64();
+    let md_path = write_report(&args.out, &report)?;
     println!("{}", report.summary());
     println!("report: {} ({} s)", md_path.display(), report.duration_secs.round());
     Ok(())
 }
 
+/// Where a seed's finished measurements are kept, in its folder.
+const SEED_RUN_FILE: &str = "seed-run.json";
+
+/// A seed an earlier run finished with the same `settings`; `None` (run it) when there is
+/// none, it failed, or it cannot be read.
+fn finished_seed(path: &Path, settings: &Value) -> Option<SeedRun> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let saved: Value = match serde_json::from_str(&text) {
+        Ok(saved) => saved,
+        Err(e) => {
+            tracing::warn!("{}: unreadable ({e}); running the seed again", path.display());
+            return None;
+        }
+    };
+    if saved["settings"] != *settings {
+        tracing::info!("{}: other settings; running the seed again", path.display());
+        return None;
+    }
+    serde_json::from_value::<SeedRun>(saved["run"].clone()).ok().filter(|run| run.failure.is_none())
+}
+
+/// Writes report.json, the plots and report.md of the runs so far; returns report.md's path.
+fn write_report(out: &Path, report: &Report) -> Result<PathBuf> {
+    crate::write_json(&out.join("report.json"), &report.to_json())?;
+    let plots = write_plots(out, report)?;
+    let md_path = out.join("report.md");
+    std::fs::write(&md_path, report.markdown(&plots)).with_context(|| format!("writing {}", md_path.display()))?;
+    Ok(md_path)
+}
+
 /// What one seed at one level measured.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 struct SeedRun {
     level: Realism,
     seed: u64,
@@ -196,7 +237,7 @@ impl SeedRun {
 }
 
 /// A mission's localisation and segmentation.
-#[derive(Debug, Clone, Copy, serde::Serialize)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 struct Row {
     mean_mm: Option<f64>,
     median_mm: Option<f64>,
@@ -222,7 +263,7 @@ impl Row {
     }
 }
 
-#[derive(Debug, Clone, Copy, serde::Serialize)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 struct LabelQuality {
     miou: Option<f64>,
     coverage: Option<f64>,
@@ -564,6 +605,14 @@ impl Report {
             s.rounds,
             self.duration_secs
         );
+        let planned = self.seeds as usize * self.levels.len();
+        if self.runs.len() < planned {
+            let _ = writeln!(
+                md,
+                "**Unfinished: {} of {planned} seed runs so far.** Run the same command again to go on.\n",
+                self.runs.len()
+            );
+        }
         let failed: Vec<&SeedRun> = self.runs.iter().filter(|r| r.failure.is_some()).collect();
         if !failed.is_empty() {
             let _ = writeln!(md, "## Seeds that failed (left out of every table)\n");

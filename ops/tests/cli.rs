@@ -502,4 +502,13 @@ fn the_quick_paper_bench_writes_every_table_and_plot() {
         assert!(image.width() >= 600 && image.height() >= 300, "{plot}");
         assert!(md.contains(plot), "report.md does not show {plot}");
     }
+    assert!(!md.contains("Unfinished"), "every seed ran:\n{md}");
+    // Run again with the same settings: the finished seed is taken as it was, not run again.
+    let again = planloc(&["paper", "--quick", "--seeds", "1", "--out", out.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&again.stderr);
+    assert!(again.status.success(), "{stderr}");
+    assert!(stderr.contains("taken from"), "the seed ran again:\n{stderr}");
+    let report_again: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report_again["runs"], report["runs"]);
 }
