@@ -431,15 +431,17 @@ pub fn keep_background_by_masks(
     keep_background(&frame.points_lidar, cameras, &views)
 }
 
-/// Localises one frame with `localiser` from the points segmentation kept.
+/// Localises one frame with `localiser` from the points segmentation kept (`None`: the frame
+/// was not segmented, and all of its points are registered).
 pub fn localise_frame(
     localiser: &mut Localiser,
     plan: &Floorplan,
     frame: &SensorFrame,
-    points_lidar: &[nalgebra::Point3<f64>],
+    kept_lidar: Option<&[nalgebra::Point3<f64>]>,
 ) -> Result<FramePose, LocaliseError> {
     let started = Instant::now();
-    let step = localiser.step(plan, frame.stamp_ns, frame.odom_from_lidar, points_lidar, &frame.points_lidar)?;
+    let step = localiser.step(plan, frame.stamp_ns, frame.odom_from_lidar, kept_lidar, &frame.points_lidar)?;
+    let points_lidar = kept_lidar.unwrap_or(&frame.points_lidar);
     let icp_ms = started.elapsed().as_secs_f64() * 1e3;
     tracing::debug!(
         "scan {}: {} points, {} registered, {} iterations, {icp_ms:.1} ms, {:?}, inliers {:.2}, through {:.2}, rms {:.3} m, constraint {:.0?}, {:?}",
@@ -534,7 +536,11 @@ pub fn localise_bag_showing(
                 localiser.insert(Localiser::new(options.icp.clone(), options.tracking.clone(), initial))
             }
         };
-        let pose = localise_frame(localiser, plan, &frame, &segmented.points)?;
+        let kept = match options.segmentation {
+            Segmentation::None => None,
+            _ => Some(&segmented.points[..]),
+        };
+        let pose = localise_frame(localiser, plan, &frame, kept)?;
         release_after_search(&pose);
         deskewer.observe(&pose);
         tally.add(&pose);

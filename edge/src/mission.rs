@@ -300,17 +300,14 @@ fn run_scans(
         if model.is_some() {
             times.segment_ms.push(ms_since(segment_started));
         }
-        let points = match &masks {
-            Some(masks) => keep_background_by_masks(&frame, cameras, masks),
-            None => frame.points_lidar.clone(),
-        };
+        let kept = masks.as_ref().map(|masks| keep_background_by_masks(&frame, cameras, masks));
         if let Some(pose) = hooks.operator_pose(frame.stamp_ns) {
             let t = pose.translation;
             tracing::info!("an operator's pose ({:.2}, {:.2}, {:.2}): localising around it", t.x, t.y, t.z);
             localiser.start_again_around(pose);
             report.operator_poses += 1;
         }
-        let pose = localise_frame(&mut localiser, plan, &frame, &points)?;
+        let pose = localise_frame(&mut localiser, plan, &frame, kept.as_deref())?;
         times.localise_ms.push(pose.icp_ms as f32);
         times.latency_ms.push(ms_since(arrival.at));
         crate::localise::release_after_search(&pose);
@@ -333,7 +330,7 @@ fn run_scans(
         // The pose goes out before any labelling.
         hooks.after_scan(&ScanDone {
             frame: &frame,
-            points_kept: &points,
+            points_kept: kept.as_deref().unwrap_or(&frame.points_lidar),
             pose: &pose,
             health: &health,
             masks: masks.as_deref(),

@@ -137,7 +137,7 @@ fn the_floor_under_the_robot_holds_its_height_when_segmentation_drops_the_floor(
                 .into_iter()
                 .filter(|p| (truth * p).z > 0.1)
                 .collect();
-            let pose = localise_frame(&mut localiser, &plan, &frame, &kept).unwrap();
+            let pose = localise_frame(&mut localiser, &plan, &frame, Some(&kept)).unwrap();
             if pose.health.state == TrackingState::Tracking {
                 height_errors_m.push((pose.map_from_lidar.translation.z - truth.translation.z).abs());
                 let up = |r: &nalgebra::UnitQuaternion<f64>| r.inverse() * nalgebra::Vector3::z();
@@ -256,7 +256,7 @@ fn with_no_initial_pose_global_localisation_finds_the_first_scans() {
             let mut truth_kept_from: Option<usize> = None;
             for frame in sensors.frames() {
                 let frame = frame.unwrap();
-                poses.push(localise_frame(&mut localiser, &plan, &frame, &frame.points_lidar).unwrap());
+                poses.push(localise_frame(&mut localiser, &plan, &frame, None).unwrap());
                 let truth = frame.gt_map_from_lidar.unwrap();
                 let kept = localiser.hypotheses().iter().any(|h| {
                     let xy = (h.translation.vector - truth.translation.vector).xy().norm();

@@ -31,7 +31,12 @@
 //! `icp.dof = "3"` the robot stands on its floor: once fits have agreed with the floor
 //! measured in the raw scans ([`crate::localise::floor`]) on the LiDAR's height, every fit
 //! starts at that height and the measured tilt, and a doubtful fit that left the floor is
-//! redone in x, y and yaw.
+//! redone in x, y and yaw. In a segmented scan a fit that tilts the LiDAR away from the floor
+//! measured in the scan is bad however well it scores: a tracking fit is then redone in x, y and
+//! yaw from the floor, and a re-seed around the prediction is dropped. Without segmentation
+//! clutter tilts right fits too, so the tilt is not checked there; nor are a lost or starting
+//! robot's search candidates (rejecting the tilted ones made a garage's global start settle on
+//! its mirror image).
 
 use crate::floorplan::Floorplan;
 use crate::localise::floor::{FloorUnder, measure_floor};
@@ -135,9 +140,18 @@ struct Fit {
     inlier_share: f64,
     /// Share of sampled scan points that lie behind a plan surface ([`see_through_share`]).
     see_through_share: f64,
+    /// How far the fit tilts the LiDAR from the floor measured in the scan, radians, where the
+    /// robot stands on a measured floor.
+    tilt_from_floor_rad: Option<f64>,
 }
 
 impl Fit {
+    /// Tilted off the floor the scan shows: a robot on the floor does not tilt away from it,
+    /// so the fit is wrong however well it scores.
+    fn tilted(&self) -> bool {
+        self.tilt_from_floor_rad.is_some_and(|tilt| tilt > MAX_TILT_FROM_FLOOR_RAD)
+    }
+
     fn converged(&self) -> bool {
         matches!(self.icp.failure, None | Some(IcpFailure::NoConvergence { .. }))
     }
@@ -187,6 +201,12 @@ const MOUNT_HEIGHT_SCANS: usize = 101;
 /// A fit whose LiDAR is this far above or below its height over the measured floor has left
 /// the floor ([`Localiser::fit_from_prediction`]), metres.
 const OFF_FLOOR_M: f64 = 0.25;
+
+/// A fit tilted this far from the floor measured in its own scan is bad ([`Fit::tilted`]),
+/// radians. Both are the same LiDAR's tilt in one scan: over a 1500-scan office drive they
+/// agreed within 3.9 degrees on every confident fit (0.06 at the median), and the drive's one
+/// unnoticed loss was a confident fit tilted 12 degrees.
+const MAX_TILT_FROM_FLOOR_RAD: f64 = 6.0 * std::f64::consts::PI / 180.0;
 
 /// The window around a prediction that [`Localiser::refit_by_search`] searches.
 const REFIT_RADIUS_M: f64 = 1.0;
@@ -275,6 +295,13 @@ pub struct Localiser {
     floor_heights: VecDeque<f64>,
     /// The measured floor heights that fits agreed with ([`Localiser::mount_height_m`]).
     agreed_heights: VecDeque<f64>,
+    /// The LiDAR's tilt from the last floor measured at about the usual height
+    /// ([`FloorUnder::level_from_lidar`]), known before the LiDAR's height is: a desk top,
+    /// taken for the floor at first, is level too.
+    measured_level: Option<UnitQuaternion<f64>>,
+    /// Whether segmentation chose this scan's points ([`Localiser::step`]). Only then does a
+    /// fit's tilt from the measured floor tell a wrong fit ([`Localiser::tilt_from_floor`]).
+    scan_segmented: bool,
 }
 
 /// What [`Localiser::step`] gives for one scan.
@@ -325,6 +352,8 @@ impl Localiser {
             floor: None,
             floor_heights: VecDeque::with_capacity(FLOOR_SCANS),
             agreed_heights: VecDeque::with_capacity(MOUNT_HEIGHT_SCANS),
+            measured_level: None,
+            scan_segmented: false,
         }
     }
 
@@ -343,17 +372,20 @@ impl Localiser {
         self.hypotheses.iter().map(|h| h.map_from_lidar).collect()
     }
 
-    /// Localises one scan (stamped `stamp_ns`) from the points segmentation kept; `raw_lidar`
-    /// is the whole scan, where the floor is measured (`tracking.floor_from_scan`);
+    /// Localises one scan (stamped `stamp_ns`). `raw_lidar` is the whole scan, where the floor
+    /// is measured (`tracking.floor_from_scan`); `kept_lidar` the points segmentation kept as
+    /// background, or `None` where the scan was not segmented and every point is registered.
     /// `odom_from_lidar` is the odometry at the scan's stamp, where the input has it.
     pub fn step(
         &mut self,
         plan: &Floorplan,
         stamp_ns: u64,
         odom_from_lidar: Option<Isometry3<f64>>,
-        points_lidar: &[Point3<f64>],
+        kept_lidar: Option<&[Point3<f64>]>,
         raw_lidar: &[Point3<f64>],
     ) -> Result<StepResult, TrackingError> {
+        self.scan_segmented = kept_lidar.is_some();
+        let points_lidar = kept_lidar.unwrap_or(raw_lidar);
         let mut measured = None;
         if self.uses_floor() {
             let level_guess = self.previous.map_or(UnitQuaternion::identity(), |pose| level_from_lidar(&pose));
@@ -596,7 +628,13 @@ impl Localiser {
         // from there, one scan unnoticed).
         search(walls, &search_scan, &window, 3, 0.1)
             .iter()
-            .map(|c| self.fit(plan, scan, &candidate_pose(walls, &search_scan, c, prediction.translation.z)))
+            .map(|c| {
+                let start = candidate_pose(walls, &search_scan, c, prediction.translation.z);
+                let fit = self.fit(plan, scan, &start);
+                // A re-seed tilted off the floor is a wrong place that fits (a weak network's
+                // office drive: 12 degrees, 0.6 m off, taken as `tracking`).
+                Fit { tilt_from_floor_rad: self.tilt_from_floor(&fit.icp.map_from_lidar), ..fit }
+            })
             .filter(|fit| self.is_good(fit) && weak_direction(&fit.icp.constraint, &self.icp).is_none())
             .max_by(|a, b| a.inlier_share.total_cmp(&b.inlier_share))
     }
@@ -609,34 +647,74 @@ impl Localiser {
 
     /// [`Localiser::fit`] from a hypothesis's prediction. Once the LiDAR's height over the floor
     /// is known, a fit in six DOF that leaves it (lifts or sinks the LiDAR by more than
-    /// `OFF_FLOOR_M`) and is not confident is redone in x, y and yaw from the floor: a robot
-    /// does not fly, and clutter pulled ICP there (a building site's slab: 0.8 m down in one
-    /// scan, unnoticed). A confident fit is kept: without segmentation ICP among desks sinks
+    /// `OFF_FLOOR_M`) and is not confident, or that tilts the LiDAR away from the floor in the
+    /// scan ([`Fit::tilted`]), is redone in x, y and yaw from the floor: a robot does not fly,
+    /// and clutter pulled ICP there (a building site's slab: 0.8 m down in one scan,
+    /// unnoticed; an office drive with a weak network: tilted 12 degrees, 0.6 m off). A
+    /// confident fit off the floor's height is kept: without segmentation ICP among desks sinks
     /// the LiDAR so that desk tops lie on the floor and still fits well, while redone on the
     /// floor it turns suspect, and the searches that follow chose lookalike rooms (3,000 office
     /// scans: 150 unnoticed). Only tracking fits: a search's candidates that leave the floor
-    /// are wrong places, and refitted on the floor they would linger as lookalikes.
+    /// are wrong places, and refitted on the floor they would linger as lookalikes (a tilted
+    /// re-seed around the prediction is refitted, [`Localiser::refit_by_search`]).
     fn fit_from_prediction(&self, plan: &Floorplan, scan: &PreparedScan, prediction: &Isometry3<f64>) -> Fit {
         let on_floor = self.on_floor(plan, prediction);
         let icp = register(&plan.index, scan, &on_floor, &self.icp);
         let left_floor_m = icp.map_from_lidar.translation.z - on_floor.translation.z;
-        let fit = self.score(plan, scan, icp);
-        if self.icp.dof == Dof::Three
-            || self.mount_height_m().is_none()
-            || left_floor_m.abs() <= OFF_FLOOR_M
-            || self.grade(&fit) == Grade::Confident
-        {
+        let fit = Fit { tilt_from_floor_rad: self.tilt_from_floor(&icp.map_from_lidar), ..self.score(plan, scan, icp) };
+        if self.icp.dof == Dof::Three {
             return fit;
         }
-        tracing::debug!("the fit left the floor by {left_floor_m:.2} m: refitting in x, y and yaw");
-        let icp = register(&plan.index, scan, &on_floor, &IcpConfig { dof: Dof::Three, ..self.icp.clone() });
+        // A fit off the floor's height may still be right where the height was misjudged, so a
+        // confident one stands; a tilted one is bad ([`Localiser::grade`]) and redone.
+        let off_floor =
+            self.mount_height_m().is_some() && left_floor_m.abs() > OFF_FLOOR_M && self.grade(&fit) != Grade::Confident;
+        if !fit.tilted() && !off_floor {
+            return fit;
+        }
+        tracing::debug!(
+            "the fit left the floor by {left_floor_m:.2} m and {:.1} deg: refitting in x, y and yaw",
+            fit.tilt_from_floor_rad.unwrap_or(0.0).to_degrees()
+        );
+        self.fit_level(plan, scan, prediction)
+    }
+
+    /// The scan registered in x, y and yaw only from `pose` stood on the floor: at the floor's
+    /// height and tilt once its height is known, before that at `pose`'s height and the tilt
+    /// last measured.
+    fn fit_level(&self, plan: &Floorplan, scan: &PreparedScan, pose: &Isometry3<f64>) -> Fit {
+        let start = match (self.floor, self.measured_level) {
+            (None, Some(level_from_lidar)) => {
+                let heading = (pose.rotation * level_from_lidar.inverse()).euler_angles().2;
+                Isometry3::from_parts(
+                    pose.translation,
+                    UnitQuaternion::from_euler_angles(0.0, 0.0, heading) * level_from_lidar,
+                )
+            }
+            _ => self.on_floor(plan, pose),
+        };
+        let icp = register(&plan.index, scan, &start, &IcpConfig { dof: Dof::Three, ..self.icp.clone() });
         self.score(plan, scan, icp)
+    }
+
+    /// How far `map_from_lidar` tilts the LiDAR from the floor measured in the scans (the
+    /// map's up in the LiDAR's frame against the floor's normal), where the robot stands on it
+    /// and the scan was segmented. Without segmentation clutter tilts right fits as well: in an
+    /// office with desks the re-seeds that found a robot again were tilted more than
+    /// `MAX_TILT_FROM_FLOOR_RAD` (BENCHMARKS, "A fit tilted off the floor").
+    fn tilt_from_floor(&self, map_from_lidar: &Isometry3<f64>) -> Option<f64> {
+        if !self.scan_segmented || !self.uses_floor() {
+            return None;
+        }
+        let up = nalgebra::Vector3::z();
+        let level_from_lidar = self.floor.map(|floor| floor.level_from_lidar).or(self.measured_level)?;
+        Some((map_from_lidar.rotation.inverse() * up).angle(&(level_from_lidar.inverse() * up)))
     }
 
     fn score(&self, plan: &Floorplan, scan: &PreparedScan, icp: IcpResult) -> Fit {
         let inlier_share = inlier_share(plan, scan, &icp.map_from_lidar, self.tracking.inlier_distance_m);
         let see_through_share = see_through_share(plan, scan, &icp.map_from_lidar);
-        Fit { icp, inlier_share, see_through_share }
+        Fit { icp, inlier_share, see_through_share, tilt_from_floor_rad: None }
     }
 
     /// Whether a fit is good enough to track on.
@@ -648,6 +726,9 @@ impl Localiser {
     /// but flagged (a slow slide off the plan shows first as a sag); ICP's pose-jump test is
     /// overruled by a confident share (a sharp turn the motion model did not expect).
     fn grade(&self, fit: &Fit) -> Grade {
+        if fit.tilted() {
+            return Grade::Bad;
+        }
         let jumped = matches!(fit.icp.failure, Some(IcpFailure::PoseJump { .. }));
         // A NaN share (an empty scan) is bad too.
         let enough_inliers = fit.inlier_share >= self.tracking.min_inlier_share;
@@ -703,6 +784,10 @@ impl Localiser {
         };
         tracing::debug!("floor {:.3} m below, {} returns", measured.height_m, measured.points);
         push_to_window(&mut self.floor_heights, measured.height_m, FLOOR_SCANS);
+        // A plane well off the usual height (a ramp, a stray surface) does not give the tilt.
+        if (measured.height_m - upper_median(&self.floor_heights)).abs() <= FLOOR_HEIGHT_TOLERANCE_M {
+            self.measured_level = Some(measured.level_from_lidar);
+        }
         let height_m = match self.mount_height_m() {
             Some(height_m) => height_m,
             None if self.icp.dof == Dof::Three => upper_median(&self.floor_heights),
@@ -1199,7 +1284,7 @@ mod tests {
         let mut localiser = Localiser::new(IcpConfig::default(), TrackingConfig::default(), Some(start));
         let mut plan_searched = Vec::new();
         for index in 0..70u64 {
-            let step = localiser.step(&plan, index * PERIOD_NS, None, &[], &[]).unwrap();
+            let step = localiser.step(&plan, index * PERIOD_NS, None, None, &[]).unwrap();
             assert_eq!(step.health.state, TrackingState::Lost, "scan {index}");
             let search = step.health.relocalisation.expect("a lost robot searches at every scan");
             assert!(!search.found);
@@ -1208,6 +1293,47 @@ mod tests {
             }
         }
         assert_eq!(plan_searched, [0, 2, 6, 14, 30, 47, 64]);
+    }
+
+    /// In a segmented scan a fit that tilts the LiDAR away from the floor measured in the scan
+    /// is bad however well it scores (a weak network's 1500-scan office drive: 12 degrees, 0.6
+    /// m off, called `tracking`), and a level fit of the same scan is confident. Without
+    /// segmentation the tilt is not judged.
+    #[test]
+    fn a_fit_tilted_off_the_measured_floor_is_bad() {
+        let plan = office();
+        let truth = pose_from_xyz_yaw([6.0, 7.0, 1.0, 20.0]);
+        let raw = scan_of(&plan.index, &truth);
+        let mut localiser = Localiser::new(IcpConfig::default(), TrackingConfig::default(), Some(truth));
+        localiser.update_floor(measure_floor(&raw, &UnitQuaternion::identity()));
+        assert!(localiser.measured_level.is_some(), "the floor is measured in the scan");
+        let scan = prepare_scan(&raw, &IcpConfig::default());
+        let tilted_start = Isometry3::from_parts(
+            truth.translation,
+            truth.rotation * UnitQuaternion::from_euler_angles(f64::to_radians(10.0), 0.0, 0.0),
+        );
+        assert_eq!(localiser.tilt_from_floor(&tilted_start), None, "an unsegmented scan's tilt is not judged");
+        localiser.scan_segmented = true;
+        // x, y and yaw only, so that ICP keeps each start's tilt.
+        let three_dof = IcpConfig { dof: Dof::Three, ..IcpConfig::default() };
+        let fit_from = |start: &Isometry3<f64>| {
+            let icp = register(&plan.index, &scan, start, &three_dof);
+            Fit {
+                tilt_from_floor_rad: localiser.tilt_from_floor(&icp.map_from_lidar),
+                ..localiser.score(&plan, &scan, icp)
+            }
+        };
+        let level = fit_from(&truth);
+        assert!(level.tilt_from_floor_rad.unwrap() < 0.01, "{:?}", level.tilt_from_floor_rad);
+        assert_eq!(localiser.grade(&level), Grade::Confident);
+        for (roll_deg, pitch_deg, bad) in [(4.0, 0.0, false), (8.0, 0.0, true), (0.0, -10.0, true)] {
+            let tilt = UnitQuaternion::from_euler_angles(f64::to_radians(roll_deg), f64::to_radians(pitch_deg), 0.0);
+            let tilted = fit_from(&Isometry3::from_parts(truth.translation, truth.rotation * tilt));
+            assert_eq!(tilted.tilted(), bad, "roll {roll_deg}, pitch {pitch_deg}: {:?}", tilted.tilt_from_floor_rad);
+            if bad {
+                assert_eq!(localiser.grade(&tilted), Grade::Bad, "roll {roll_deg}, pitch {pitch_deg}");
+            }
+        }
     }
 
     /// Lost with odometry, the robot's pose is the last good one carried along by the odometry
@@ -1219,7 +1345,7 @@ mod tests {
         let start = pose_from_xyz_yaw([6.0, 7.0, 1.0, 20.0]);
         let tracking = TrackingConfig { global_search: false, ..TrackingConfig::default() };
         let mut localiser = Localiser::new(IcpConfig::default(), tracking, Some(start));
-        let first = localiser.step(&plan, 0, Some(Isometry3::identity()), &scan_of(&plan.index, &start), &[]);
+        let first = localiser.step(&plan, 0, Some(Isometry3::identity()), Some(&scan_of(&plan.index, &start)), &[]);
         assert_eq!(first.unwrap().health.state, TrackingState::Tracking);
         // The odometry goes 2 m forward and back again, seeing nothing on the way.
         let odometry_at = |i: u64| {
@@ -1227,7 +1353,7 @@ mod tests {
             Isometry3::translation(x, 0.0, 0.0)
         };
         for i in 1..16u64 {
-            let step = localiser.step(&plan, i * PERIOD_NS, Some(odometry_at(i)), &[], &[]).unwrap();
+            let step = localiser.step(&plan, i * PERIOD_NS, Some(odometry_at(i)), None, &[]).unwrap();
             assert!(step.health.state.flagged(), "scan {i}");
             let carried = start * odometry_at(i);
             let off_m = (step.map_from_lidar.translation.vector - carried.translation.vector).norm();
@@ -1235,7 +1361,8 @@ mod tests {
                 assert!(off_m < 1e-9, "scan {i}: the lost pose is {off_m} m from the odometry's");
             }
         }
-        let back = localiser.step(&plan, 16 * PERIOD_NS, Some(odometry_at(16)), &scan_of(&plan.index, &start), &[]);
+        let back =
+            localiser.step(&plan, 16 * PERIOD_NS, Some(odometry_at(16)), Some(&scan_of(&plan.index, &start)), &[]);
         let back = back.unwrap();
         let search = back.health.relocalisation.expect("found by a search");
         assert!(search.found && search.kind == SearchKind::Local, "{search:?}");
