@@ -79,12 +79,16 @@ pub struct IcpResult {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Constraint {
     pub weights: [f64; 3],
-    /// Unit eigenvector of the smallest share: the weakest direction, map frame.
-    pub weakest: Vector3<f64>,
+    /// The unit eigenvector of each weight, map frame: `directions[0]` is the weakest.
+    pub directions: [Vector3<f64>; 3],
 }
 
 impl Constraint {
-    pub const NONE: Constraint = Constraint { weights: [0.0; 3], weakest: Vector3::new(1.0, 0.0, 0.0) };
+    /// No associations: nothing is pinned.
+    pub const NONE: Constraint = Constraint {
+        weights: [0.0; 3],
+        directions: [Vector3::new(1.0, 0.0, 0.0), Vector3::new(0.0, 1.0, 0.0), Vector3::new(0.0, 0.0, 1.0)],
+    };
 
     /// From the eigen decomposition of the sum of `n n^T`.
     fn of(eigen: &nalgebra::SymmetricEigen<f64, nalgebra::U3>) -> Constraint {
@@ -92,8 +96,30 @@ impl Constraint {
         order.sort_by(|&a, &b| eigen.eigenvalues[a].total_cmp(&eigen.eigenvalues[b]));
         Constraint {
             weights: order.map(|i| eigen.eigenvalues[i].max(0.0)),
-            weakest: eigen.eigenvectors.column(order[0]).into_owned(),
+            directions: order.map(|i| eigen.eigenvectors.column(i).into_owned()),
         }
+    }
+
+    /// The horizontal direction (unit, map frame) that the directions weighing less than
+    /// `min_weight` leave free, where one lies within 45 degrees of them: ICP holds the
+    /// position there at the prediction ([`solve_step`]). Every weak direction counts, not only
+    /// the weakest: in a corridor whose floor segmentation dropped, height and the corridor's
+    /// length are both free, and the weakest of the two may be the height.
+    pub fn weak_horizontal(&self, min_weight: f64) -> Option<[f64; 2]> {
+        // The projection onto the free directions; its x-y block's largest eigenvalue is the
+        // largest squared share of a horizontal unit vector that lies in them.
+        let free: Matrix3<f64> = self
+            .weights
+            .iter()
+            .zip(&self.directions)
+            .filter(|(weight, _)| **weight < min_weight)
+            .map(|(_, d)| d * d.transpose())
+            .sum();
+        let horizontal = free.fixed_view::<2, 2>(0, 0).into_owned().symmetric_eigen();
+        let k = horizontal.eigenvalues.imax();
+        let d = horizontal.eigenvectors.column(k);
+        // cos^2 of 45 degrees, less a little for the eigen solver's rounding.
+        (horizontal.eigenvalues[k] > 0.49).then(|| [d.x, d.y])
     }
 }
 
@@ -466,6 +492,39 @@ pub(crate) mod tests {
     fn error(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
         let d = a.inverse() * b;
         (d.translation.vector.norm(), d.rotation.angle())
+    }
+
+    /// The constraint of associations whose plan normals are `normals`, one association each.
+    fn constraint_of(normals: &[Vector3<f64>]) -> Constraint {
+        let sum: Matrix3<f64> = normals.iter().map(|n| n.normalize() * n.normalize().transpose()).sum();
+        Constraint::of(&sum.symmetric_eigen())
+    }
+
+    /// A corridor along x pins y; x is free, and so is the height where the floor is not
+    /// registered. Whichever of x and z the eigen solver calls weakest, the free horizontal
+    /// direction is x (office drive, quick demo's network: a scan held 0.36 m back along a
+    /// corridor was called `tracking`, its weakest direction being the height).
+    #[test]
+    fn every_weak_direction_counts_for_the_free_horizontal_direction() {
+        // (normals along x: a door frame or two; floor normals; the walls' tilt)
+        for (x_normals, z_normals, tilt) in [(0, 0, 0.0), (0, 0, 0.3), (0, 10, 0.0), (0, 200, 0.0), (20, 5, 0.0)] {
+            // Walls a little tilted mix x and z in the weak eigenvectors.
+            let mut normals = vec![Vector3::new(0.0, 1.0, tilt * 0.01); 100];
+            normals.extend(std::iter::repeat_n(Vector3::x(), x_normals));
+            normals.extend(std::iter::repeat_n(Vector3::z(), z_normals));
+            let c = constraint_of(&normals);
+            let case = format!("{x_normals} x and {z_normals} floor normals, {c:?}");
+            let [x, y] = c.weak_horizontal(30.0).unwrap_or_else(|| panic!("{case}"));
+            assert!(x.abs() > 0.99 && y.abs() < 0.1, "{case}: ({x}, {y})");
+        }
+        // A room pins both horizontal directions; a missing floor leaves only the height free.
+        let room = [vec![Vector3::x(); 100], vec![Vector3::y(); 100]].concat();
+        assert_eq!(constraint_of(&room).weak_horizontal(30.0), None);
+        let with_floor = [room, vec![Vector3::z(); 100]].concat();
+        assert_eq!(constraint_of(&with_floor).weak_horizontal(30.0), None);
+        // A slanted direction with little horizontal share is not a horizontal weakness.
+        let steep = [vec![Vector3::x(); 100], vec![Vector3::y(); 100], vec![Vector3::new(0.0, 0.3, 1.0); 5]].concat();
+        assert_eq!(constraint_of(&steep).weak_horizontal(30.0), None);
     }
 
     #[test]

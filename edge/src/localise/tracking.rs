@@ -1176,9 +1176,7 @@ pub fn see_through_share(plan: &Floorplan, scan: &PreparedScan, map_from_lidar: 
 
 /// The horizontal direction a registration barely constrains, if any.
 fn weak_direction(constraint: &Constraint, icp: &IcpConfig) -> Option<[f64; 2]> {
-    let d = constraint.weakest;
-    let horizontal = d.xy().norm();
-    (constraint.weights[0] < icp.min_direction_weight && horizontal > 0.7).then(|| [d.x / horizontal, d.y / horizontal])
+    constraint.weak_horizontal(icp.min_direction_weight)
 }
 
 fn health_of(fit: &Fit, state: TrackingState, relocalisation: Option<Relocalisation>, icp: &IcpConfig) -> ScanHealth {
