@@ -24,6 +24,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use planloc_cloud::{StageData, StageEpoch, TaskSamples, adaptation_config, memory_for_strategy, run_stage};
 use planloc_config::{CloudConfig, ContinualConfig, EdgeConfig, Strategy, TrainingConfig};
 use planloc_data::{DatasetKind, LabelChoice, ReadOptions, read_dataset};
@@ -559,6 +560,73 @@ struct Labelling<'a> {
     segmenter: Option<&'a Arc<ModelSegmenter>>,
     /// Network input size the frames are resized to.
     size: (usize, usize),
+    /// Where the poses a robot trusted on each drive are kept for a later run, and a digest of
+    /// the segmenter's weights ([`trusted_poses_file`]).
+    poses_cache: Option<(&'a Path, u64)>,
+}
+
+/// The file of the poses a robot trusted on `bag` with these settings. Localising a 300-scan
+/// drive of a paper world with a weak network takes minutes, and the paper bench localises each
+/// building with the same pretrained model three times (both strategies' sequences and the
+/// first round in the office); localisation is deterministic, so the second and third are read.
+/// The key holds the weights, the edge configuration, how the poses are found, and each bag
+/// file's name, length and modification time (a building generated again is localised again).
+fn trusted_poses_file(
+    work: &Path,
+    name: &str,
+    bag: &Path,
+    weights_digest: u64,
+    labelling: &Labelling<'_>,
+) -> Result<PathBuf> {
+    let settings = json!({
+        "edge": labelling.edge, "poses": labelling.poses, "size": labelling.size, "weights": weights_digest,
+    });
+    let mut digest = fnv1a(FNV_OFFSET, settings.to_string().as_bytes());
+    let mut files: Vec<_> = std::fs::read_dir(bag)
+        .with_context(|| format!("reading {}", bag.display()))?
+        .collect::<std::io::Result<_>>()
+        .with_context(|| format!("reading {}", bag.display()))?;
+    files.sort_by_key(|entry| entry.file_name());
+    for entry in files {
+        let meta = entry.metadata().with_context(|| format!("reading {}", entry.path().display()))?;
+        let modified = meta.modified().ok().and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok());
+        digest = fnv1a(digest, entry.file_name().as_encoded_bytes());
+        digest = fnv1a(digest, &meta.len().to_le_bytes());
+        digest = fnv1a(digest, &modified.map_or(0, |d| d.as_nanos()).to_le_bytes());
+    }
+    let drive = bag.file_name().map_or("drive".into(), |n| n.to_string_lossy().into_owned());
+    Ok(work.join("poses").join(format!("{name}-{drive}-{digest:016x}.json")))
+}
+
+/// The trusted poses (scan index -> map_from_lidar) and the localisation report kept in `path`;
+/// `None` (localise again) when there is none or it cannot be read.
+fn read_trusted_poses(path: &Path) -> Option<(BTreeMap<usize, Isometry3<f64>>, serde_json::Value)> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let kept: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| tracing::warn!("{}: unreadable ({e}); localising again", path.display()))
+        .ok()?;
+    let mut poses = BTreeMap::new();
+    for row in kept["trusted"].as_array()? {
+        let v: Vec<f64> = row.as_array()?.iter().map(|x| x.as_f64()).collect::<Option<_>>()?;
+        let [index, x, y, z, qx, qy, qz, qw] = v[..] else { return None };
+        let rotation = UnitQuaternion::from_quaternion(Quaternion::new(qw, qx, qy, qz));
+        poses.insert(index as usize, Isometry3::from_parts(Translation3::new(x, y, z), rotation));
+    }
+    Some((poses, kept["report"].clone()))
+}
+
+fn write_trusted_poses(path: &Path, poses: &BTreeMap<usize, Isometry3<f64>>, report: &serde_json::Value) -> Result<()> {
+    let rows: Vec<[f64; 8]> = poses
+        .iter()
+        .map(|(&index, pose)| {
+            let (t, q) = (pose.translation.vector, pose.rotation.quaternion().coords);
+            [index as f64, t.x, t.y, t.z, q.x, q.y, q.z, q.w]
+        })
+        .collect();
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    write_json(path, &json!({"trusted": rows, "report": report}))
 }
 
 fn pseudolabel_sim(
@@ -568,7 +636,7 @@ fn pseudolabel_sim(
     generated: bool,
     labelling: &Labelling<'_>,
 ) -> Result<(Vec<Frame>, serde_json::Value)> {
-    let Labelling { edge, poses, segmenter, size } = *labelling;
+    let Labelling { edge, poses, segmenter, size, poses_cache } = *labelling;
     let floorplan_path = dir.join(&world.floorplan);
     let plan =
         Floorplan::load(&floorplan_path).with_context(|| format!("loading floorplan {}", floorplan_path.display()))?;
@@ -587,7 +655,20 @@ fn pseudolabel_sim(
         }
         let pose_source = match poses {
             PosesArg::GroundTruth => PoseSource::GroundTruth,
-            PosesArg::Localise | PosesArg::LocaliseFromStart => {
+            PosesArg::Localise | PosesArg::LocaliseFromStart => 'localised: {
+                let cache = match poses_cache {
+                    Some((work, weights)) => Some(trusted_poses_file(work, name, &bag, weights, labelling)?),
+                    None => None,
+                };
+                if let Some((trusted, report)) = cache.as_deref().and_then(read_trusted_poses) {
+                    tracing::info!(
+                        "{name}/{}: the poses localised by an earlier run with the same model and settings ({})",
+                        trajectory.name,
+                        cache.as_deref().map_or(String::new(), |c| c.display().to_string())
+                    );
+                    localised.push(json!({"drive": trajectory.name, "report": report, "reused": true}));
+                    break 'localised PoseSource::Given(trusted);
+                }
                 let segmentation = match segmenter {
                     Some(s) => Segmentation::Model(Arc::clone(s)),
                     None => Segmentation::None,
@@ -615,6 +696,10 @@ fn pseudolabel_sim(
                     report.frames,
                     report.failures
                 );
+                let report = serde_json::to_value(&report).expect("invariant: reports are plain data");
+                if let Some(cache) = &cache {
+                    write_trusted_poses(cache, &trusted, &report)?;
+                }
                 localised.push(json!({"drive": trajectory.name, "report": report}));
                 PoseSource::Given(trusted)
             }
@@ -871,7 +956,16 @@ pub fn run_sequence(train: &TrainOverrides, args: &SequenceArgs) -> Result<serde
 
     let localises = matches!(poses, PosesArg::Localise | PosesArg::LocaliseFromStart);
     let segmenter = localises.then(|| Arc::new(ModelSegmenter::new(model.clone(), size.0, size.1)));
-    let labelling = Labelling { edge: &edge, poses, segmenter: segmenter.as_ref(), size };
+    // The weights as stored: the pretrained model's file, or --init's.
+    let weights_digest = match (localises, pretrain_info["weights"].as_str()) {
+        (true, Some(path)) => {
+            let bytes = std::fs::read(path).with_context(|| format!("reading {path}"))?;
+            Some(fnv1a(FNV_OFFSET, &bytes))
+        }
+        _ => None,
+    };
+    let poses_cache = weights_digest.map(|digest| (work.as_path(), digest));
+    let labelling = Labelling { edge: &edge, poses, segmenter: segmenter.as_ref(), size, poses_cache };
     let mut tasks = vec![source];
     for (i, source) in sources.iter().enumerate().skip(1) {
         let name = &names[i];
@@ -1060,6 +1154,47 @@ mod tests {
         assert_eq!(ids(task.holdout_gt.as_ref().unwrap()), holdout, "ground truth of the same frames");
         assert!(task.holdout_gt.unwrap().iter().all(|s| s.labels == [0]));
         assert!(Task::from_frames("t".into(), json!({}), vec![frame(0)], true, 0.2, 7).is_err());
+    }
+
+    /// Kept poses read back exactly, a changed bag or model is a new key, and a damaged file is
+    /// localised again rather than trusted.
+    #[test]
+    fn trusted_poses_are_kept_exactly_and_keyed_by_bag_model_and_settings() {
+        let dir = tempfile::tempdir().unwrap();
+        let bag = dir.path().join("drive-0");
+        std::fs::create_dir(&bag).unwrap();
+        std::fs::write(bag.join("drive-0_0.mcap"), b"scans").unwrap();
+        let edge = EdgeConfig::default();
+        let labelling = Labelling {
+            edge: &edge,
+            poses: PosesArg::LocaliseFromStart,
+            segmenter: None,
+            size: (64, 96),
+            poses_cache: None,
+        };
+        let path = trusted_poses_file(dir.path(), "office", &bag, 7, &labelling).unwrap();
+        assert_eq!(path, trusted_poses_file(dir.path(), "office", &bag, 7, &labelling).unwrap());
+        assert_ne!(path, trusted_poses_file(dir.path(), "office", &bag, 8, &labelling).unwrap(), "other weights");
+        let other_size = Labelling { size: (32, 32), ..labelling };
+        assert_ne!(path, trusted_poses_file(dir.path(), "office", &bag, 7, &other_size).unwrap(), "other size");
+        let poses: BTreeMap<usize, Isometry3<f64>> = (0..5)
+            .map(|i| {
+                let rotation = UnitQuaternion::from_euler_angles(0.01 * i as f64, -0.02, 1.0 / 3.0 + i as f64);
+                (i * 3, Isometry3::from_parts(Translation3::new(0.1 * i as f64, 1.0 / 7.0, 1.0), rotation))
+            })
+            .collect();
+        write_trusted_poses(&path, &poses, &json!({"frames": 5})).unwrap();
+        let (read, report) = read_trusted_poses(&path).unwrap();
+        assert_eq!(report["frames"], 5);
+        assert_eq!(read.keys().collect::<Vec<_>>(), poses.keys().collect::<Vec<_>>());
+        for (a, b) in read.values().zip(poses.values()) {
+            assert_eq!(a.translation, b.translation);
+            assert!(a.rotation.angle_to(&b.rotation) < 1e-15);
+        }
+        std::fs::write(bag.join("drive-0_0.mcap"), b"other scans").unwrap();
+        assert_ne!(path, trusted_poses_file(dir.path(), "office", &bag, 7, &labelling).unwrap(), "another bag");
+        std::fs::write(&path, "{\"trusted\": [[1, 2]]}").unwrap();
+        assert!(read_trusted_poses(&path).is_none(), "a damaged file is not trusted");
     }
 
     #[test]

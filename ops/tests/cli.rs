@@ -503,6 +503,8 @@ fn the_quick_paper_bench_writes_every_table_and_plot() {
         assert!(md.contains(plot), "report.md does not show {plot}");
     }
     assert!(!md.contains("Unfinished"), "every seed ran:\n{md}");
+    // The finetuning sequence reads the poses the replay sequence's robot localised.
+    assert!(stderr.contains("the poses localised by an earlier run"), "localised twice:\n{stderr}");
     // Run again with the same settings: the finished seed is taken as it was, not run again.
     let again = planloc(&["paper", "--quick", "--seeds", "1", "--out", out.to_str().unwrap()]);
     let stderr = String::from_utf8_lossy(&again.stderr);
