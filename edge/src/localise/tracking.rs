@@ -141,7 +141,8 @@ struct Fit {
     /// Share of sampled scan points that lie behind a plan surface ([`see_through_share`]).
     see_through_share: f64,
     /// How far the fit tilts the LiDAR from the floor measured in the scan, radians, where the
-    /// robot stands on a measured floor.
+    /// robot stands on a measured floor and the scan was segmented
+    /// ([`Localiser::tilt_from_floor`]).
     tilt_from_floor_rad: Option<f64>,
 }
 
@@ -647,16 +648,16 @@ impl Localiser {
 
     /// [`Localiser::fit`] from a hypothesis's prediction. Once the LiDAR's height over the floor
     /// is known, a fit in six DOF that leaves it (lifts or sinks the LiDAR by more than
-    /// `OFF_FLOOR_M`) and is not confident, or that tilts the LiDAR away from the floor in the
-    /// scan ([`Fit::tilted`]), is redone in x, y and yaw from the floor: a robot does not fly,
-    /// and clutter pulled ICP there (a building site's slab: 0.8 m down in one scan,
+    /// `OFF_FLOOR_M`) and is not confident, or that tilts the LiDAR away from the floor in a
+    /// segmented scan ([`Fit::tilted`]), is redone in x, y and yaw from the floor: a robot does
+    /// not fly, and clutter pulled ICP there (a building site's slab: 0.8 m down in one scan,
     /// unnoticed; an office drive with a weak network: tilted 12 degrees, 0.6 m off). A
     /// confident fit off the floor's height is kept: without segmentation ICP among desks sinks
     /// the LiDAR so that desk tops lie on the floor and still fits well, while redone on the
     /// floor it turns suspect, and the searches that follow chose lookalike rooms (3,000 office
     /// scans: 150 unnoticed). Only tracking fits: a search's candidates that leave the floor
     /// are wrong places, and refitted on the floor they would linger as lookalikes (a tilted
-    /// re-seed around the prediction is refitted, [`Localiser::refit_by_search`]).
+    /// re-seed around the prediction is dropped, [`Localiser::refit_by_search`]).
     fn fit_from_prediction(&self, plan: &Floorplan, scan: &PreparedScan, prediction: &Isometry3<f64>) -> Fit {
         let on_floor = self.on_floor(plan, prediction);
         let icp = register(&plan.index, scan, &on_floor, &self.icp);
