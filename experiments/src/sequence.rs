@@ -567,10 +567,10 @@ struct Labelling<'a> {
 
 /// The file of the poses a robot trusted on `bag` with these settings. Localising a 300-scan
 /// drive of a paper world with a weak network takes minutes, and the paper bench localises each
-/// building with the same pretrained model three times (both strategies' sequences and the
-/// first round in the office); localisation is deterministic, so the second and third are read.
-/// The key holds the weights, the edge configuration, how the poses are found, and each bag
-/// file's name, length and modification time (a building generated again is localised again).
+/// building with the same pretrained model in both strategies' sequences; localisation is
+/// deterministic, so the second reads what the first found. The key holds planloc's version,
+/// the weights, the edge configuration, how the poses are found, and each bag file's name,
+/// length and modification time (a building generated again is localised again).
 fn trusted_poses_file(
     work: &Path,
     name: &str,
@@ -579,7 +579,8 @@ fn trusted_poses_file(
     labelling: &Labelling<'_>,
 ) -> Result<PathBuf> {
     let settings = json!({
-        "edge": labelling.edge, "poses": labelling.poses, "size": labelling.size, "weights": weights_digest,
+        "version": env!("CARGO_PKG_VERSION"), "edge": labelling.edge, "poses": labelling.poses,
+        "size": labelling.size, "weights": weights_digest,
     });
     let mut digest = fnv1a(FNV_OFFSET, settings.to_string().as_bytes());
     let mut files: Vec<_> = std::fs::read_dir(bag)
