@@ -569,8 +569,10 @@ struct Labelling<'a> {
 /// drive of a paper world with a weak network takes minutes, and the paper bench localises each
 /// building with the same pretrained model in both strategies' sequences; localisation is
 /// deterministic, so the second reads what the first found. The key holds planloc's version,
-/// the weights, the edge configuration, how the poses are found, and each bag file's name,
-/// length and modification time (a building generated again is localised again).
+/// the weights, what localisation reads of the edge configuration (ICP, tracking, sensors: not
+/// the pseudolabels', so a run that labels other scans reads the same poses), how the poses
+/// are found, and each bag file's name, length and modification time (a building generated
+/// again is localised again).
 fn trusted_poses_file(
     work: &Path,
     name: &str,
@@ -579,8 +581,8 @@ fn trusted_poses_file(
     labelling: &Labelling<'_>,
 ) -> Result<PathBuf> {
     let settings = json!({
-        "version": env!("CARGO_PKG_VERSION"), "edge": labelling.edge, "poses": labelling.poses,
-        "size": labelling.size, "weights": weights_digest,
+        "version": env!("CARGO_PKG_VERSION"), "icp": labelling.edge.icp, "tracking": labelling.edge.tracking,
+        "sensors": labelling.edge.sensors, "poses": labelling.poses, "size": labelling.size, "weights": weights_digest,
     });
     let mut digest = fnv1a(FNV_OFFSET, settings.to_string().as_bytes());
     let mut files: Vec<_> = std::fs::read_dir(bag)
@@ -1178,6 +1180,15 @@ mod tests {
         assert_ne!(path, trusted_poses_file(dir.path(), "office", &bag, 8, &labelling).unwrap(), "other weights");
         let other_size = Labelling { size: (32, 32), ..labelling };
         assert_ne!(path, trusted_poses_file(dir.path(), "office", &bag, 7, &other_size).unwrap(), "other size");
+        let mut other_icp = EdgeConfig::default();
+        other_icp.icp.max_iterations += 1;
+        let other_icp = Labelling { edge: &other_icp, ..labelling };
+        assert_ne!(path, trusted_poses_file(dir.path(), "office", &bag, 7, &other_icp).unwrap(), "other ICP");
+        // Labelling other scans does not move the robot.
+        let mut every_fifth = EdgeConfig::default();
+        every_fifth.pseudolabel.every_nth_frame = 5;
+        let every_fifth = Labelling { edge: &every_fifth, ..labelling };
+        assert_eq!(path, trusted_poses_file(dir.path(), "office", &bag, 7, &every_fifth).unwrap());
         let poses: BTreeMap<usize, Isometry3<f64>> = (0..5)
             .map(|i| {
                 let rotation = UnitQuaternion::from_euler_angles(0.01 * i as f64, -0.02, 1.0 / 3.0 + i as f64);
