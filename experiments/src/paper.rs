@@ -88,7 +88,9 @@ const FULL: Size = Size {
     lidar: (16, 512),
     scans: 300,
     source_scans: 40,
-    pseudolabel_every: 10,
+    // The paper's every 3rd scan: every 10th left a garage task 35 training and 4 hold-out
+    // frames, and its models 2 points of mIoU lower (BENCHMARKS, "frames per round").
+    pseudolabel_every: 3,
     pretrain_epochs: 10,
     epochs: 6,
     rounds: 3,
