@@ -631,10 +631,14 @@ impl Report {
         let _ = writeln!(md, "\n## Table 1: deployment in a new building (evaluation drive, not trained on)\n");
         let _ = writeln!(
             md,
-            "x-y error in mm; mIoU inside the LiDAR's field of view. Paper: its Table 1 (mean / median / std, % mIoU).\n"
+            "x-y error in mm; unnoticed scans: more than 0.3 m off and not flagged by the robot; mIoU inside the LiDAR's \
+             field of view. Paper: its Table 1 (mean / median / std, % mIoU).\n"
         );
-        let _ = writeln!(md, "| level | building | method | mean | median | std | p95 | mIoU FoV | paper |");
-        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
+        let _ = writeln!(
+            md,
+            "| level | building | method | mean | median | std | p95 | max | unnoticed scans | mIoU FoV | paper |"
+        );
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|");
         for &level in &self.levels {
             for (name, paper_err, paper_miou) in &PAPER_TABLE_1 {
                 for (m, method) in ["none", "pretrained", "self_improved"].into_iter().enumerate() {
@@ -651,11 +655,14 @@ impl Report {
                     };
                     let _ = writeln!(
                         md,
-                        "| {level} | {name} | {method} | {} | {} | {} | {} | {} | {paper} |",
+                        "| {level} | {name} | {method} | {} | {} | {} | {} | {} | {} | {} | {paper} |",
                         cell(&v(|r| r.mean_mm), 1),
                         cell(&v(|r| r.median_mm), 1),
                         cell(&v(|r| r.std_mm), 1),
                         cell(&v(|r| r.p95_mm), 1),
+                        cell(&v(|r| r.max_mm), 1),
+                        // The worst failure: scans over 0.3 m off that the robot did not flag.
+                        cell(&v(|r| r.unnoticed_losses.map(|n| n as f64)), 0),
                         if m == 0 { "-".into() } else { cell(&v(|r| r.miou_fov), 3) },
                     );
                 }

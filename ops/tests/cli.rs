@@ -477,6 +477,7 @@ fn the_quick_paper_bench_writes_every_table_and_plot() {
     for heading in ["## Targets", "## Table 1", "## Table 3", "## Table 6", "## The loop over rounds", "## Plots"] {
         assert!(md.contains(heading), "no {heading:?} in report.md:\n{md}");
     }
+    assert!(md.contains("| p95 | max | unnoticed scans |"), "Table 1 shows the tail and the unnoticed losses");
     for building in ["garage", "construction", "office"] {
         for method in ["none", "pretrained", "self_improved"] {
             assert!(md.contains(&format!("| paper | {building} | {method} |")), "Table 1 lacks {building} {method}");
