@@ -141,11 +141,12 @@ pub fn run(args: PaperArgs) -> Result<()> {
     };
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let mut report = Report { size, seeds, levels: levels.clone(), runs: Vec::new(), duration_secs: 0.0 };
-    // What a finished seed's seed-run.json must match to be taken as it is.
-    let settings = json!({"size": size, "quick": args.quick});
     for (l, &level) in levels.iter().enumerate() {
         for seed in 1..=seeds {
             let first_level = l == 0;
+            // What a finished seed's seed-run.json must match to be taken as it is: only the
+            // first level measures Tables 3 and 6 and the rounds.
+            let settings = json!({"size": size, "quick": args.quick, "all_tables": first_level});
             tracing::info!("{level}, seed {seed} of {seeds}: {:.0} s so far", started.elapsed().as_secs_f64());
             let dir = args.out.join(level.name()).join(format!("seed-{seed}"));
             let saved = dir.join(SEED_RUN_FILE);
