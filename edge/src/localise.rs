@@ -384,12 +384,20 @@ pub struct LocaliseOptions {
     pub initial: InitialPose,
 }
 
-/// What segmentation made of one frame: the points ICP uses, and each camera's label mask (at
+/// What segmentation made of one frame: the points it kept as background (`None` for
+/// `Segmentation::None`: ICP uses every point of the frame), and each camera's label mask (at
 /// the image's size, 0 background and 1 foreground; `None` where the camera had no image, and
 /// for `Segmentation::None`).
 pub struct Segmented {
-    pub points: Vec<nalgebra::Point3<f64>>,
+    pub kept: Option<Vec<nalgebra::Point3<f64>>>,
     pub masks: Vec<Option<Vec<u8>>>,
+}
+
+impl Segmented {
+    /// The points ICP uses: those kept, or every point of `frame` where it was not segmented.
+    pub fn points<'a>(&'a self, frame: &'a SensorFrame) -> &'a [nalgebra::Point3<f64>] {
+        self.kept.as_deref().unwrap_or(&frame.points_lidar)
+    }
 }
 
 /// Segments one frame. A network that fails on the frame's images (they do not fit its input)
@@ -401,7 +409,7 @@ pub fn segment_points(
 ) -> Result<Segmented, planloc_model::ModelError> {
     let masks: Vec<Option<Vec<u8>>> = match segmentation {
         Segmentation::None => {
-            return Ok(Segmented { points: frame.points_lidar.clone(), masks: vec![None; frame.images.len()] });
+            return Ok(Segmented { kept: None, masks: vec![None; frame.images.len()] });
         }
         Segmentation::GroundTruth => {
             frame.images.iter().map(|image| image.as_ref().and_then(|image| image.gt_labels.clone())).collect()
@@ -410,7 +418,7 @@ pub fn segment_points(
             segmenter.segment_cameras(&frame.images, &cameras_seeing_points(&frame.points_lidar, sensors.cameras()))?
         }
     };
-    Ok(Segmented { points: keep_background_by_masks(frame, sensors.cameras(), &masks), masks })
+    Ok(Segmented { kept: Some(keep_background_by_masks(frame, sensors.cameras(), &masks)), masks })
 }
 
 /// The points of `frame` that one of its cameras' masks (at the image's size) calls background.
@@ -536,11 +544,7 @@ pub fn localise_bag_showing(
                 localiser.insert(Localiser::new(options.icp.clone(), options.tracking.clone(), initial))
             }
         };
-        let kept = match options.segmentation {
-            Segmentation::None => None,
-            _ => Some(&segmented.points[..]),
-        };
-        let pose = localise_frame(localiser, plan, &frame, kept)?;
+        let pose = localise_frame(localiser, plan, &frame, segmented.kept.as_deref())?;
         release_after_search(&pose);
         deskewer.observe(&pose);
         tally.add(&pose);

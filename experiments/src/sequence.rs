@@ -24,7 +24,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use nalgebra::Isometry3;
 use planloc_cloud::{StageData, StageEpoch, TaskSamples, adaptation_config, memory_for_strategy, run_stage};
 use planloc_config::{CloudConfig, ContinualConfig, EdgeConfig, Strategy, TrainingConfig};
 use planloc_data::{DatasetKind, LabelChoice, ReadOptions, read_dataset};
@@ -601,35 +601,29 @@ fn trusted_poses_file(
     Ok(work.join("poses").join(format!("{name}-{drive}-{digest:016x}.json")))
 }
 
-/// The trusted poses (scan index -> map_from_lidar) and the localisation report kept in `path`;
-/// `None` (localise again) when there is none or it cannot be read.
-fn read_trusted_poses(path: &Path) -> Option<(BTreeMap<usize, Isometry3<f64>>, serde_json::Value)> {
-    let text = std::fs::read_to_string(path).ok()?;
-    let kept: serde_json::Value = serde_json::from_str(&text)
-        .map_err(|e| tracing::warn!("{}: unreadable ({e}); localising again", path.display()))
-        .ok()?;
-    let mut poses = BTreeMap::new();
-    for row in kept["trusted"].as_array()? {
-        let v: Vec<f64> = row.as_array()?.iter().map(|x| x.as_f64()).collect::<Option<_>>()?;
-        let [index, x, y, z, qx, qy, qz, qw] = v[..] else { return None };
-        let rotation = UnitQuaternion::from_quaternion(Quaternion::new(qw, qx, qy, qz));
-        poses.insert(index as usize, Isometry3::from_parts(Translation3::new(x, y, z), rotation));
-    }
-    Some((poses, kept["report"].clone()))
+/// What [`trusted_poses_file`] holds: the poses a robot trusted (scan index -> map_from_lidar)
+/// and its localisation report.
+#[derive(Serialize, serde::Deserialize)]
+struct TrustedPoses {
+    trusted: BTreeMap<usize, Isometry3<f64>>,
+    report: serde_json::Value,
 }
 
-fn write_trusted_poses(path: &Path, poses: &BTreeMap<usize, Isometry3<f64>>, report: &serde_json::Value) -> Result<()> {
-    let rows: Vec<[f64; 8]> = poses
-        .iter()
-        .map(|(&index, pose)| {
-            let (t, q) = (pose.translation.vector, pose.rotation.quaternion().coords);
-            [index as f64, t.x, t.y, t.z, q.x, q.y, q.z, q.w]
-        })
-        .collect();
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+/// The poses kept in `path`; `None` (localise again) when there is none, or it cannot be read
+/// or holds a pose that is not a finite rigid transform.
+fn read_trusted_poses(path: &Path) -> Option<TrustedPoses> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let kept: TrustedPoses = serde_json::from_str(&text)
+        .map_err(|e| tracing::warn!("{}: unreadable ({e}); localising again", path.display()))
+        .ok()?;
+    let rigid = |pose: &Isometry3<f64>| {
+        pose.translation.vector.iter().all(|x| x.is_finite()) && (pose.rotation.norm() - 1.0).abs() < 1e-9
+    };
+    if !kept.trusted.values().all(rigid) {
+        tracing::warn!("{}: a pose is not a rigid transform; localising again", path.display());
+        return None;
     }
-    write_json(path, &json!({"trusted": rows, "report": report}))
+    Some(kept)
 }
 
 fn pseudolabel_sim(
@@ -663,7 +657,7 @@ fn pseudolabel_sim(
                     Some((work, weights)) => Some(trusted_poses_file(work, name, &bag, weights, labelling)?),
                     None => None,
                 };
-                if let Some((trusted, report)) = cache.as_deref().and_then(read_trusted_poses) {
+                if let Some(TrustedPoses { trusted, report }) = cache.as_deref().and_then(read_trusted_poses) {
                     tracing::info!(
                         "{name}/{}: the poses localised by an earlier run with the same model and settings ({})",
                         trajectory.name,
@@ -699,12 +693,18 @@ fn pseudolabel_sim(
                     report.frames,
                     report.failures
                 );
-                let report = serde_json::to_value(&report).expect("invariant: reports are plain data");
+                let kept = TrustedPoses {
+                    trusted,
+                    report: serde_json::to_value(&report).expect("invariant: reports are plain data"),
+                };
                 if let Some(cache) = &cache {
-                    write_trusted_poses(cache, &trusted, &report)?;
+                    if let Some(dir) = cache.parent() {
+                        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+                    }
+                    write_json(cache, &serde_json::to_value(&kept).expect("invariant: poses are plain data"))?;
                 }
-                localised.push(json!({"drive": trajectory.name, "report": report}));
-                PoseSource::Given(trusted)
+                localised.push(json!({"drive": trajectory.name, "report": kept.report}));
+                PoseSource::Given(kept.trusted)
             }
         };
         let every = edge.pseudolabel.every_nth_frame.max(1) as u64;
@@ -1141,6 +1141,7 @@ fn print_table(strategy: Strategy, names: &[String], rows: &[StageRow]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::{Translation3, UnitQuaternion};
 
     fn frame(k: u8) -> Frame {
         let sample = |label| Sample { rgb: vec![k; 3], labels: vec![label], height: 1, width: 1 };
@@ -1195,8 +1196,10 @@ mod tests {
                 (i * 3, Isometry3::from_parts(Translation3::new(0.1 * i as f64, 1.0 / 7.0, 1.0), rotation))
             })
             .collect();
-        write_trusted_poses(&path, &poses, &json!({"frames": 5})).unwrap();
-        let (read, report) = read_trusted_poses(&path).unwrap();
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        let kept = TrustedPoses { trusted: poses.clone(), report: json!({"frames": 5}) };
+        write_json(&path, &serde_json::to_value(&kept).unwrap()).unwrap();
+        let TrustedPoses { trusted: read, report } = read_trusted_poses(&path).unwrap();
         assert_eq!(report["frames"], 5);
         assert_eq!(read.keys().collect::<Vec<_>>(), poses.keys().collect::<Vec<_>>());
         for (a, b) in read.values().zip(poses.values()) {
@@ -1207,6 +1210,10 @@ mod tests {
         assert_ne!(path, trusted_poses_file(dir.path(), "office", &bag, 7, &labelling).unwrap(), "another bag");
         std::fs::write(&path, "{\"trusted\": [[1, 2]]}").unwrap();
         assert!(read_trusted_poses(&path).is_none(), "a damaged file is not trusted");
+        let mut stretched = serde_json::to_value(&kept).unwrap();
+        stretched["trusted"]["0"]["rotation"] = json!([0.0, 0.0, 0.0, 2.0]);
+        std::fs::write(&path, stretched.to_string()).unwrap();
+        assert!(read_trusted_poses(&path).is_none(), "a rotation that is not unit is not trusted");
     }
 
     #[test]

@@ -182,7 +182,7 @@ pub fn run(args: LocaliseArgs) -> Result<()> {
         if write_error.is_none() {
             let written = write_pose(poses_csv.as_mut(), tum.as_mut(), &pose).and_then(|()| {
                 out_bag.as_mut().map_or(Ok(()), |bag| {
-                    bag.write_scan(&pose, frame, &segmented.points, &segmented.masks, &camera_names)
+                    bag.write_scan(&pose, frame, segmented.points(frame), &segmented.masks, &camera_names)
                 })
             });
             write_error = written.err();

@@ -133,7 +133,8 @@ fn the_floor_under_the_robot_holds_its_height_when_segmentation_drops_the_floor(
             // Background by the labels, less every return within 10 cm of the floor (z = 0).
             let kept: Vec<Point3<f64>> = segment_points(&frame, &sensors, &Segmentation::GroundTruth)
                 .unwrap()
-                .points
+                .kept
+                .expect("segmented by the labels")
                 .into_iter()
                 .filter(|p| (truth * p).z > 0.1)
                 .collect();
