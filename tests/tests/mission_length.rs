@@ -6,7 +6,7 @@
 
 use nalgebra::Point3;
 use planloc_bag::BagWriter;
-use planloc_bag::messages::{PointCloud2, PoseStamped, Time};
+use planloc_bag::messages::{Header, PointCloud2, PoseStamped, TFMessage, Time, Transform, TransformStamped};
 use planloc_config::{IcpConfig, SensorTopics, TrackingConfig};
 use planloc_edge::floorplan::Floorplan;
 use planloc_edge::localise::tracking::TrackingState;
@@ -173,7 +173,7 @@ fn the_floor_under_the_robot_holds_its_height_when_segmentation_drops_the_floor(
 /// still be flagged ambiguous while a repeated room fits as well).
 #[test]
 fn a_kidnapped_robot_notices_within_3_scans_and_recovers_within_10() {
-    kidnap(Style::Office, 111);
+    kidnap(Style::Office, 111, false);
 }
 
 /// The same in a garage, whose bays look alike: the pose after the kidnap fits passably, so the
@@ -181,18 +181,28 @@ fn a_kidnapped_robot_notices_within_3_scans_and_recovers_within_10() {
 /// that finds the robot again.
 #[test]
 fn a_kidnapped_robot_in_a_garage_notices_and_recovers() {
-    kidnap(Style::Garage, 112);
+    kidnap(Style::Garage, 112, false);
 }
 
-fn kidnap(style: Style, seed: u64) {
+/// Both kidnaps again with wheel odometry in the bag that goes on as if nothing happened (the
+/// wheels do not know the robot was carried): the odometry's place is wrong from the splice on,
+/// and the tracker, which lets the odometry win ties between places, must still take the true
+/// place once it fits confidently.
+#[test]
+fn a_kidnapped_robot_with_wheel_odometry_notices_and_recovers() {
+    kidnap(Style::Office, 111, true);
+    kidnap(Style::Garage, 112, true);
+}
+
+fn kidnap(style: Style, seed: u64, odometry: bool) {
     {
         let dir = tempfile::tempdir().unwrap();
         record(style, seed, 2, 300, dir.path());
         let splice = 150;
         let spliced = dir.path().join("kidnapped");
-        splice_drives(&dir.path().join("drive-0"), &dir.path().join("drive-1"), splice, &spliced);
+        splice_drives(&dir.path().join("drive-0"), &dir.path().join("drive-1"), splice, &spliced, odometry);
         let (poses, report) = localise(&dir.path().join("floorplan.ply"), &spliced, Segmentation::None);
-        eprintln!("{style} kidnapped: {}", report.tracking.describe());
+        eprintln!("{style} kidnapped (odometry {odometry}): {}", report.tracking.describe());
         assert_eq!(poses.len(), 300);
         let jump_m = (poses[splice].gt_map_from_lidar.unwrap().translation.vector
             - poses[splice - 1].gt_map_from_lidar.unwrap().translation.vector)
@@ -213,8 +223,10 @@ fn kidnap(style: Style, seed: u64) {
 }
 
 /// Scans `..splice` of `first` and `splice..` of `second` (LiDAR and ground truth), stamped
-/// as one drive.
-fn splice_drives(first: &Path, second: &Path, splice: usize, out: &Path) {
+/// as one drive. With `odometry`, also wheel odometry on /tf (odom -> lidar) at every scan:
+/// exact over each drive, and across the splice it carries on from the first drive's last pose
+/// by the second drive's motion.
+fn splice_drives(first: &Path, second: &Path, splice: usize, out: &Path, odometry: bool) {
     let clouds = |bag: &Path| planloc_tests::read_all::<PointCloud2>(bag, "/lidar/points");
     let truths = |bag: &Path| planloc_tests::read_all::<PoseStamped>(bag, "/ground_truth/pose");
     let (clouds_a, clouds_b, truth_a, truth_b) = (clouds(first), clouds(second), truths(first), truths(second));
@@ -227,6 +239,20 @@ fn splice_drives(first: &Path, second: &Path, splice: usize, out: &Path) {
         cloud.header.stamp = Time::from_ns(stamp_ns);
         truth.header.stamp = Time::from_ns(stamp_ns);
         bag.write("/ground_truth/pose", stamp_ns, &truth).unwrap();
+        if odometry {
+            let pose = |truth: &PoseStamped| truth.pose.to_isometry().unwrap();
+            let odom_from_lidar = if i < splice {
+                pose(&truth_a[i])
+            } else {
+                pose(&truth_a[splice - 1]) * pose(&truth_b[splice - 1]).inverse() * pose(&truth_b[i])
+            };
+            let transform = TransformStamped {
+                header: Header { stamp: Time::from_ns(stamp_ns), frame_id: "odom".into() },
+                child_frame_id: "lidar".into(),
+                transform: Transform::from_isometry(&odom_from_lidar),
+            };
+            bag.write("/tf", stamp_ns, &TFMessage { transforms: vec![transform] }).unwrap();
+        }
         bag.write("/lidar/points", stamp_ns, &cloud).unwrap();
     }
     bag.finish().unwrap();

@@ -24,6 +24,12 @@
 //! place that fits about as well as the best becomes a hypothesis: in a building of repeated rooms
 //! one scan fits several, so the pose is `ambiguous` (flagged) until the drive leaves one. With no
 //! initial pose the first scan is found the same way, as a real robot must.
+//! The odometry (and an initial pose, until the first scan fits) is a prior on the place: a
+//! tracking fit that ends beyond its window around the prediction is bad, a place beyond it is
+//! taken from a search only when it fits confidently, and a place within it wins ties; a search
+//! around a tracked pose lets that pose compete with the candidates. Repeated bays, corridors
+//! and scans that disagree with the plan for a moment (a partition, a glass wall) fit some place
+//! metres off as well as the true one; the wheels say which is which.
 //! A run of suspect scans searches the plan once too: a robot carried to a place that looks
 //! alike (a garage's bays) fits there passably and would otherwise never call itself lost. A
 //! badly fitting or doubtful scan is first re-seeded by a small search around its prediction
@@ -144,6 +150,9 @@ struct Fit {
     /// robot stands on a measured floor and the scan was segmented
     /// ([`Localiser::tilt_from_floor`]).
     tilt_from_floor_rad: Option<f64>,
+    /// A tracking fit that ended beyond the odometry's window around its prediction
+    /// ([`Localiser::beyond_odometry`]): ICP ran off to another place.
+    ran_off_odometry: bool,
 }
 
 impl Fit {
@@ -218,6 +227,12 @@ const REFIT_YAW_RAD: f64 = std::f64::consts::FRAC_PI_4;
 /// `hard` odometry 2), and a window of every heading costs some 900 yaw steps.
 const ODOMETRY_YAW_SLACK_RAD: f64 = 0.25;
 const ODOMETRY_YAW_DRIFT_RAD_PER_M: f64 = 0.05;
+
+/// Where the odometry carries the robot's poses, a place farther than this (plus the
+/// odometry's drift since the last good scan) from all of them contradicts it, metres
+/// ([`Localiser::beyond_odometry`]). The simulator's `paper` odometry drifts 2 % of the distance
+/// and 2 cm a step.
+const ODOMETRY_WINDOW_M: f64 = 0.5;
 
 /// A lost robot's windows around its last poses widen to at most this half-width, metres;
 /// wider, they cost what the plan-wide search costs, which backs off instead.
@@ -467,6 +482,12 @@ impl Localiser {
             .iter()
             .map(|prediction| {
                 let fit = self.fit_from_prediction(plan, &scan, prediction);
+                // ICP from the odometry's prediction that ends far from it went to another place
+                // that fits (an office at `paper`: 1.5 m off, taken as confident, lost five scans
+                // later); a search may find that place, but only a confident fit overrules the
+                // odometry ([`Localiser::odometry_allows`]).
+                let ran_off_odometry = odometry_motion.is_some() && self.beyond_odometry(&fit.icp.map_from_lidar);
+                let fit = Fit { ran_off_odometry, ..fit };
                 match self.grade(&fit) {
                     Grade::Confident => fit,
                     // A doubtful fit may be ICP held along a weak direction at a prediction
@@ -572,7 +593,7 @@ impl Localiser {
                 (self.suspect_in_row, self.searched_while_suspect) = (0, false);
                 let search_scan = SearchScan::new(scan, &level_from_lidar(&pose));
                 let levels = [(SearchKind::Local, vec![window])];
-                self.search_levels(plan, scan, &search_scan, &levels, started).unwrap_or(result)
+                self.search_levels(plan, scan, &search_scan, &levels, started, Some(&pose)).unwrap_or(result)
             }
             _ => {
                 self.uncertain_scans = 0;
@@ -594,9 +615,9 @@ impl Localiser {
         tracing::info!("{} suspect scans in a row: searching the plan", self.suspect_in_row);
         let search_scan = SearchScan::new(scan, &level_from_lidar(&result.map_from_lidar));
         let levels = [(SearchKind::Global, vec![SearchWindow::GLOBAL])];
-        match self.search_levels(plan, scan, &search_scan, &levels, started) {
-            // Only places elsewhere: if the suspect place is found again, it fits as well as
-            // what else was found, and its lookalikes are no news.
+        match self.search_levels(plan, scan, &search_scan, &levels, started, Some(&result.map_from_lidar)) {
+            // Only places elsewhere: if the suspect place fits about as well as what else was
+            // found, its lookalikes are no news.
             Ok(found)
                 if !self.hypotheses.iter().any(|h| same_pose(&h.map_from_lidar, &result.map_from_lidar))
                     && (matches!(found.health.state, TrackingState::Tracking | TrackingState::Weak)
@@ -636,7 +657,11 @@ impl Localiser {
                 // office drive: 12 degrees, 0.6 m off, taken as `tracking`).
                 Fit { tilt_from_floor_rad: self.tilt_from_floor(&fit.icp.map_from_lidar), ..fit }
             })
-            .filter(|fit| self.is_good(fit) && weak_direction(&fit.icp.constraint, &self.icp).is_none())
+            .filter(|fit| {
+                self.is_good(fit)
+                    && self.odometry_allows(fit)
+                    && weak_direction(&fit.icp.constraint, &self.icp).is_none()
+            })
             .max_by(|a, b| a.inlier_share.total_cmp(&b.inlier_share))
     }
 
@@ -715,7 +740,7 @@ impl Localiser {
     fn score(&self, plan: &Floorplan, scan: &PreparedScan, icp: IcpResult) -> Fit {
         let inlier_share = inlier_share(plan, scan, &icp.map_from_lidar, self.tracking.inlier_distance_m);
         let see_through_share = see_through_share(plan, scan, &icp.map_from_lidar);
-        Fit { icp, inlier_share, see_through_share, tilt_from_floor_rad: None }
+        Fit { icp, inlier_share, see_through_share, tilt_from_floor_rad: None, ran_off_odometry: false }
     }
 
     /// Whether a fit is good enough to track on.
@@ -727,7 +752,7 @@ impl Localiser {
     /// but flagged (a slow slide off the plan shows first as a sag); ICP's pose-jump test is
     /// overruled by a confident share (a sharp turn the motion model did not expect).
     fn grade(&self, fit: &Fit) -> Grade {
-        if fit.tilted() {
+        if fit.tilted() || fit.ran_off_odometry {
             return Grade::Bad;
         }
         let jumped = matches!(fit.icp.failure, Some(IcpFailure::PoseJump { .. }));
@@ -746,6 +771,43 @@ impl Localiser {
         } else {
             Grade::Confident
         }
+    }
+
+    /// Whether `pose` is beyond the odometry's window around every pose it carried to this
+    /// scan (the anchors: the hypotheses of the last good scan): farther than `ODOMETRY_WINDOW_M`
+    /// plus the drift since in x-y, or than the odometry's yaw slack in yaw. The initial pose
+    /// given for the first scan is such a window too, until a scan fits: an operator's pose is
+    /// known as well as the odometry's (a paper office started from its true pose, whose first
+    /// scan ICP could not fit, took a place 5.9 m off from the plan-wide search and tracked it
+    /// for 60 scans unnoticed). False without odometry or an initial pose.
+    fn beyond_odometry(&self, pose: &Isometry3<f64>) -> bool {
+        let starting = self.previous.is_none() && self.initial_map_from_lidar.is_some();
+        let carried = self.odometry_since_good_m.filter(|_| self.previous_odometry.is_some());
+        let Some(distance_m) = carried.or(starting.then_some(0.0)) else {
+            return false;
+        };
+        let radius_m = ODOMETRY_WINDOW_M + self.recovery_slack_m;
+        let yaw_rad = ODOMETRY_YAW_SLACK_RAD + ODOMETRY_YAW_DRIFT_RAD_PER_M * distance_m;
+        let yaw = pose.rotation.euler_angles().2;
+        !self.anchors.is_empty()
+            && !self.anchors.iter().any(|anchor| {
+                let xy_m = (anchor.translation.vector.xy() - pose.translation.vector.xy()).norm();
+                let yaw_off = (yaw - anchor.rotation.euler_angles().2 + std::f64::consts::PI)
+                    .rem_euclid(std::f64::consts::TAU)
+                    - std::f64::consts::PI;
+                xy_m <= radius_m && yaw_off.abs() <= yaw_rad
+            })
+    }
+
+    /// A place the odometry contradicts ([`Localiser::beyond_odometry`]) is taken only when it
+    /// fits confidently: a robot carried off (kidnapped) fits its true place as well as it fitted
+    /// before, while a lookalike that fits passably does not outweigh the wheels (an office at
+    /// `paper`: where the scan disagreed with the plan, the true place fitted at 0.35 and places
+    /// 1.6 m off at 0.52, and the robot took them). Waiting a second of bad scans before such a
+    /// place may be taken was tried and dropped: the counts of suspect and lost scans it went by
+    /// ran on across a recovery, and a paper office drive lost itself for 48 scans unnoticed.
+    fn odometry_allows(&self, fit: &Fit) -> bool {
+        !self.beyond_odometry(&fit.icp.map_from_lidar) || self.grade(fit) == Grade::Confident
     }
 
     fn uses_floor(&self) -> bool {
@@ -984,7 +1046,7 @@ impl Localiser {
         } else {
             self.scans_to_next_global = self.scans_to_next_global.saturating_sub(1);
         }
-        let checked = match self.search_levels(plan, scan, &search_scan, &levels, started) {
+        let checked = match self.search_levels(plan, scan, &search_scan, &levels, started, None) {
             Ok(found) => return Ok(found),
             Err(checked) => checked,
         };
@@ -1018,7 +1080,11 @@ impl Localiser {
     /// well as the best becomes a hypothesis. All levels, nearest first, are searched: after a
     /// loss a window near the last pose may hold a repeated room that fits as well as the true
     /// place far away, and only the drive that follows tells them apart. `Err`: none fits, with
-    /// the number of candidates checked.
+    /// the number of candidates checked. `tracked`: the pose tracked to this scan, if any,
+    /// competes with the candidates (refitted from itself): a search around it need not start a
+    /// candidate near enough to find it again, and the tracked place then vanished from the
+    /// hypotheses unflagged (an office at `paper`: tracked at 0.63 inliers, replaced by a place
+    /// 0.16 m off at 0.76 that was lost five scans later; kept, the two are `ambiguous`).
     fn search_levels(
         &mut self,
         plan: &Floorplan,
@@ -1026,6 +1092,7 @@ impl Localiser {
         search_scan: &SearchScan,
         levels: &[(SearchKind, Vec<SearchWindow>)],
         started: Instant,
+        tracked: Option<&Isometry3<f64>>,
     ) -> Result<StepResult, usize> {
         let Some(walls) = plan.walls.as_ref() else { return Err(0) };
         let fallback_z = self.last_good.map_or(walls.floor_z_m + 1.0, |p| p.translation.z);
@@ -1046,7 +1113,8 @@ impl Localiser {
         // (clutter, doors), and repeated rooms score alike.
         let starts: Vec<Isometry3<f64>> =
             candidates.iter().map(|(_, c)| candidate_pose(walls, search_scan, c, fallback_z)).collect();
-        let fits: Vec<Fit> = starts.par_iter().map(|start| self.fit(plan, scan, start)).collect();
+        let mut fits: Vec<Fit> = starts.par_iter().map(|start| self.fit(plan, scan, start)).collect();
+        let tracked_fit = tracked.map(|pose| self.fit(plan, scan, pose));
         for ((kind, c), fit) in candidates.iter().zip(&fits) {
             let p = fit.icp.map_from_lidar.translation;
             tracing::debug!(
@@ -1062,13 +1130,19 @@ impl Localiser {
                 fit.icp.failure
             );
         }
+        let mut kinds: Vec<SearchKind> = candidates.iter().map(|(kind, _)| *kind).collect();
+        if let Some(fit) = tracked_fit {
+            tracing::debug!("tracked pose: inliers {:.3} through {:.3}", fit.inlier_share, fit.see_through_share);
+            kinds.push(levels.first().map_or(SearchKind::Local, |(kind, _)| *kind));
+            fits.push(fit);
+        }
         let good: Vec<(SearchKind, Fit)> =
-            candidates.iter().map(|(kind, _)| *kind).zip(fits).filter(|(_, fit)| self.is_good(fit)).collect();
-        let Some((kind, best_share)) =
-            good.iter().map(|(k, f)| (*k, f.inlier_share)).max_by(|a, b| a.1.total_cmp(&b.1))
-        else {
+            kinds.into_iter().zip(fits).filter(|(_, fit)| self.is_good(fit) && self.odometry_allows(fit)).collect();
+        let good = odometry_wins_ties(good, |fit| self.beyond_odometry(&fit.icp.map_from_lidar));
+        let Some((kind, best)) = good.iter().max_by(|a, b| a.1.inlier_share.total_cmp(&b.1.inlier_share)) else {
             return Err(checked);
         };
+        let (kind, best_share) = (*kind, best.inlier_share);
         let hypotheses: Vec<(Hypothesis, Fit)> = good
             .into_iter()
             .filter(|(_, fit)| fit.inlier_share >= best_share - HYPOTHESIS_MARGIN)
@@ -1111,6 +1185,19 @@ impl Localiser {
             failure: None,
             points_registered: scan.points_lidar.len(),
         }
+    }
+}
+
+/// The odometry wins ties: where a place it allows fits (`beyond` false), one it contradicts
+/// must fit better by more than `HYPOTHESIS_MARGIN` to stay. A building site's bays repeat: a
+/// place 7 m off fitted as well as the true one for a hundred scans, and the robot followed it.
+fn odometry_wins_ties<K>(fits: Vec<(K, Fit)>, beyond: impl Fn(&Fit) -> bool) -> Vec<(K, Fit)> {
+    let best_within = fits.iter().filter(|(_, fit)| !beyond(fit)).map(|(_, fit)| fit.inlier_share).reduce(f64::max);
+    match best_within {
+        Some(within) => {
+            fits.into_iter().filter(|(_, fit)| !beyond(fit) || fit.inlier_share > within + HYPOTHESIS_MARGIN).collect()
+        }
+        None => fits,
     }
 }
 
@@ -1158,7 +1245,9 @@ const SEE_THROUGH_MARGIN_M: f64 = 0.3;
 /// pose that puts many returns behind them is suspicious. Reported in the health, not used to
 /// judge: in the generated building sites the true pose sees through unbuilt walls as much as
 /// a wrong one does, and rejecting search candidates on it lost the true pose there (measured,
-/// BENCHMARKS.md). Glass and open doors the plan draws closed are seen through too.
+/// BENCHMARKS.md). Glass and open doors the plan draws closed are seen through too: ranking
+/// places by inlier share less see-through share lost a paper office's start, whose true place
+/// saw through 0.78 of its rays (BENCHMARKS.md, "The odometry as a prior").
 pub fn see_through_share(plan: &Floorplan, scan: &PreparedScan, map_from_lidar: &Isometry3<f64>) -> f64 {
     let origin = Point3::from(map_from_lidar.translation.vector);
     let stride = scan.points_lidar.len().div_ceil(SEE_THROUGH_RAYS).max(1);
@@ -1333,6 +1422,98 @@ mod tests {
                 assert_eq!(localiser.grade(&tilted), Grade::Bad, "roll {roll_deg}, pitch {pitch_deg}");
             }
         }
+    }
+
+    /// With odometry, a place beyond its window (0.5 m plus the drift) is taken only when it fits
+    /// confidently; within the window a passable fit is enough; without odometry every place is
+    /// judged by its fit alone.
+    #[test]
+    fn a_place_the_odometry_contradicts_needs_a_confident_fit() {
+        let plan = office();
+        let start = pose_from_xyz_yaw([6.0, 7.0, 1.0, 20.0]);
+        let scan = prepare_scan(&scan_of(&plan.index, &start), &IcpConfig::default());
+        let icp = register(&plan.index, &scan, &start, &IcpConfig::default());
+        for odometry in [Some(Isometry3::identity()), None] {
+            let mut localiser = Localiser::new(IcpConfig::default(), TrackingConfig::default(), Some(start));
+            let first = localiser.step(&plan, 0, odometry, Some(&scan_of(&plan.index, &start)), &[]).unwrap();
+            assert_eq!(first.health.state, TrackingState::Tracking);
+            localiser.recent_inlier_shares = std::iter::repeat_n(0.9, 10).collect();
+            let fit_at = |dx_m: f64, inlier_share: f64| Fit {
+                icp: IcpResult { map_from_lidar: Translation3::new(dx_m, 0.0, 0.0) * start, ..icp.clone() },
+                inlier_share,
+                see_through_share: 0.0,
+                tilt_from_floor_rad: None,
+                ran_off_odometry: false,
+            };
+            // 0.6 is doubtful against a recent median of 0.9 (0.54 to 0.765), 0.85 confident.
+            let (near_passable, far_passable, far_confident) = (fit_at(0.3, 0.6), fit_at(2.0, 0.6), fit_at(2.0, 0.85));
+            assert_eq!(localiser.grade(&far_passable), Grade::Doubtful);
+            assert!(localiser.odometry_allows(&near_passable));
+            assert_eq!(localiser.odometry_allows(&far_passable), odometry.is_none(), "odometry {odometry:?}");
+            assert!(localiser.odometry_allows(&far_confident));
+        }
+    }
+
+    /// Among a search's places, one the odometry contradicts stays only when it fits better than
+    /// every place the odometry allows by more than the margin; with none allowed, all stay.
+    #[test]
+    fn the_odometry_wins_ties_between_places() {
+        let plan = office();
+        let start = pose_from_xyz_yaw([6.0, 7.0, 1.0, 20.0]);
+        let scan = prepare_scan(&scan_of(&plan.index, &start), &IcpConfig::default());
+        let icp = register(&plan.index, &scan, &start, &IcpConfig::default());
+        // (beyond the odometry, inlier share); a place beyond is 100 m away.
+        let kept = |places: &[(bool, f64)]| -> Vec<f64> {
+            let fits = places
+                .iter()
+                .map(|&(beyond, inlier_share)| {
+                    let map_from_lidar = Translation3::new(if beyond { 100.0 } else { 0.0 }, 0.0, 0.0) * start;
+                    let icp = IcpResult { map_from_lidar, ..icp.clone() };
+                    let see_through_share = 0.0;
+                    (
+                        (),
+                        Fit {
+                            icp,
+                            inlier_share,
+                            see_through_share,
+                            tilt_from_floor_rad: None,
+                            ran_off_odometry: false,
+                        },
+                    )
+                })
+                .collect();
+            let beyond = |fit: &Fit| fit.icp.map_from_lidar.translation.x > 50.0;
+            odometry_wins_ties(fits, beyond).iter().map(|(_, fit)| fit.inlier_share).collect()
+        };
+        // A tie, and a lead within the margin: the odometry's place alone.
+        assert_eq!(kept(&[(false, 0.6), (true, 0.6), (true, 0.7)]), vec![0.6]);
+        // A clear lead stays beside it.
+        assert_eq!(kept(&[(false, 0.6), (true, 0.8)]), vec![0.6, 0.8]);
+        // Nothing the odometry allows: every place stays (the robot was carried off).
+        assert_eq!(kept(&[(true, 0.6), (true, 0.7)]), vec![0.6, 0.7]);
+    }
+
+    /// A search around the tracked pose keeps it when no candidate starts near enough to find it
+    /// again: here every candidate is a quarter turn off.
+    #[test]
+    fn a_search_keeps_the_tracked_pose_when_no_candidate_finds_it() {
+        let plan = office();
+        let truth = pose_from_xyz_yaw([6.0, 7.0, 1.0, 20.0]);
+        let scan = prepare_scan(&scan_of(&plan.index, &truth), &IcpConfig::default());
+        let mut localiser = Localiser::new(IcpConfig::default(), TrackingConfig::default(), Some(truth));
+        localiser.step(&plan, 0, None, Some(&scan_of(&plan.index, &truth)), &[]).unwrap();
+        let search_scan = SearchScan::new(&scan, &level_from_lidar(&truth));
+        let window = SearchWindow {
+            center_xy: Point2::new(truth.translation.x, truth.translation.y),
+            radius_m: 0.3,
+            yaw_rad: 110f64.to_radians(),
+            yaw_half_range_rad: 5f64.to_radians(),
+        };
+        let levels = [(SearchKind::Local, vec![window])];
+        let kept = localiser.search_levels(&plan, &scan, &search_scan, &levels, Instant::now(), Some(&truth));
+        let kept = kept.expect("the tracked pose fits");
+        let off_m = (kept.map_from_lidar.translation.vector - truth.translation.vector).xy().norm();
+        assert!(off_m < 0.05, "the search gave a pose {off_m} m from the tracked one");
     }
 
     /// Lost with odometry, the robot's pose is the last good one carried along by the odometry
