@@ -626,6 +626,13 @@ fn read_trusted_poses(path: &Path) -> Option<TrustedPoses> {
     Some(kept)
 }
 
+fn write_trusted_poses(path: &Path, kept: &TrustedPoses) -> Result<()> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    write_json(path, &serde_json::to_value(kept).expect("invariant: poses are plain data"))
+}
+
 fn pseudolabel_sim(
     name: &str,
     dir: &Path,
@@ -698,10 +705,7 @@ fn pseudolabel_sim(
                     report: serde_json::to_value(&report).expect("invariant: reports are plain data"),
                 };
                 if let Some(cache) = &cache {
-                    if let Some(dir) = cache.parent() {
-                        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-                    }
-                    write_json(cache, &serde_json::to_value(&kept).expect("invariant: poses are plain data"))?;
+                    write_trusted_poses(cache, &kept)?;
                 }
                 localised.push(json!({"drive": trajectory.name, "report": kept.report}));
                 PoseSource::Given(kept.trusted)
@@ -1196,9 +1200,8 @@ mod tests {
                 (i * 3, Isometry3::from_parts(Translation3::new(0.1 * i as f64, 1.0 / 7.0, 1.0), rotation))
             })
             .collect();
-        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
         let kept = TrustedPoses { trusted: poses.clone(), report: json!({"frames": 5}) };
-        write_json(&path, &serde_json::to_value(&kept).unwrap()).unwrap();
+        write_trusted_poses(&path, &kept).unwrap();
         let TrustedPoses { trusted: read, report } = read_trusted_poses(&path).unwrap();
         assert_eq!(report["frames"], 5);
         assert_eq!(read.keys().collect::<Vec<_>>(), poses.keys().collect::<Vec<_>>());

@@ -48,7 +48,7 @@ use crate::floorplan::Floorplan;
 use crate::localise::floor::{FloorUnder, measure_floor};
 use crate::localise::icp::{Constraint, IcpFailure, IcpResult, PreparedScan, prepare_scan, register};
 use crate::localise::relocalise::{
-    Candidate, SearchScan, SearchWindow, candidate_pose, same_start, search, search_windows,
+    Candidate, SearchScan, SearchWindow, candidate_pose, normalise_angle, same_start, search, search_windows,
 };
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion};
 use planloc_config::{Dof, IcpConfig, TrackingConfig};
@@ -792,9 +792,7 @@ impl Localiser {
         !self.anchors.is_empty()
             && !self.anchors.iter().any(|anchor| {
                 let xy_m = (anchor.translation.vector.xy() - pose.translation.vector.xy()).norm();
-                let yaw_off = (yaw - anchor.rotation.euler_angles().2 + std::f64::consts::PI)
-                    .rem_euclid(std::f64::consts::TAU)
-                    - std::f64::consts::PI;
+                let yaw_off = normalise_angle(yaw - anchor.rotation.euler_angles().2);
                 xy_m <= radius_m && yaw_off.abs() <= yaw_rad
             })
     }
@@ -1192,13 +1190,14 @@ impl Localiser {
 /// must fit better by more than `HYPOTHESIS_MARGIN` to stay. A building site's bays repeat: a
 /// place 7 m off fitted as well as the true one for a hundred scans, and the robot followed it.
 fn odometry_wins_ties<K>(fits: Vec<(K, Fit)>, beyond: impl Fn(&Fit) -> bool) -> Vec<(K, Fit)> {
-    let best_within = fits.iter().filter(|(_, fit)| !beyond(fit)).map(|(_, fit)| fit.inlier_share).reduce(f64::max);
-    match best_within {
-        Some(within) => {
-            fits.into_iter().filter(|(_, fit)| !beyond(fit) || fit.inlier_share > within + HYPOTHESIS_MARGIN).collect()
-        }
-        None => fits,
-    }
+    let beyond: Vec<bool> = fits.iter().map(|(_, fit)| beyond(fit)).collect();
+    let within = fits.iter().zip(&beyond).filter(|(_, b)| !**b).map(|((_, fit), _)| fit.inlier_share);
+    let Some(best_within) = within.reduce(f64::max) else { return fits };
+    fits.into_iter()
+        .zip(beyond)
+        .filter(|((_, fit), beyond)| !beyond || fit.inlier_share > best_within + HYPOTHESIS_MARGIN)
+        .map(|(fit, _)| fit)
+        .collect()
 }
 
 /// Appends `value` to a window of the last `capacity` values.
@@ -1424,27 +1423,34 @@ mod tests {
         }
     }
 
+    /// The office, a pose in it, and fits made up from ICP's fit of that pose's scan: moved `dx_m`
+    /// along x, with the inlier share given (and nothing seen through).
+    fn fits_made_up_in_the_office() -> (Floorplan, Isometry3<f64>, impl Fn(f64, f64) -> Fit) {
+        let plan = office();
+        let start = pose_from_xyz_yaw([6.0, 7.0, 1.0, 20.0]);
+        let scan = prepare_scan(&scan_of(&plan.index, &start), &IcpConfig::default());
+        let icp = register(&plan.index, &scan, &start, &IcpConfig::default());
+        let fit_at = move |dx_m: f64, inlier_share: f64| Fit {
+            icp: IcpResult { map_from_lidar: Translation3::new(dx_m, 0.0, 0.0) * start, ..icp.clone() },
+            inlier_share,
+            see_through_share: 0.0,
+            tilt_from_floor_rad: None,
+            ran_off_odometry: false,
+        };
+        (plan, start, fit_at)
+    }
+
     /// With odometry, a place beyond its window (0.5 m plus the drift) is taken only when it fits
     /// confidently; within the window a passable fit is enough; without odometry every place is
     /// judged by its fit alone.
     #[test]
     fn a_place_the_odometry_contradicts_needs_a_confident_fit() {
-        let plan = office();
-        let start = pose_from_xyz_yaw([6.0, 7.0, 1.0, 20.0]);
-        let scan = prepare_scan(&scan_of(&plan.index, &start), &IcpConfig::default());
-        let icp = register(&plan.index, &scan, &start, &IcpConfig::default());
+        let (plan, start, fit_at) = fits_made_up_in_the_office();
         for odometry in [Some(Isometry3::identity()), None] {
             let mut localiser = Localiser::new(IcpConfig::default(), TrackingConfig::default(), Some(start));
             let first = localiser.step(&plan, 0, odometry, Some(&scan_of(&plan.index, &start)), &[]).unwrap();
             assert_eq!(first.health.state, TrackingState::Tracking);
             localiser.recent_inlier_shares = std::iter::repeat_n(0.9, 10).collect();
-            let fit_at = |dx_m: f64, inlier_share: f64| Fit {
-                icp: IcpResult { map_from_lidar: Translation3::new(dx_m, 0.0, 0.0) * start, ..icp.clone() },
-                inlier_share,
-                see_through_share: 0.0,
-                tilt_from_floor_rad: None,
-                ran_off_odometry: false,
-            };
             // 0.6 is doubtful against a recent median of 0.9 (0.54 to 0.765), 0.85 confident.
             let (near_passable, far_passable, far_confident) = (fit_at(0.3, 0.6), fit_at(2.0, 0.6), fit_at(2.0, 0.85));
             assert_eq!(localiser.grade(&far_passable), Grade::Doubtful);
@@ -1458,30 +1464,11 @@ mod tests {
     /// every place the odometry allows by more than the margin; with none allowed, all stay.
     #[test]
     fn the_odometry_wins_ties_between_places() {
-        let plan = office();
-        let start = pose_from_xyz_yaw([6.0, 7.0, 1.0, 20.0]);
-        let scan = prepare_scan(&scan_of(&plan.index, &start), &IcpConfig::default());
-        let icp = register(&plan.index, &scan, &start, &IcpConfig::default());
+        let (_, _, fit_at) = fits_made_up_in_the_office();
         // (beyond the odometry, inlier share); a place beyond is 100 m away.
         let kept = |places: &[(bool, f64)]| -> Vec<f64> {
-            let fits = places
-                .iter()
-                .map(|&(beyond, inlier_share)| {
-                    let map_from_lidar = Translation3::new(if beyond { 100.0 } else { 0.0 }, 0.0, 0.0) * start;
-                    let icp = IcpResult { map_from_lidar, ..icp.clone() };
-                    let see_through_share = 0.0;
-                    (
-                        (),
-                        Fit {
-                            icp,
-                            inlier_share,
-                            see_through_share,
-                            tilt_from_floor_rad: None,
-                            ran_off_odometry: false,
-                        },
-                    )
-                })
-                .collect();
+            let fits =
+                places.iter().map(|&(beyond, share)| ((), fit_at(if beyond { 100.0 } else { 0.0 }, share))).collect();
             let beyond = |fit: &Fit| fit.icp.map_from_lidar.translation.x > 50.0;
             odometry_wins_ties(fits, beyond).iter().map(|(_, fit)| fit.inlier_share).collect()
         };
